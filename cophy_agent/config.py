@@ -1,0 +1,252 @@
+"""Configuration dataclasses: the single source of truth for every constant.
+
+``CoPhyConfig`` holds everything the agent, its builders, losses and stages use
+(grid, classes, horizons, sensor conventions, vocabulary, ...).  The synthetic
+world that the demo, tests and benchmarks run on has its own
+``SyntheticWorldConfig``.  Both are plain dataclasses, so Hydra can instantiate
+them (``_target_: cophy_agent.config.CoPhyConfig``) and every value can be
+overridden from a NAVSIM agent yaml.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Dict, Tuple
+
+# The ego vehicle (nuPlan's Chrysler Pacifica), shared by the agent and the synthetic world.
+EGO_LENGTH = 5.176
+EGO_WIDTH = 2.297
+EGO_REAR_AXLE_TO_CENTER = 1.461
+EGO_HEIGHT = 1.777
+
+# BEV semantic classes (TransFuser's 7 + WoTE's ego box). Index = class id.
+BEV_CLASS_NAMES: Tuple[str, ...] = (
+    "background",
+    "road",
+    "walkway",
+    "centerline",
+    "static_object",
+    "vehicle",
+    "pedestrian",
+    "ego",
+)
+
+
+@dataclass
+class CoPhyConfig:
+    """Every constant of the CoPhy agent.  Units: metres, seconds, radians."""
+
+    # ---- trajectory / time -------------------------------------------------
+    num_poses: int = 8  # future poses predicted (NAVSIM: 4 s at 0.5 s)
+    interval_length: float = 0.5  # seconds between poses
+    num_history_frames: int = 4  # frames in AgentInput (1.5 s back to now)
+
+    # ---- modalities ----------------------------------------------------------
+    use_camera: bool = True
+    use_lidar: bool = True
+
+    # ---- camera features (TransFuser conventions) ----------------------------
+    # cameras stitched left-front-right; crops are fractions of the image so the
+    # TransFuser pixel crops (28 rows, 416 cols of 1080x1920) hold at any size.
+    stitched_cameras: Tuple[str, ...] = ("cam_l0", "cam_f0", "cam_r0")
+    camera_crop_rows: float = 28.0 / 1080.0  # cropped from top and bottom
+    camera_crop_cols_side: float = 416.0 / 1920.0  # cropped from both sides of l0 / r0
+    camera_height: int = 256  # stitched feature image height
+    camera_width: int = 1024  # stitched feature image width
+
+    # ---- LiDAR features (TransFuser conventions) -----------------------------
+    lidar_min_x: float = -32.0
+    lidar_max_x: float = 32.0
+    lidar_min_y: float = -32.0
+    lidar_max_y: float = 32.0
+    lidar_pixels_per_meter: float = 4.0
+    lidar_hist_max_per_pixel: int = 5
+    lidar_split_height: float = 0.2  # points above it form the histogram
+    lidar_max_height: float = 100.0
+
+    # ---- ego status feature --------------------------------------------------
+    status_dim: int = 8  # driving command (4) + velocity (2) + acceleration (2)
+
+    # ---- BEV semantic maps ---------------------------------------------------
+    bev_pixel_height: int = 128  # rows: x forward from 0 to 32 m
+    bev_pixel_width: int = 256  # cols: y lateral from -32 to 32 m
+    bev_pixel_size: float = 0.25  # metres per pixel
+    bev_map_query_radius: float = 50.0  # radius of the single map query per scene
+    bev_centerline_thickness: int = 2  # pixels
+    bev_class_names: Tuple[str, ...] = BEV_CLASS_NAMES
+    static_object_names: Tuple[str, ...] = ("czone_sign", "barrier", "traffic_cone", "generic_object")
+    vehicle_names: Tuple[str, ...] = ("vehicle",)
+    pedestrian_names: Tuple[str, ...] = ("pedestrian",)
+    max_agents: int = 30  # agent boxes kept in the targets (nearest first)
+
+    # ---- ego vehicle (nuPlan Pacifica) ---------------------------------------
+    ego_length: float = EGO_LENGTH
+    ego_width: float = EGO_WIDTH
+    ego_rear_axle_to_center: float = EGO_REAR_AXLE_TO_CENTER
+
+    # ---- world model / planning horizon ---------------------------------------
+    wm_steps: int = 2  # K imagined steps over the horizon (paper best: 2)
+    wm_horizon: float = 4.0  # seconds covered by the K steps
+
+    # ---- trajectory vocabulary -------------------------------------------------
+    num_prototypes: int = 256  # N
+    vocab_seed: int = 0
+    vocab_path: str = ""  # .npy (N, num_poses, 3); empty: build from data
+
+    # ---- derived values ----------------------------------------------------------
+    @property
+    def num_bev_classes(self) -> int:
+        return len(self.bev_class_names)
+
+    @property
+    def bev_class_ids(self) -> Dict[str, int]:
+        return {name: i for i, name in enumerate(self.bev_class_names)}
+
+    @property
+    def trajectory_horizon(self) -> float:
+        return self.num_poses * self.interval_length
+
+    @property
+    def lidar_hw(self) -> Tuple[int, int]:
+        rows = int(round((self.lidar_max_x - self.lidar_min_x) * self.lidar_pixels_per_meter))
+        cols = int(round((self.lidar_max_y - self.lidar_min_y) * self.lidar_pixels_per_meter))
+        return rows, cols
+
+    @property
+    def wm_step_times(self) -> Tuple[float, ...]:
+        """Times (s after now) of the K imagined maps, e.g. (2.0, 4.0) for K=2."""
+        return tuple(self.wm_horizon * (k + 1) / self.wm_steps for k in range(self.wm_steps))
+
+    def future_frame_offsets(self) -> Tuple[int, ...]:
+        """Frame offsets after the current frame for the K world-model steps.
+
+        Raises when a step time does not fall on the 2 Hz frame grid.
+        """
+        offsets = []
+        for t in self.wm_step_times:
+            n = t / self.interval_length
+            if abs(n - round(n)) > 1e-6:
+                raise ValueError(
+                    f"wm_steps={self.wm_steps} over wm_horizon={self.wm_horizon}s gives a step at {t:.3f}s, "
+                    f"which is not a multiple of interval_length={self.interval_length}s; "
+                    "choose wm_steps that divides wm_horizon/interval_length (1, 2, 4 or 8)."
+                )
+            offsets.append(int(round(n)))
+        return tuple(offsets)
+
+    def __post_init__(self) -> None:
+        if self.num_poses <= 0:
+            raise ValueError(f"num_poses must be positive, got {self.num_poses}")
+        if self.wm_steps <= 0:
+            raise ValueError(f"wm_steps must be positive, got {self.wm_steps}")
+        if not (self.use_camera or self.use_lidar):
+            raise ValueError("use_camera and use_lidar are both False: the encoder needs at least one modality")
+        self.future_frame_offsets()
+
+    def replace(self, **changes) -> "CoPhyConfig":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass
+class SyntheticWorldConfig:
+    """Constants of the embedded synthetic driving world (scenes, sensors)."""
+
+    # ---- frames ----------------------------------------------------------------
+    num_history_frames: int = 4  # NAVSIM default: 1.5 s of history at 2 Hz
+    num_future_frames: int = 10  # NAVSIM default: 5 s (the trajectory uses 8)
+    frame_interval: float = 0.5  # seconds (2 Hz)
+    sim_dt: float = 0.1  # expert / agent integration step
+
+    # ---- road geometry --------------------------------------------------------
+    lane_width: float = 3.5
+    walkway_width: float = 3.0
+    road_length_behind: float = 60.0  # map extent behind the ego start
+    road_length_ahead: float = 160.0  # map extent ahead of the ego start
+    lane_segment_length: float = 40.0  # lanes are split into map objects of this length
+    intersection_half_size: float = 9.0
+    annotation_range: float = 80.0  # agents farther than this are not annotated
+
+    # ---- scenario mix -----------------------------------------------------------
+    family_weights: Dict[str, float] = field(
+        default_factory=lambda: {
+            "lane_follow_straight": 1.0,
+            "lane_follow_curve": 1.0,
+            "car_follow_braking": 1.0,
+            "red_light": 1.0,
+            "green_light": 1.0,
+            "pedestrian_crossing": 1.0,
+            "static_obstacle": 1.0,
+            "turn": 1.5,
+        }
+    )
+
+    # ---- ego vehicle ---------------------------------------------------------------
+    ego_length: float = EGO_LENGTH
+    ego_width: float = EGO_WIDTH
+    ego_height: float = EGO_HEIGHT
+    ego_rear_axle_to_center: float = EGO_REAR_AXLE_TO_CENTER
+
+    # ---- expert -----------------------------------------------------------------
+    max_accel: float = 1.5  # IDM a
+    comfort_decel: float = 2.5  # IDM b
+    max_decel: float = 7.0
+    idm_time_headway: float = 1.2
+    idm_min_gap: float = 2.0
+    idm_delta: float = 4.0
+    max_lateral_accel: float = 2.5  # caps speed in curves and turns
+
+    # ---- cameras -------------------------------------------------------------
+    camera_hw: Tuple[int, int] = (1080, 1920)  # OpenScene size; (270, 480) for fast runs
+    camera_hfov_deg: float = 63.7  # horizontal field of view (OpenScene ~ f=1545 px at 1920)
+    camera_mount_height: float = 1.6  # metres above ground
+    camera_mount_x: float = 1.6  # metres ahead of the rear axle
+
+    # ---- LiDAR ------------------------------------------------------------------
+    lidar_mount_height: float = 1.9  # sensor origin above ground (points are in the ego frame, z=0 ground)
+    lidar_mount_x: float = 1.0
+    lidar_num_rings: int = 32
+    lidar_min_elevation_deg: float = -25.0
+    lidar_max_elevation_deg: float = 10.0
+    lidar_azimuth_steps: int = 1024
+    lidar_max_range: float = 80.0
+
+    @property
+    def num_frames(self) -> int:
+        return self.num_history_frames + self.num_future_frames
+
+    @property
+    def ego_front(self) -> float:
+        """Distance from the rear axle to the front bumper."""
+        return self.ego_rear_axle_to_center + self.ego_length / 2.0
+
+    @property
+    def camera_focal(self) -> float:
+        """Focal length in pixels for ``camera_hfov_deg`` at ``camera_hw``."""
+        return 0.5 * self.camera_hw[1] / math.tan(math.radians(self.camera_hfov_deg) / 2.0)
+
+    def __post_init__(self) -> None:
+        h, w = self.camera_hw
+        if h <= 0 or w <= 0:
+            raise ValueError(f"camera_hw must be positive (height, width), got {self.camera_hw}")
+        unknown = set(self.family_weights) - set(SCENARIO_FAMILIES)
+        if unknown:
+            raise ValueError(
+                f"family_weights names unknown scenario families {sorted(unknown)}; known: {list(SCENARIO_FAMILIES)}"
+            )
+
+    def replace(self, **changes) -> "SyntheticWorldConfig":
+        return dataclasses.replace(self, **changes)
+
+
+SCENARIO_FAMILIES: Tuple[str, ...] = (
+    "lane_follow_straight",
+    "lane_follow_curve",
+    "car_follow_braking",
+    "red_light",
+    "green_light",
+    "pedestrian_crossing",
+    "static_obstacle",
+    "turn",
+)

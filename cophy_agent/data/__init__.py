@@ -1,0 +1,1 @@
+"""Feature and target builders, rasterisation, vocabulary, caching and datasets."""

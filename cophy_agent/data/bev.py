@@ -1,0 +1,143 @@
+"""BEV semantic rasterisation (opencv on shapely geometry), TransFuser's pixel convention.
+
+The BEV map has ``bev_pixel_height`` rows and ``bev_pixel_width`` columns
+(128 x 256 at 0.25 m): row = x / size (x forward from the rear axle, 0..32 m),
+col = y / size + width / 2 (y to the left, -32..32 m).  This is the array
+layout of NAVSIM's TransFuser target, so maps and checkpoints transfer.
+Displayed with forward up and left on the left, use :func:`bev_to_display`.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Sequence
+
+import cv2
+import numpy as np
+
+from cophy_agent import navsim_api as nav
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.geometry import box_corners, points_global_to_local
+
+ROAD_LAYERS = ("LANE", "INTERSECTION")
+WALKWAY_LAYERS = ("WALKWAYS",)
+CENTERLINE_LAYERS = ("LANE", "LANE_CONNECTOR")
+
+
+class BEVRasterizer:
+    """Rasterises map objects and boxes into the agent's BEV grid."""
+
+    def __init__(self, config: CoPhyConfig):
+        self.config = config
+        self.shape = (config.bev_pixel_height, config.bev_pixel_width)
+        self.ids = config.bev_class_ids
+
+    # ------------------------------------------------------------------ geometry -> pixels
+    def to_pixels(self, xy: np.ndarray) -> np.ndarray:
+        """Ego-frame points (..., 2) to opencv points (..., 2) = (col, row), int32."""
+        size = self.config.bev_pixel_size
+        col = xy[..., 1] / size + self.config.bev_pixel_width / 2.0
+        row = xy[..., 0] / size
+        return np.stack([col, row], axis=-1).astype(np.int32)
+
+    def polygons_mask(self, polygons: Sequence[np.ndarray]) -> np.ndarray:
+        """Filled polygons (each (P, 2) ego frame) as a bool mask (H, W)."""
+        mask = np.zeros(self.shape, dtype=np.uint8)
+        pts = [self.to_pixels(p).reshape(-1, 1, 2) for p in polygons if len(p) >= 3]
+        if pts:
+            cv2.fillPoly(mask, pts, color=255)
+        return mask > 0
+
+    def lines_mask(self, lines: Sequence[np.ndarray]) -> np.ndarray:
+        """Polylines (each (P, 2) ego frame) as a bool mask (H, W)."""
+        mask = np.zeros(self.shape, dtype=np.uint8)
+        pts = [self.to_pixels(p).reshape(-1, 1, 2) for p in lines if len(p) >= 2]
+        if pts:
+            cv2.polylines(mask, pts, isClosed=False, color=255, thickness=self.config.bev_centerline_thickness)
+        return mask > 0
+
+    def boxes_mask(self, boxes: np.ndarray) -> np.ndarray:
+        """Oriented boxes (N, 5) x, y, heading, length, width as a bool mask (H, W)."""
+        if len(boxes) == 0:
+            return np.zeros(self.shape, dtype=bool)
+        corners = box_corners(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3], boxes[:, 4])  # (N, 4, 2)
+        return self.polygons_mask(list(corners))
+
+    # ------------------------------------------------------------------ scene layers
+    def static_layers(self, map_api, ego_pose: np.ndarray) -> np.ndarray:
+        """Road, walkway and centreline classes (H, W) uint8 from ONE map query around ``ego_pose`` (3,) global."""
+        L = nav.SemanticMapLayer
+        layers = sorted({getattr(L, n) for n in ROAD_LAYERS + WALKWAY_LAYERS + CENTERLINE_LAYERS}, key=int)
+        objects = map_api.get_proximal_map_objects(
+            nav.Point2D(float(ego_pose[0]), float(ego_pose[1])), self.config.bev_map_query_radius, layers
+        )
+
+        def polygons(names):
+            out = []
+            for n in names:
+                for obj in objects.get(getattr(L, n), []):
+                    if not obj.polygon.is_empty:
+                        out.append(points_global_to_local(np.asarray(obj.polygon.exterior.coords), ego_pose))
+            return out
+
+        def centerlines(names):
+            out = []
+            for n in names:
+                for obj in objects.get(getattr(L, n), []):
+                    out.append(points_global_to_local(np.asarray(obj.baseline_path.linestring.coords), ego_pose))
+            return out
+
+        sem = np.zeros(self.shape, dtype=np.uint8)
+        sem[self.polygons_mask(polygons(ROAD_LAYERS))] = self.ids["road"]
+        sem[self.polygons_mask(polygons(WALKWAY_LAYERS))] = self.ids["walkway"]
+        sem[self.lines_mask(centerlines(CENTERLINE_LAYERS))] = self.ids["centerline"]
+        return sem
+
+    def draw_agents(self, sem: np.ndarray, boxes: np.ndarray, names: Sequence[str]) -> np.ndarray:
+        """Draw agent boxes (N, 7) NAVSIM layout (ego frame) into ``sem`` in place, by class; returns ``sem``."""
+        cfg = self.config
+        names = np.asarray(list(names))
+        for label, kinds in (
+            ("static_object", cfg.static_object_names),
+            ("vehicle", cfg.vehicle_names),
+            ("pedestrian", cfg.pedestrian_names),
+        ):
+            keep = np.isin(names, kinds) if len(names) else np.zeros(0, bool)
+            if np.any(keep):
+                sel = boxes[keep]
+                sem[self.boxes_mask(sel[:, [0, 1, 6, 3, 4]])] = self.ids[label]
+        return sem
+
+    def ego_box(self, pose: np.ndarray) -> np.ndarray:
+        """The ego footprint (5,) x, y, heading, length, width for a rear-axle pose (3,)."""
+        cfg = self.config
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        d = cfg.ego_rear_axle_to_center
+        return np.array([pose[0] + c * d, pose[1] + s * d, pose[2], cfg.ego_length, cfg.ego_width])
+
+    def draw_ego(self, sem: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """Draw the ego box at rear-axle pose (3,) (current ego frame) into ``sem`` in place."""
+        sem[self.boxes_mask(self.ego_box(pose)[None])] = self.ids["ego"]
+        return sem
+
+
+def bev_to_display(sem: np.ndarray) -> np.ndarray:
+    """Flip a BEV array (H, W, ...) so that forward is up and left is left."""
+    return sem[::-1, ::-1]
+
+
+BEV_PALETTE: Dict[str, tuple] = {
+    "background": (245, 245, 245),
+    "road": (170, 170, 170),
+    "walkway": (214, 200, 160),
+    "centerline": (255, 255, 255),
+    "static_object": (255, 140, 0),
+    "vehicle": (40, 90, 220),
+    "pedestrian": (220, 40, 40),
+    "ego": (30, 170, 60),
+}
+
+
+def colorize(sem: np.ndarray, class_names: Sequence[str]) -> np.ndarray:
+    """Class ids (H, W) to RGB (H, W, 3) uint8 with :data:`BEV_PALETTE`."""
+    lut = np.array([BEV_PALETTE.get(n, (0, 0, 0)) for n in class_names], dtype=np.uint8)
+    return lut[np.clip(sem.astype(np.int64), 0, len(lut) - 1)]

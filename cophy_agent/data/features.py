@@ -1,0 +1,110 @@
+"""``CoPhyFeatureBuilder``: camera, LiDAR and ego-status features in TransFuser's conventions."""
+
+from __future__ import annotations
+
+from typing import Dict
+
+import cv2
+import numpy as np
+import torch
+
+from cophy_agent import navsim_api as nav
+from cophy_agent.config import CoPhyConfig
+
+
+class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
+    """Builds ``camera_feature`` (3, 256, 1024), ``lidar_feature`` (1, 256, 256) and ``status_feature`` (8,).
+
+    Works on NAVSIM's ``AgentInput`` and on the stand-in (duck-typed: it reads
+    ``ego_statuses``, ``cameras`` and ``lidars`` of the last history frame).
+    A modality switched off in the config (``use_camera`` / ``use_lidar``) is
+    not built; a switched-on modality with missing data raises ``ValueError``.
+    """
+
+    def __init__(self, config: CoPhyConfig):
+        self._config = config
+
+    def get_unique_name(self) -> str:
+        return "cophy_feature"
+
+    def compute_features(self, agent_input) -> Dict[str, torch.Tensor]:
+        if not agent_input.ego_statuses:
+            raise ValueError("agent_input.ego_statuses is empty: the AgentInput needs at least the current frame")
+        features = {"status_feature": self.status_feature(agent_input.ego_statuses[-1])}
+        if self._config.use_camera:
+            features["camera_feature"] = self.camera_feature(agent_input.cameras[-1])
+        if self._config.use_lidar:
+            features["lidar_feature"] = self.lidar_feature(agent_input.lidars[-1])
+        return features
+
+    # ------------------------------------------------------------------ status
+    def status_feature(self, status) -> torch.Tensor:
+        """Driving command (4) + velocity (2) + acceleration (2) -> (8,) float32."""
+        parts = []
+        for name, size in (("driving_command", 4), ("ego_velocity", 2), ("ego_acceleration", 2)):
+            value = np.asarray(getattr(status, name), dtype=np.float32).reshape(-1)
+            if value.shape != (size,):
+                raise ValueError(f"ego status field {name} must have {size} values, got shape {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"ego status field {name} contains NaN or inf: {value}")
+            parts.append(value)
+        return torch.from_numpy(np.concatenate(parts))
+
+    # ------------------------------------------------------------------ camera
+    def _image(self, cameras, name: str) -> np.ndarray:
+        camera = getattr(cameras, name, None)
+        image = None if camera is None else camera.image
+        if image is None:
+            raise ValueError(
+                f"camera {name} of the current frame has no image: load it in the SensorConfig "
+                "(CoPhyAgent.get_sensor_config does) or set use_camera=False to run without cameras"
+            )
+        image = np.asarray(image)
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"camera {name} image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
+        return image
+
+    def camera_feature(self, cameras) -> torch.Tensor:
+        """Crop l0 / f0 / r0 as TransFuser does, stitch left-front-right, resize -> (3, 256, 1024) in [0, 1]."""
+        cfg = self._config
+        crops = []
+        for name in cfg.stitched_cameras:
+            image = self._image(cameras, name)
+            h, w = image.shape[:2]
+            r = int(round(h * cfg.camera_crop_rows))
+            c = 0 if name == "cam_f0" else int(round(w * cfg.camera_crop_cols_side))
+            crops.append(image[r : h - r, c : w - c])
+        heights = {crop.shape[0] for crop in crops}
+        if len(heights) != 1:
+            raise ValueError(f"cameras {cfg.stitched_cameras} have different heights after cropping: {sorted(heights)}")
+        stitched = np.concatenate(crops, axis=1)
+        if stitched.shape[:2] != (cfg.camera_height, cfg.camera_width):
+            stitched = cv2.resize(stitched, (cfg.camera_width, cfg.camera_height), interpolation=cv2.INTER_LINEAR)
+        return torch.from_numpy(np.ascontiguousarray(stitched.transpose(2, 0, 1))).float().div_(255.0)
+
+    # ------------------------------------------------------------------ lidar
+    def lidar_feature(self, lidar) -> torch.Tensor:
+        """Histogram of points above the split height over x, y in +-32 m -> (1, 256, 256), rows = x, cols = y."""
+        cfg = self._config
+        pc = None if lidar is None else lidar.lidar_pc
+        if pc is None:
+            raise ValueError(
+                "lidar_pc of the current frame is not loaded: load it in the SensorConfig "
+                "or set use_lidar=False to run without LiDAR"
+            )
+        pc = np.asarray(pc)
+        if pc.ndim != 2 or pc.shape[0] != 6:
+            raise ValueError(f"lidar_pc must have shape (6, n) (x, y, z, intensity, ring, id), got {pc.shape}")
+        if pc.shape[1] == 0:
+            raise ValueError("lidar_pc of the current frame is empty (0 points)")
+        xyz = pc[:3].T.astype(np.float64)
+        if not np.all(np.isfinite(xyz)):
+            raise ValueError(f"lidar_pc contains {int(np.sum(~np.isfinite(xyz)))} NaN or inf coordinates")
+        xyz = xyz[xyz[:, 2] < cfg.lidar_max_height]
+        above = xyz[xyz[:, 2] > cfg.lidar_split_height]
+        rows, cols = cfg.lidar_hw
+        xbins = np.linspace(cfg.lidar_min_x, cfg.lidar_max_x, rows + 1)
+        ybins = np.linspace(cfg.lidar_min_y, cfg.lidar_max_y, cols + 1)
+        hist = np.histogram2d(above[:, 0], above[:, 1], bins=(xbins, ybins))[0]
+        hist = np.minimum(hist, cfg.lidar_hist_max_per_pixel) / cfg.lidar_hist_max_per_pixel
+        return torch.from_numpy(hist[None].astype(np.float32))

@@ -1,0 +1,129 @@
+"""``CoPhyTargetBuilder``: expert trajectory, agent boxes, current and future BEV semantic maps."""
+
+from __future__ import annotations
+
+from typing import Dict, Tuple
+
+import numpy as np
+import torch
+
+from cophy_agent import navsim_api as nav
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.bev import BEVRasterizer
+from cophy_agent.geometry import global_to_local, local_to_global
+
+
+class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
+    """Builds the training targets from a NAVSIM ``Scene`` (or the stand-in).
+
+    Keys (shapes for the default config, A = ``max_agents``, K = ``wm_steps``):
+      ``trajectory`` (8, 3) float32: expert poses in the current ego frame;
+      ``agent_states`` (A, 5) float32 x, y, heading, length, width; ``agent_labels`` (A,) bool;
+      ``agent_classes`` (A,) int64 BEV class id (static object, vehicle, pedestrian);
+      ``bev_semantic_map`` (128, 256) uint8: current map, 8 classes incl. the ego box;
+      ``future_bev_semantic_maps`` (K, 128, 256) uint8: static map of now + agents at the K
+      world-model times moved into the current ego frame, no ego box (drawn per candidate);
+      ``future_agent_states`` (K, A, 5), ``future_agent_labels`` (K, A), ``future_agent_classes`` (K, A);
+      ``ego_speed`` () float32; ``token`` str (the current frame token).
+    The map is queried once per scene.
+    """
+
+    def __init__(self, config: CoPhyConfig):
+        self._config = config
+        self._raster = BEVRasterizer(config)
+
+    def get_unique_name(self) -> str:
+        return "cophy_target"
+
+    def compute_targets(self, scene) -> Dict[str, torch.Tensor]:
+        cfg = self._config
+        meta = scene.scene_metadata
+        current = meta.num_history_frames - 1
+        offsets = cfg.future_frame_offsets()
+        needed = current + max(max(offsets), cfg.num_poses)
+        if len(scene.frames) <= needed:
+            raise ValueError(
+                f"scene {meta.initial_token} has {len(scene.frames)} frames; the targets need "
+                f"{needed + 1} (history {meta.num_history_frames} + {needed - current} future frames)"
+            )
+        trajectory = np.asarray(scene.get_future_trajectory(num_trajectory_frames=cfg.num_poses).poses)
+        if trajectory.shape != (cfg.num_poses, 3) or not np.all(np.isfinite(trajectory)):
+            raise ValueError(f"future trajectory must be finite with shape ({cfg.num_poses}, 3), got {trajectory.shape}")
+        frame_now = scene.frames[current]
+        ego_now = np.asarray(frame_now.ego_status.ego_pose, dtype=np.float64)
+
+        static = self._raster.static_layers(scene.map_api, ego_now)
+        boxes_now, names_now = self._boxes(frame_now.annotations)
+        bev_now = self._raster.draw_agents(static.copy(), boxes_now, names_now)
+        self._raster.draw_ego(bev_now, np.zeros(3))
+        states, labels, classes = self._agent_states(boxes_now, names_now)
+
+        future_maps, future_states, future_labels, future_classes = [], [], [], []
+        for offset in offsets:
+            frame = scene.frames[current + offset]
+            boxes, names = self._boxes(frame.annotations)
+            boxes = self._to_current_frame(boxes, np.asarray(frame.ego_status.ego_pose, dtype=np.float64), ego_now)
+            future_maps.append(self._raster.draw_agents(static.copy(), boxes, names))
+            s, lab, cls = self._agent_states(boxes, names)
+            future_states.append(s)
+            future_labels.append(lab)
+            future_classes.append(cls)
+
+        speed = float(np.hypot(*np.asarray(frame_now.ego_status.ego_velocity, dtype=np.float64)[:2]))
+        return {
+            "trajectory": torch.from_numpy(trajectory.astype(np.float32)),
+            "agent_states": torch.from_numpy(states),
+            "agent_labels": torch.from_numpy(labels),
+            "agent_classes": torch.from_numpy(classes),
+            "bev_semantic_map": torch.from_numpy(bev_now),
+            "future_bev_semantic_maps": torch.from_numpy(np.stack(future_maps)),
+            "future_agent_states": torch.from_numpy(np.stack(future_states)),
+            "future_agent_labels": torch.from_numpy(np.stack(future_labels)),
+            "future_agent_classes": torch.from_numpy(np.stack(future_classes)),
+            "ego_speed": torch.tensor(speed, dtype=torch.float32),
+            "token": meta.initial_token,
+        }
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def _boxes(annotations) -> Tuple[np.ndarray, list]:
+        boxes = np.asarray(annotations.boxes, dtype=np.float64).reshape(-1, 7)
+        names = list(annotations.names)
+        if len(names) != len(boxes):
+            raise ValueError(f"annotations have {len(boxes)} boxes but {len(names)} names")
+        if not np.all(np.isfinite(boxes)):
+            raise ValueError("annotation boxes contain NaN or inf")
+        return boxes, names
+
+    @staticmethod
+    def _to_current_frame(boxes: np.ndarray, ego_then: np.ndarray, ego_now: np.ndarray) -> np.ndarray:
+        """Boxes (N, 7) in the ego frame of another frame -> the current ego frame."""
+        if len(boxes) == 0:
+            return boxes
+        poses = global_to_local(local_to_global(boxes[:, [0, 1, 6]], ego_then), ego_now)
+        out = boxes.copy()
+        out[:, 0], out[:, 1], out[:, 6] = poses[:, 0], poses[:, 1], poses[:, 2]
+        return out
+
+    def _agent_states(self, boxes: np.ndarray, names: list) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest ``max_agents`` boxes inside the LiDAR range as (A, 5), labels (A,), classes (A,)."""
+        cfg = self._config
+        ids = cfg.bev_class_ids
+        kind_of = {n: ids["static_object"] for n in cfg.static_object_names}
+        kind_of.update({n: ids["vehicle"] for n in cfg.vehicle_names})
+        kind_of.update({n: ids["pedestrian"] for n in cfg.pedestrian_names})
+        states = np.zeros((cfg.max_agents, 5), dtype=np.float32)
+        labels = np.zeros(cfg.max_agents, dtype=bool)
+        classes = np.zeros(cfg.max_agents, dtype=np.int64)
+        keep = [
+            i for i, n in enumerate(names)
+            if n in kind_of
+            and cfg.lidar_min_x <= boxes[i, 0] <= cfg.lidar_max_x
+            and cfg.lidar_min_y <= boxes[i, 1] <= cfg.lidar_max_y
+        ]
+        keep.sort(key=lambda i: float(np.hypot(boxes[i, 0], boxes[i, 1])))
+        for slot, i in enumerate(keep[: cfg.max_agents]):
+            states[slot] = boxes[i, [0, 1, 6, 3, 4]]
+            labels[slot] = True
+            classes[slot] = kind_of[names[i]]
+        return states, labels, classes

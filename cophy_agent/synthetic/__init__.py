@@ -1,0 +1,1 @@
+"""The embedded synthetic driving world, in NAVSIM's shapes."""
