@@ -73,7 +73,9 @@ class CoPhyConfig:
     bev_pixel_height: int = 128  # rows: x forward from 0 to 32 m
     bev_pixel_width: int = 256  # cols: y lateral from -32 to 32 m
     bev_pixel_size: float = 0.25  # metres per pixel
-    bev_map_query_radius: float = 50.0  # radius of the single map query per scene
+    # half-size of the single (axis-aligned, global) map query per scene; >= 32*sqrt(2) so that a
+    # rotated ego still gets every object under its 32 x 64 m BEV window (TransFuser uses 32)
+    bev_map_query_radius: float = 50.0
     bev_centerline_thickness: int = 2  # pixels
     bev_class_names: Tuple[str, ...] = BEV_CLASS_NAMES
     static_object_names: Tuple[str, ...] = ("czone_sign", "barrier", "traffic_cone", "generic_object")
@@ -145,7 +147,7 @@ class CoPhyConfig:
             raise ValueError("use_camera and use_lidar are both False: the encoder needs at least one modality")
         self.future_frame_offsets()
 
-    def replace(self, **changes) -> "CoPhyConfig":
+    def replace(self, **changes) -> CoPhyConfig:
         return dataclasses.replace(self, **changes)
 
 
@@ -236,7 +238,7 @@ class SyntheticWorldConfig:
                 f"family_weights names unknown scenario families {sorted(unknown)}; known: {list(SCENARIO_FAMILIES)}"
             )
 
-    def replace(self, **changes) -> "SyntheticWorldConfig":
+    def replace(self, **changes) -> SyntheticWorldConfig:
         return dataclasses.replace(self, **changes)
 
 

@@ -57,7 +57,9 @@ def points_local_to_global(points: np.ndarray, origin: np.ndarray) -> np.ndarray
 
 def box_corners(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
     """Corners (N, 4, 2) of oriented boxes, counter-clockwise from front-left."""
-    x, y, heading, length, width = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, heading, length, width))
+    x, y, heading, length, width = (
+        np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, heading, length, width)
+    )
     half = np.stack([length / 2.0, width / 2.0], axis=-1)  # (N, 2)
     signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64)  # (4, 2)
     local = signs[None] * half[:, None, :]  # (N, 4, 2)

@@ -27,6 +27,18 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
     def get_unique_name(self) -> str:
         return "cophy_feature"
 
+    def sensor_config(self):
+        """The sensors these features read: the stitched cameras and/or LiDAR, current frame only."""
+        cfg = self._config
+        current = [cfg.num_history_frames - 1]
+        flags = {
+            name: False for name in ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0")
+        }
+        if cfg.use_camera:
+            for name in cfg.stitched_cameras:
+                flags[name] = current
+        return nav.SensorConfig(**flags, lidar_pc=current if cfg.use_lidar else False)
+
     def compute_features(self, agent_input) -> Dict[str, torch.Tensor]:
         if not agent_input.ego_statuses:
             raise ValueError("agent_input.ego_statuses is empty: the AgentInput needs at least the current frame")

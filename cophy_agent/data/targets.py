@@ -48,7 +48,9 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
             )
         trajectory = np.asarray(scene.get_future_trajectory(num_trajectory_frames=cfg.num_poses).poses)
         if trajectory.shape != (cfg.num_poses, 3) or not np.all(np.isfinite(trajectory)):
-            raise ValueError(f"future trajectory must be finite with shape ({cfg.num_poses}, 3), got {trajectory.shape}")
+            raise ValueError(
+                f"future trajectory must be finite with shape ({cfg.num_poses}, 3), got {trajectory.shape}"
+            )
         frame_now = scene.frames[current]
         ego_now = np.asarray(frame_now.ego_status.ego_pose, dtype=np.float64)
 
@@ -116,7 +118,8 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
         labels = np.zeros(cfg.max_agents, dtype=bool)
         classes = np.zeros(cfg.max_agents, dtype=np.int64)
         keep = [
-            i for i, n in enumerate(names)
+            i
+            for i, n in enumerate(names)
             if n in kind_of
             and cfg.lidar_min_x <= boxes[i, 0] <= cfg.lidar_max_x
             and cfg.lidar_min_y <= boxes[i, 1] <= cfg.lidar_max_y

@@ -26,12 +26,12 @@ class SemanticMapLayer(IntEnum):
     """nuPlan's map layers (same members and values as nuplan.common.maps.maps_datatypes)."""
 
     LANE = 0
-    ROADBLOCK = 1
-    INTERSECTION = 2
-    STOP_LINE = 3
+    INTERSECTION = 1
+    STOP_LINE = 2
+    TURN_STOP = 3
     CROSSWALK = 4
     DRIVABLE_AREA = 5
-    YIELD_SIGN = 6
+    YIELD = 6
     TRAFFIC_LIGHT = 7
     STOP_SIGN = 8
     EXTENDED_PUDO = 9
@@ -42,7 +42,12 @@ class SemanticMapLayer(IntEnum):
     WALKWAYS = 14
     CARPARK_AREA = 15
     PUDO = 16
-    ROADBLOCK_CONNECTOR = 17
+    ROADBLOCK = 17
+    ROADBLOCK_CONNECTOR = 18
+
+    @classmethod
+    def deserialize(cls, name: str) -> SemanticMapLayer:
+        return cls[name.upper()]
 
 
 @dataclass
@@ -187,7 +192,7 @@ class Frame:
     token: str
     timestamp: int
     roadblock_ids: List[str]
-    traffic_lights: List[Any]  # (lane_connector_id, is_red)
+    traffic_lights: List[Any]  # (lane_connector_id: str, is_red: bool)
     annotations: Annotations
     ego_status: EgoStatus  # ego_pose in the global frame
     lidar: Lidar
@@ -229,9 +234,7 @@ class Scene:
         start = self.scene_metadata.num_history_frames - 1
         poses = np.array([f.ego_status.ego_pose for f in self.frames[start : start + num_trajectory_frames + 1]])
         local = global_to_local(poses[1:], poses[0])
-        return Trajectory(
-            local, TrajectorySampling(num_poses=len(local), interval_length=NAVSIM_INTERVAL_LENGTH)
-        )
+        return Trajectory(local, TrajectorySampling(num_poses=len(local), interval_length=NAVSIM_INTERVAL_LENGTH))
 
     def get_history_trajectory(self, num_trajectory_frames: Optional[int] = None) -> Trajectory:
         """History ego poses relative to the current frame (the last is the origin)."""
@@ -241,9 +244,7 @@ class Scene:
         end = self.scene_metadata.num_history_frames
         poses = np.array([f.ego_status.ego_pose for f in self.frames[start:end]])
         local = global_to_local(poses, poses[-1])
-        return Trajectory(
-            local, TrajectorySampling(num_poses=len(local), interval_length=NAVSIM_INTERVAL_LENGTH)
-        )
+        return Trajectory(local, TrajectorySampling(num_poses=len(local), interval_length=NAVSIM_INTERVAL_LENGTH))
 
     def get_agent_input(self) -> AgentInput:
         """The agent's view: history ego statuses in the current ego frame, sensors as loaded."""
@@ -290,11 +291,11 @@ class SensorConfig:
         return sensors
 
     @classmethod
-    def build_all_sensors(cls, include: Union[bool, List[int]] = True) -> "SensorConfig":
+    def build_all_sensors(cls, include: Union[bool, List[int]] = True) -> SensorConfig:
         return cls(*([include] * 9))
 
     @classmethod
-    def build_no_sensors(cls) -> "SensorConfig":
+    def build_no_sensors(cls) -> SensorConfig:
         return cls.build_all_sensors(include=False)
 
 

@@ -21,6 +21,22 @@ LAYER_TO_SEMANTIC = {
 }
 
 
+def _proximal_layers():
+    """Layers nuPlan's ``get_proximal_map_objects`` accepts (it asserts on any other)."""
+    L = SemanticMapLayer
+    return (
+        L.LANE,
+        L.LANE_CONNECTOR,
+        L.ROADBLOCK,
+        L.ROADBLOCK_CONNECTOR,
+        L.STOP_LINE,
+        L.CROSSWALK,
+        L.INTERSECTION,
+        L.WALKWAYS,
+        L.CARPARK_AREA,
+    )
+
+
 class BaselinePath:
     """A lane's centreline, like nuPlan's ``PolylineMapObject`` (``.linestring``, ``.length``)."""
 
@@ -56,9 +72,7 @@ class SyntheticMap:
             obj = SyntheticMapObject(element)
             self._by_layer[obj.layer].append(obj)
             self._by_id[obj.id] = obj
-        self._trees = {
-            layer: STRtree([o.polygon for o in objs]) for layer, objs in self._by_layer.items() if objs
-        }
+        self._trees = {layer: STRtree([o.polygon for o in objs]) for layer, objs in self._by_layer.items() if objs}
 
     @property
     def available_layers(self) -> List[SemanticMapLayer]:
@@ -68,6 +82,13 @@ class SyntheticMap:
         """Objects of each layer whose polygon intersects the square of half-size ``radius`` around ``point``."""
         if radius <= 0:
             raise ValueError(f"radius must be positive, got {radius}")
+        allowed = _proximal_layers()
+        bad = [layer for layer in layers if layer not in allowed]
+        if bad:
+            raise ValueError(
+                f"get_proximal_map_objects does not serve layers {[getattr(b, 'name', b) for b in bad]} "
+                f"(nuPlan's map API accepts {[a.name for a in allowed]})"
+            )
         patch = box(point.x - radius, point.y - radius, point.x + radius, point.y + radius)
         result = {}
         for layer in layers:

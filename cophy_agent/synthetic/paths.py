@@ -69,11 +69,11 @@ class Path:
         h = self.heading(s)
         return np.stack([-np.sin(h), np.cos(h)], axis=-1)
 
-    def offset(self, d: float, step: float = 1.0) -> "Path":
+    def offset(self, d: float, step: float = 1.0) -> Path:
         """The parallel path at lateral offset ``d`` (left positive)."""
         return self.offset_profile(lambda s: np.full_like(s, d), step)
 
-    def offset_profile(self, d_of_s: Callable[[np.ndarray], np.ndarray], step: float = 1.0) -> "Path":
+    def offset_profile(self, d_of_s: Callable[[np.ndarray], np.ndarray], step: float = 1.0) -> Path:
         """A path at a lateral offset that varies with arc length (e.g. a lane change)."""
         s = self.sample_s(step)
         return Path(self.position(s) + d_of_s(s)[:, None] * self.normal(s))
@@ -82,14 +82,14 @@ class Path:
         n = max(2, int(np.ceil(self.length / step)) + 1)
         return np.linspace(0.0, self.length, n)
 
-    def sub(self, s0: float, s1: float, step: float = 1.0) -> "Path":
+    def sub(self, s0: float, s1: float, step: float = 1.0) -> Path:
         """The piece of the path between arc lengths s0 < s1."""
         if s1 <= s0:
             raise ValueError(f"sub-path needs s0 < s1, got {s0}, {s1}")
         n = max(2, int(np.ceil((s1 - s0) / step)) + 1)
         return Path(self.position(np.linspace(s0, s1, n)))
 
-    def reversed(self) -> "Path":
+    def reversed(self) -> Path:
         return Path(self.points[::-1])
 
     def project(self, point: np.ndarray) -> float:
@@ -109,12 +109,13 @@ class Path:
         return float(best_s)
 
     @staticmethod
-    def concatenate(*paths: "Path") -> "Path":
+    def concatenate(*paths: Path) -> Path:
         return Path(np.concatenate([p.points for p in paths], axis=0))
 
 
-def integrate_path(x0: float, y0: float, heading0: float, length: float, curvature: Optional[Callable] = None,
-                   step: float = 0.5) -> Path:
+def integrate_path(
+    x0: float, y0: float, heading0: float, length: float, curvature: Optional[Callable] = None, step: float = 0.5
+) -> Path:
     """Integrate a path from a start pose with curvature kappa(s) (1/m, left positive)."""
     n = max(2, int(np.ceil(length / step)) + 1)
     s = np.linspace(0.0, length, n)

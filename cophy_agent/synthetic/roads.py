@@ -163,7 +163,9 @@ def intersection(cfg: SyntheticWorldConfig) -> RoadLayout:
         c0, c1 = h + 0.5, h + 4.0
         layout.add(CROSSWALK, np.array([c0 * u - w * n, c1 * u - w * n, c1 * u + w * n, c0 * u + w * n]))
         stop_r = h + 4.5
-        layout.add(STOP_LINE, np.array([stop_r * u, (stop_r + 0.5) * u, (stop_r + 0.5) * u + w * n, stop_r * u + w * n]))
+        layout.add(
+            STOP_LINE, np.array([stop_r * u, (stop_r + 0.5) * u, (stop_r + 0.5) * u + w * n, stop_r * u + w * n])
+        )
         layout.marks.append(LaneMark(np.array([stop_r * u, stop_r * u + w * n])))
         layout.anchors[f"stop_{arm}"] = np.array([inbound.project(stop_r * u + (w / 2) * n)])
         layout.anchors[f"crosswalk_{arm}"] = 0.5 * (c0 + c1) * u
@@ -173,8 +175,9 @@ def intersection(cfg: SyntheticWorldConfig) -> RoadLayout:
             if a == b:
                 continue
             p_in, p_out = layout.paths[f"in_{a}"], layout.paths[f"out_{b}"]
-            connector = bezier_path(p_in.points[-1], float(p_in.heading(p_in.length)), p_out.points[0],
-                                    float(p_out.heading(0.0)), step=0.5)
+            connector = bezier_path(
+                p_in.points[-1], float(p_in.heading(p_in.length)), p_out.points[0], float(p_out.heading(0.0)), step=0.5
+            )
             layout.add_lane(f"{a}>{b}", connector, w, segment_length=1e6, layer=LANE_CONNECTOR)
     return layout
 

@@ -90,8 +90,15 @@ def speed_envelope(route: Path, cruise: float, cfg: SyntheticWorldConfig) -> Cal
     return v_des
 
 
-def drive_expert(route: Path, s0: float, v0: float, cruise: float, obstacles: List[Obstacle],
-                 cfg: SyntheticWorldConfig, times: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+def drive_expert(
+    route: Path,
+    s0: float,
+    v0: float,
+    cruise: float,
+    obstacles: List[Obstacle],
+    cfg: SyntheticWorldConfig,
+    times: np.ndarray,
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """IDM along the route; returns arc length, speed and acceleration (T,) each."""
     v_des = speed_envelope(route, cruise, cfg)
     n = len(times)
@@ -148,7 +155,9 @@ def vehicle_size(rng: np.random.Generator) -> Tuple[float, float, float]:
 PEDESTRIAN_SIZE = (0.6, 0.6, 1.75)
 
 
-def _pedestrians_on_walkways(layout: roads.RoadLayout, cfg: SyntheticWorldConfig, rng, times, count: int) -> List[Actor]:
+def _pedestrians_on_walkways(
+    layout: roads.RoadLayout, cfg: SyntheticWorldConfig, rng, times, count: int
+) -> List[Actor]:
     ref = layout.paths.get("reference")
     if ref is None:
         return []
@@ -218,8 +227,12 @@ def lane_follow(cfg: SyntheticWorldConfig, rng: np.random.Generator, curved: boo
     obstacles = [_vehicle_obstacle(route, lead)] if lead is not None else []
     s, v, a = drive_expert(route, s0, v0, cruise, obstacles, cfg, times)
     family = "lane_follow_curve" if curved else "lane_follow_straight"
-    facts = {"topology": f"a road curving {direction}" if curved else "a straight road",
-             "lanes": n_same, "maneuver": "keep_lane", "cruise": cruise}
+    facts = {
+        "topology": f"a road curving {direction}" if curved else "a straight road",
+        "lanes": n_same,
+        "maneuver": "keep_lane",
+        "cruise": cruise,
+    }
     return Scenario(family, layout, route, s, v, a, actors, "straight", facts=facts)
 
 
@@ -250,14 +263,19 @@ def car_follow_braking(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> S
     actors += _traffic_on_lane(layout, "opp_0", rng, times, int(rng.integers(0, 3)), (80.0, 200.0), (7.0, 13.0))
     actors += _pedestrians_on_walkways(layout, cfg, rng, times, int(rng.integers(0, 3)))
     s, v, a = drive_expert(route, s0, v0, cruise, [_vehicle_obstacle(route, lead)], cfg, times)
-    facts = {"topology": "a straight road", "lanes": n_same, "maneuver": "follow_braking_lead",
-             "lead": lead, "lead_brakes_at": t_brake}
+    facts = {
+        "topology": "a straight road",
+        "lanes": n_same,
+        "maneuver": "follow_braking_lead",
+        "lead": lead,
+        "lead_brakes_at": t_brake,
+    }
     return Scenario("car_follow_braking", layout, route, s, v, a, actors, "straight", facts=facts)
 
 
 def pedestrian_crossing(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> Scenario:
     times = sim_times(cfg)
-    cross_at = float(rng.uniform(14.0, 32.0))  # crosswalk distance ahead of the ego at t=0
+    cross_at = float(rng.uniform(8.0, 22.0))  # crosswalk distance ahead of the ego at t=0
     layout = _road(cfg, rng, 1, 1, crosswalk_at=cross_at)
     route = layout.paths["same_0"]
     s_cw = route.project(layout.anchors["crosswalk_start"])
@@ -272,7 +290,7 @@ def pedestrian_crossing(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> 
     normal = np.array([-np.sin(heading), np.cos(heading)])
     peds = []
     lateral = []
-    for i in range(int(rng.integers(1, 4))):
+    for _ in range(int(rng.integers(1, 4))):
         speed = float(rng.uniform(1.1, 1.6))
         from_right = rng.random() < 0.5
         start_lat = (right_edge - 2.0) if from_right else (left_edge + 2.0)
@@ -289,9 +307,14 @@ def pedestrian_crossing(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> 
     obstacle = Obstacle(np.full(len(times), s_cw - 1.0), np.zeros(len(times)), occupied, min_gap=1.0)
     actors = peds + _traffic_on_lane(layout, "opp_0", rng, times, int(rng.integers(0, 2)), (120.0, 200.0), (6.0, 10.0))
     s, v, a = drive_expert(route, s0, v0, cruise, [obstacle], cfg, times)
-    facts = {"topology": "a straight road with a crosswalk", "lanes": 1, "maneuver": "yield_pedestrians",
-             "crosswalk_s": s_cw, "crossing": len(peds), "occupied_t0": bool(occupied[frame_step_indices(cfg)[
-                 cfg.num_history_frames - 1]])}
+    facts = {
+        "topology": "a straight road with a crosswalk",
+        "lanes": 1,
+        "maneuver": "yield_pedestrians",
+        "crosswalk_s": s_cw,
+        "crossing": len(peds),
+        "occupied_t0": bool(occupied[frame_step_indices(cfg)[cfg.num_history_frames - 1]]),
+    }
     return Scenario("pedestrian_crossing", layout, route, s, v, a, actors, "straight", facts=facts)
 
 
@@ -330,14 +353,20 @@ def static_obstacle(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> Scen
     actors += _pedestrians_on_walkways(layout, cfg, rng, times, int(rng.integers(0, 3)))
     s0 = route.project(ref.position(s_ego_t0 - v0 * 1.5))
     s, v, a = drive_expert(route, s0, v0, cruise, [], cfg, times)
-    facts = {"topology": "a straight road with two lanes in our direction", "lanes": 2,
-             "maneuver": "change_lane_left", "obstacle_kind": str(kind), "obstacle_s": s_obs}
+    facts = {
+        "topology": "a straight road with two lanes in our direction",
+        "lanes": 2,
+        "maneuver": "change_lane_left",
+        "obstacle_kind": str(kind),
+        "obstacle_s": s_obs,
+    }
     return Scenario("static_obstacle", layout, route, s, v, a, actors, "straight", facts=facts)
 
 
 # ----------------------------------------------------------------------------- intersection families
-def _junction(cfg: SyntheticWorldConfig, rng: np.random.Generator, ego_red: bool, to_arm: str, family: str,
-              maneuver: str) -> Scenario:
+def _junction(
+    cfg: SyntheticWorldConfig, rng: np.random.Generator, ego_red: bool, to_arm: str, family: str, maneuver: str
+) -> Scenario:
     times = sim_times(cfg)
     n = len(times)
     layout = roads.intersection(cfg)
@@ -353,7 +382,12 @@ def _junction(cfg: SyntheticWorldConfig, rng: np.random.Generator, ego_red: bool
     poles = [(layout.anchors[f"light_{a}"], red[a]) for a in roads.ARM_DIRECTIONS]
     cruise = float(rng.uniform(7.0, 12.0))
     # ego position at t=0: some metres before the stop line
-    d_t0 = float(rng.uniform(8.0, 30.0)) if ego_red else float(rng.uniform(5.0, 30.0))
+    if ego_red:
+        d_t0 = float(rng.uniform(8.0, 30.0))
+    elif maneuver in ("turn_left", "turn_right"):
+        d_t0 = float(rng.uniform(0.0, 10.0))  # close enough that the turn happens within the horizon
+    else:
+        d_t0 = float(rng.uniform(5.0, 30.0))
     s_t0 = s_stop - cfg.ego_front - d_t0
     v0 = cruise
     obstacles: List[Obstacle] = []
@@ -389,13 +423,20 @@ def _junction(cfg: SyntheticWorldConfig, rng: np.random.Generator, ego_red: bool
     for arm in ("N", "S", "E"):  # pedestrians waiting on corners, off the road
         if rng.random() < 0.3:
             p = layout.anchors[f"crosswalk_{arm}"] + roads._unit(roads.ARM_DIRECTIONS[arm] + np.pi / 2) * (
-                cfg.lane_width + 1.2)
+                cfg.lane_width + 1.2
+            )
             actors.append(static_actor("pedestrian", PEDESTRIAN_SIZE, np.array([*p, 0.0]), n))
     s0 = s_t0 - v0 * 1.5
     s, v, a = drive_expert(route, s0, v0, cruise, obstacles, cfg, times)
     command = {"turn_left": "left", "turn_right": "right"}.get(maneuver, "straight")
-    facts = {"topology": "a road approaching a four-way intersection", "lanes": 1, "maneuver": maneuver,
-             "light_red": ego_red, "stop_s": s_stop, "waiting_lead": ego_red and len(obstacles) > 1}
+    facts = {
+        "topology": "a road approaching a four-way intersection",
+        "lanes": 1,
+        "maneuver": maneuver,
+        "light_red": ego_red,
+        "stop_s": s_stop,
+        "waiting_lead": ego_red and len(obstacles) > 1,
+    }
     return Scenario(family, layout, route, s, v, a, actors, command, light_states, poles, facts)
 
 

@@ -80,6 +80,11 @@ def _token(*parts) -> str:
     return hashlib.sha1(":".join(str(p) for p in parts).encode()).hexdigest()[:16]
 
 
+def scene_token_of(cfg: SyntheticWorldConfig, seed: int, split: str, index: int) -> str:
+    """The token (current frame) of scene ``index`` of ``split``, known without simulating it."""
+    return _token(seed, split, index, cfg.num_history_frames - 1)
+
+
 def scene_rng(seed: int, split: str, index: int) -> np.random.Generator:
     """The random generator of scene ``index`` of ``split``; splits never share scenes."""
     if split not in SPLITS:
@@ -97,8 +102,9 @@ def choose_family(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> str:
     return str(rng.choice(names, p=weights / weights.sum()))
 
 
-def generate_record(cfg: SyntheticWorldConfig, seed: int, split: str, index: int,
-                    family: Optional[str] = None) -> SceneRecord:
+def generate_record(
+    cfg: SyntheticWorldConfig, seed: int, split: str, index: int, family: Optional[str] = None
+) -> SceneRecord:
     """Simulate scene ``index`` of ``split`` for ``seed`` (the family is drawn unless given)."""
     rng = scene_rng(seed, split, index)
     family = family or choose_family(cfg, rng)
@@ -109,8 +115,9 @@ def generate_record(cfg: SyntheticWorldConfig, seed: int, split: str, index: int
     return _record_from_scenario(cfg, scenario, origin, map_name, seed, split, index)
 
 
-def _record_from_scenario(cfg: SyntheticWorldConfig, sc: Scenario, origin: np.ndarray, map_name: str, seed: int,
-                          split: str, index: int) -> SceneRecord:
+def _record_from_scenario(
+    cfg: SyntheticWorldConfig, sc: Scenario, origin: np.ndarray, map_name: str, seed: int, split: str, index: int
+) -> SceneRecord:
     steps = frame_step_indices(cfg)
     times = sim_times(cfg)
     ego_layout = sc.route.pose(sc.ego_s[steps])  # (F, 3)
@@ -122,11 +129,17 @@ def _record_from_scenario(cfg: SyntheticWorldConfig, sc: Scenario, origin: np.nd
     frame_tokens = [_token(seed, split, index, f) for f in range(cfg.num_frames)]
     stamp0 = _TIMESTAMP_BASE + (SPLITS[split] * 10_000_000 + index) * 100_000_000
     timestamps = [int(stamp0 + round((times[k] - times[0]) * 1e6)) for k in steps]
-    actor_poses = np.array([local_to_global(actor.poses[steps], origin) for actor in sc.actors]).reshape(-1, len(steps), 3)
+    actor_poses = np.array([local_to_global(actor.poses[steps], origin) for actor in sc.actors]).reshape(
+        -1, len(steps), 3
+    )
     actor_speeds = np.array([actor.speeds[steps] for actor in sc.actors]).reshape(-1, len(steps))
     elements = [
-        roads.MapElement(e.id, e.layer, points_local_to_global(e.polygon, origin),
-                         None if e.centerline is None else points_local_to_global(e.centerline, origin))
+        roads.MapElement(
+            e.id,
+            e.layer,
+            points_local_to_global(e.polygon, origin),
+            None if e.centerline is None else points_local_to_global(e.centerline, origin),
+        )
         for e in sc.layout.elements
     ]
     marks = [roads.LaneMark(points_local_to_global(m.points, origin), m.dashed) for m in sc.layout.marks]
@@ -195,15 +208,18 @@ def describe(record: SceneRecord, sc: Scenario, cfg: SyntheticWorldConfig) -> st
             n_ped += 1
     if sc.family == "pedestrian_crossing":
         n_ped_road = int(facts.get("crossing", 0))
-        parts.append(f"{n_ped_road} pedestrian{'s' if n_ped_road != 1 else ''} "
-                     f"{'are' if n_ped_road != 1 else 'is'} crossing at the crosswalk ahead.")
+        parts.append(
+            f"{n_ped_road} pedestrian{'s' if n_ped_road != 1 else ''} "
+            f"{'are' if n_ped_road != 1 else 'is'} crossing at the crosswalk ahead."
+        )
     elif n_ped:
         parts.append(f"{n_ped} pedestrian{'s' if n_ped != 1 else ''} on the sidewalk nearby.")
     else:
         parts.append("No pedestrians nearby.")
     if sc.family == "static_obstacle":
         kind = {"cones": "Traffic cones block", "barrier": "A barrier blocks", "generic_object": "An object blocks"}[
-            str(facts["obstacle_kind"])]
+            str(facts["obstacle_kind"])
+        ]
         parts.append(f"{kind} the ego lane ahead; the left lane is free.")
     maneuver = {
         "keep_lane": "keep the lane and cruise",
@@ -289,8 +305,9 @@ def _empty_cameras() -> nav.Cameras:
     return nav.Cameras(**{name: nav.Camera() for name in sensors.CAMERA_NAMES})
 
 
-def render_frame_sensors(record: SceneRecord, frame: int, names: Sequence[str], cfg: SyntheticWorldConfig
-                         ) -> Tuple[nav.Cameras, nav.Lidar]:
+def render_frame_sensors(
+    record: SceneRecord, frame: int, names: Sequence[str], cfg: SyntheticWorldConfig
+) -> Tuple[nav.Cameras, nav.Lidar]:
     """Render the named sensors (camera names and/or ``lidar_pc``) of one frame."""
     if not names:
         return _empty_cameras(), nav.Lidar()
@@ -316,13 +333,15 @@ def render_frame_sensors(record: SceneRecord, frame: int, names: Sequence[str], 
 class SensorSource:
     """Where sensor data comes from: rendered from the record (default) or read from disk first."""
 
-    def load(self, record: SceneRecord, frame: int, names: Sequence[str], cfg: SyntheticWorldConfig
-             ) -> Tuple[nav.Cameras, nav.Lidar]:
+    def load(
+        self, record: SceneRecord, frame: int, names: Sequence[str], cfg: SyntheticWorldConfig
+    ) -> Tuple[nav.Cameras, nav.Lidar]:
         return render_frame_sensors(record, frame, names, cfg)
 
 
-def record_to_scene(record: SceneRecord, cfg: SyntheticWorldConfig, sensor_config=None,
-                    source: Optional[SensorSource] = None) -> nav.Scene:
+def record_to_scene(
+    record: SceneRecord, cfg: SyntheticWorldConfig, sensor_config=None, source: Optional[SensorSource] = None
+) -> nav.Scene:
     """A NAVSIM ``Scene`` of the record with only the sensors ``sensor_config`` asks for."""
     source = source or SensorSource()
     frames = []
@@ -341,7 +360,7 @@ def record_to_scene(record: SceneRecord, cfg: SyntheticWorldConfig, sensor_confi
                 token=record.frame_tokens[f],
                 timestamp=record.timestamps[f],
                 roadblock_ids=[],
-                traffic_lights=[(int(cid), bool(red)) for cid, red in sorted(record.light_states.items())],
+                traffic_lights=[(str(cid), bool(red)) for cid, red in sorted(record.light_states.items())],
                 annotations=frame_annotations(record, f, cfg),
                 ego_status=status,
                 lidar=lidar,
@@ -362,8 +381,16 @@ def record_to_scene(record: SceneRecord, cfg: SyntheticWorldConfig, sensor_confi
 class SyntheticSceneLoader:
     """NAVSIM ``SceneLoader``-like access to ``num_scenes`` synthetic scenes of one split."""
 
-    def __init__(self, cfg: SyntheticWorldConfig, seed: int, split: str, num_scenes: int, sensor_config=None,
-                 records: Optional[List[SceneRecord]] = None, source: Optional[SensorSource] = None):
+    def __init__(
+        self,
+        cfg: SyntheticWorldConfig,
+        seed: int,
+        split: str,
+        num_scenes: int,
+        sensor_config=None,
+        records: Optional[List[SceneRecord]] = None,
+        source: Optional[SensorSource] = None,
+    ):
         self.cfg = cfg
         self.sensor_config = sensor_config if sensor_config is not None else nav.SensorConfig.build_no_sensors()
         self.source = source

@@ -1,0 +1,324 @@
+"""The ``cophy`` command line: synth, cache, vocab, viz, demo, info."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import List, Optional, Sequence
+
+import numpy as np
+
+DEFAULT_OUT = os.path.join("outputs", "demo")
+
+
+def _hw(text: str):
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--camera-hw must look like 1080x1920 (height x width), got {text!r}") from None
+    if h <= 0 or w <= 0:
+        raise argparse.ArgumentTypeError(f"--camera-hw must be positive, got {text!r}")
+    return (h, w)
+
+
+def _fractions(text: str):
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--split-fractions must be three numbers like 0.8,0.1,0.1, got {text!r}") from None
+    if len(parts) != 3 or any(p < 0 for p in parts) or sum(parts) <= 0:
+        raise argparse.ArgumentTypeError(f"--split-fractions needs three non-negative numbers, got {text!r}")
+    return tuple(p / sum(parts) for p in parts)
+
+
+def split_counts(total: int, fractions) -> dict:
+    """Scene counts per split (train gets the rounding remainder)."""
+    if total <= 0:
+        raise ValueError(f"--scenes must be positive, got {total}")
+    val = int(round(total * fractions[1]))
+    test = int(round(total * fractions[2]))
+    return {"train": total - val - test, "val": val, "test": test}
+
+
+def _sensor_config(kind: str, cophy_cfg):
+    from cophy_agent import navsim_api as nav
+    from cophy_agent.data.features import CoPhyFeatureBuilder
+
+    if kind == "agent":
+        return CoPhyFeatureBuilder(cophy_cfg).sensor_config()
+    if kind == "all":
+        return nav.SensorConfig.build_all_sensors(include=list(range(cophy_cfg.num_history_frames)))
+    if kind == "none":
+        return nav.SensorConfig.build_no_sensors()
+    raise ValueError(f"--sensors must be agent, all or none, got {kind!r}")
+
+
+# ----------------------------------------------------------------------------- verbs
+def cmd_synth(args) -> int:
+    from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
+    from cophy_agent.synthetic.storage import write_dataset
+
+    world = SyntheticWorldConfig(camera_hw=args.camera_hw)
+    counts = split_counts(args.scenes, args.split_fractions)
+    stats = write_dataset(
+        args.out, world, args.seed, counts, _sensor_config(args.sensors, CoPhyConfig()), progress=not args.quiet
+    )
+    print(json.dumps({"out": args.out, "counts": counts, **{k: round(v, 3) for k, v in stats.items()}}, indent=2))
+    return 0
+
+
+def _builders(cfg):
+    from cophy_agent.data.features import CoPhyFeatureBuilder
+    from cophy_agent.data.targets import CoPhyTargetBuilder
+
+    return [CoPhyFeatureBuilder(cfg)], [CoPhyTargetBuilder(cfg)]
+
+
+def cmd_cache(args) -> int:
+    from cophy_agent.config import CoPhyConfig
+    from cophy_agent.data.cache import cache_scenes
+    from cophy_agent.synthetic.storage import SyntheticDataset
+
+    cfg = CoPhyConfig()
+    data = SyntheticDataset(args.data)
+    fb, tb = _builders(cfg)
+    splits = args.split or data.splits
+    out = {}
+    for split in splits:
+        loader = data.loader(split, fb[0].sensor_config())
+        t0 = time.perf_counter()
+        stats = cache_scenes(loader, fb, tb, args.cache_dir, force=args.force, progress=not args.quiet)
+        stats["seconds"] = round(time.perf_counter() - t0, 3)
+        out[split] = stats
+    print(json.dumps({"cache_dir": args.cache_dir, **out}, indent=2))
+    return 0
+
+
+def trajectories_from_dataset(data, split: str) -> np.ndarray:
+    """Expert trajectories (M, 8, 3) of a synthetic dataset split (no sensors needed)."""
+    from cophy_agent.config import CoPhyConfig
+    from cophy_agent.synthetic.world import record_to_scene
+
+    cfg = CoPhyConfig()
+    return np.stack(
+        [record_to_scene(r, data.world_config).get_future_trajectory(cfg.num_poses).poses for r in data.records(split)]
+    ).astype(np.float32)
+
+
+def trajectories_from_cache(cache_dir: str, target_name: str = "cophy_target") -> np.ndarray:
+    """Expert trajectories (M, 8, 3) from a NAVSIM-layout cache of our (or TransFuser's) target builder."""
+    from cophy_agent.io_utils import load_gzip_pickle
+
+    out = []
+    for log in sorted(os.listdir(cache_dir)):
+        folder = os.path.join(cache_dir, log)
+        if not os.path.isdir(folder):
+            continue
+        for token in sorted(os.listdir(folder)):
+            path = os.path.join(folder, token, target_name + ".gz")
+            if os.path.isfile(path):
+                out.append(np.asarray(load_gzip_pickle(path)["trajectory"], dtype=np.float32))
+    if not out:
+        raise ValueError(f"no {target_name}.gz files under {cache_dir}")
+    return np.stack(out)
+
+
+def cmd_vocab(args) -> int:
+    from cophy_agent.config import CoPhyConfig
+    from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
+
+    cfg = CoPhyConfig()
+    num = args.num or cfg.num_prototypes
+    if (args.data is None) == (args.cache is None):
+        raise SystemExit(
+            "cophy vocab: give exactly one of --data DIR (synthetic dataset) or --cache DIR (feature cache)"
+        )
+    if args.data is not None:
+        from cophy_agent.synthetic.storage import SyntheticDataset
+
+        trajs = trajectories_from_dataset(SyntheticDataset(args.data), args.split)
+        source = {"source": "synthetic", "data": args.data, "split": args.split}
+    else:
+        trajs = trajectories_from_cache(args.cache, args.target_name)
+        source = {"source": "cache", "cache": args.cache, "target": args.target_name}
+    vocab = build_vocabulary(trajs, num, seed=args.seed)
+    paths = save_vocabulary(args.out, vocab, dict(source, seed=args.seed, count=int(len(trajs))))
+    print(
+        json.dumps(
+            {
+                "vocabulary": paths[0],
+                "provenance": paths[1],
+                "shape": list(vocab.shape),
+                "trajectories": int(len(trajs)),
+            },
+            indent=2,
+        )
+    )
+    return 0
+
+
+def scene_items(data, split: str, tokens: Sequence[str], cfg):
+    """Features, targets, title and description of the given tokens, for pictures."""
+    fb, tb = _builders(cfg)
+    by_token = {r.token: r for r in data.records(split)}
+    items = []
+    from cophy_agent.synthetic.storage import DiskSensorSource
+    from cophy_agent.synthetic.world import record_to_scene
+
+    for token in tokens:
+        if token not in by_token:
+            raise KeyError(f"token {token} is not in split {split} of {data.root}")
+        record = by_token[token]
+        scene = record_to_scene(record, data.world_config, fb[0].sensor_config(), DiskSensorSource(data.root))
+        items.append(
+            {
+                "features": fb[0].compute_features(scene.get_agent_input()),
+                "targets": tb[0].compute_targets(scene),
+                "title": f"{record.family} ({token})",
+                "description": record.description,
+                "record": record,
+            }
+        )
+    return items
+
+
+def one_per_family(records) -> List[str]:
+    seen, tokens = set(), []
+    for r in records:
+        if r.family not in seen:
+            seen.add(r.family)
+            tokens.append(r.token)
+    return tokens
+
+
+def cmd_viz(args) -> int:
+    from cophy_agent import viz
+    from cophy_agent.config import CoPhyConfig
+    from cophy_agent.data.vocabulary import load_vocabulary
+    from cophy_agent.synthetic.storage import SyntheticDataset
+
+    cfg = CoPhyConfig()
+    data = SyntheticDataset(args.data)
+    vocab = load_vocabulary(args.vocab) if args.vocab else None
+    os.makedirs(args.out, exist_ok=True)
+    written = []
+    if args.families:
+        items = scene_items(data, args.split, one_per_family(data.records(args.split)), cfg)
+        written.append(viz.save(viz.families_figure(items, cfg), os.path.join(args.out, "families.png")))
+    tokens = list(args.token or [])
+    if args.index is not None:
+        tokens += [data.tokens(args.split)[i] for i in args.index]
+    for item in scene_items(data, args.split, tokens, cfg):
+        fig = viz.scene_figure(
+            item["targets"],
+            item["features"],
+            cfg,
+            title=item["title"],
+            vocabulary=vocab,
+            description=item["description"],
+        )
+        written.append(viz.save(fig, os.path.join(args.out, f"scene_{item['record'].token}.png")))
+    if vocab is not None:
+        written.append(viz.save(viz.vocabulary_figure(vocab, cfg), os.path.join(args.out, "vocabulary.png")))
+    if not written:
+        raise SystemExit("cophy viz: nothing to draw; pass --families, --token T, --index I or --vocab FILE")
+    print("\n".join(written))
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from cophy_agent.demo import run_demo
+
+    summary = run_demo(args.out, scenes=args.scenes, seed=args.seed, camera_hw=args.camera_hw, quiet=args.quiet)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_info(args) -> int:
+    from cophy_agent import __version__
+    from cophy_agent import navsim_api as nav
+
+    info = {
+        "cophy_agent": __version__,
+        "navsim_backend": nav.backend(),
+        "navsim_import_error": nav.NAVSIM_IMPORT_ERROR or None,
+        "agent_init_takes_trajectory_sampling": nav.AGENT_TAKES_TRAJECTORY_SAMPLING,
+    }
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cophy", description="CoPhy agent for NAVSIM: data, training, evaluation")
+    sub = parser.add_subparsers(dest="verb", required=True)
+
+    p = sub.add_parser("synth", help="write a synthetic NAVSIM-shaped dataset to disk")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--scenes", type=int, required=True, help="total number of scenes over the splits")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--split-fractions", type=_fractions, default=(0.8, 0.1, 0.1), help="train,val,test")
+    p.add_argument("--camera-hw", type=_hw, default=(1080, 1920), help="camera size HxW (OpenScene: 1080x1920)")
+    p.add_argument(
+        "--sensors",
+        default="agent",
+        choices=["agent", "all", "none"],
+        help="sensors written: what the CoPhy agent reads (default), all 8 cameras + LiDAR, or none",
+    )
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("cache", help="build the feature/target cache (NAVSIM layout) of a synthetic dataset")
+    p.add_argument("--data", required=True)
+    p.add_argument("--cache-dir", required=True)
+    p.add_argument("--split", action="append", help="split(s) to cache (default: all)")
+    p.add_argument("--force", action="store_true", help="recompute tokens that are already cached")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_cache)
+
+    p = sub.add_parser("vocab", help="k-means trajectory vocabulary (N, 8, 3) from a dataset or a cache")
+    p.add_argument("--data", help="synthetic dataset folder")
+    p.add_argument("--split", default="train")
+    p.add_argument("--cache", help="NAVSIM-layout feature cache folder")
+    p.add_argument("--target-name", default="cophy_target", help="target builder file name in the cache")
+    p.add_argument("--num", type=int, default=None, help="number of prototypes N (default: config num_prototypes)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output .npy (a .json with provenance is written beside it)")
+    p.set_defaults(func=cmd_vocab)
+
+    p = sub.add_parser("viz", help="PNG pictures of scenes (BEV now/future, expert, cameras) and the vocabulary")
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--token", action="append", help="scene token(s) to draw")
+    p.add_argument("--index", type=int, action="append", help="scene index(es) in the split to draw")
+    p.add_argument("--families", action="store_true", help="one row per scenario family")
+    p.add_argument("--vocab", help="vocabulary .npy to overlay and draw")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=cmd_viz)
+
+    p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
+    p.add_argument("--out", default=DEFAULT_OUT)
+    p.add_argument("--scenes", type=int, default=600)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--camera-hw", type=_hw, default=(270, 480), help="camera size HxW for the demo world")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("info", help="versions and which NAVSIM backend is active")
+    p.set_defaults(func=cmd_info)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, KeyError) as error:
+        print(f"cophy {args.verb}: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,77 @@
+"""Torch datasets for standalone training: from a NAVSIM-layout cache, or computed on the fly."""
+
+from __future__ import annotations
+
+from typing import Dict, Optional, Sequence, Tuple
+
+import torch
+
+from cophy_agent.data.cache import cached_tokens, load_cached
+
+
+class CachedFeatureTargetDataset(torch.utils.data.Dataset):
+    """(features, targets) pairs read from ``<cache>/<log>/<token>/<builder>.gz`` (like NAVSIM's CacheOnlyDataset)."""
+
+    def __init__(
+        self,
+        cache_root: str,
+        feature_builders: Sequence,
+        target_builders: Sequence,
+        log_names: Optional[Sequence[str]] = None,
+        tokens: Optional[Sequence[str]] = None,
+    ):
+        self.cache_root = cache_root
+        self.feature_builders = list(feature_builders)
+        self.target_builders = list(target_builders)
+        pairs = cached_tokens(cache_root, self.feature_builders + self.target_builders, log_names)
+        if tokens is not None:
+            wanted = set(tokens)
+            pairs = [p for p in pairs if p[1] in wanted]
+            missing = wanted - {t for _, t in pairs}
+            if missing:
+                raise KeyError(
+                    f"{len(missing)} requested tokens are not cached in {cache_root}, e.g. {sorted(missing)[:3]}"
+                )
+        if not pairs:
+            raise ValueError(
+                f"no fully cached token in {cache_root} for builders "
+                f"{[b.get_unique_name() for b in self.feature_builders + self.target_builders]}"
+            )
+        self.pairs = pairs
+
+    @property
+    def tokens(self):
+        return [t for _, t in self.pairs]
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def __getitem__(self, idx: int) -> Tuple[Dict, Dict]:
+        log, token = self.pairs[idx]
+        return (
+            load_cached(self.cache_root, log, token, self.feature_builders),
+            load_cached(self.cache_root, log, token, self.target_builders),
+        )
+
+
+class SceneFeatureTargetDataset(torch.utils.data.Dataset):
+    """(features, targets) computed on the fly from a scene loader (no cache)."""
+
+    def __init__(self, scene_loader, feature_builders: Sequence, target_builders: Sequence):
+        self.scene_loader = scene_loader
+        self.feature_builders = list(feature_builders)
+        self.target_builders = list(target_builders)
+        self.tokens = list(scene_loader.tokens)
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def __getitem__(self, idx: int) -> Tuple[Dict, Dict]:
+        scene = self.scene_loader.get_scene_from_token(self.tokens[idx])
+        agent_input = scene.get_agent_input()
+        features, targets = {}, {}
+        for b in self.feature_builders:
+            features.update(b.compute_features(agent_input))
+        for b in self.target_builders:
+            targets.update(b.compute_targets(scene))
+        return features, targets

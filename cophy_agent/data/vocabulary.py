@@ -1,0 +1,64 @@
+"""Trajectory vocabulary: k-means prototypes T_p (N, 8, 3) of expert trajectories, cached to a file."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from typing import Dict, Optional, Tuple
+
+import numpy as np
+from sklearn.cluster import KMeans
+
+from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text
+
+
+def build_vocabulary(trajectories: np.ndarray, num_prototypes: int, seed: int = 0) -> np.ndarray:
+    """Cluster expert trajectories (M, T, 3) into ``num_prototypes`` prototypes (N, T, 3) float32.
+
+    k-means (scikit-learn) on the flattened poses; prototypes are the cluster centres,
+    sorted by final forward distance so the order is stable across runs.
+    """
+    trajectories = np.asarray(trajectories, dtype=np.float64)
+    if trajectories.ndim != 3 or trajectories.shape[-1] != 3:
+        raise ValueError(f"trajectories must have shape (M, T, 3), got {trajectories.shape}")
+    if not np.all(np.isfinite(trajectories)):
+        raise ValueError("trajectories contain NaN or inf")
+    m, t, _ = trajectories.shape
+    distinct = len(np.unique(np.round(trajectories.reshape(m, -1), 4), axis=0))
+    if distinct < num_prototypes:
+        raise ValueError(
+            f"num_prototypes={num_prototypes} needs at least that many distinct trajectories, got {distinct} "
+            f"(of {m}); generate more scenes or lower num_prototypes"
+        )
+    km = KMeans(n_clusters=num_prototypes, n_init=4, random_state=seed).fit(trajectories.reshape(m, -1))
+    centres = km.cluster_centers_.reshape(num_prototypes, t, 3)
+    order = np.lexsort((centres[:, -1, 1], centres[:, -1, 0]))
+    return centres[order].astype(np.float32)
+
+
+def save_vocabulary(path: str, vocabulary: np.ndarray, provenance: Dict) -> Tuple[str, str]:
+    """Write ``path`` (.npy) and ``path`` with .json (provenance: source, N, seed, count) atomically."""
+    if not path.endswith(".npy"):
+        raise ValueError(f"vocabulary path must end with .npy, got {path}")
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(vocabulary, dtype=np.float32))
+    atomic_write_bytes(path, buf.getvalue())
+    meta_path = path[: -len(".npy")] + ".json"
+    meta = dict(provenance, num_prototypes=int(len(vocabulary)), shape=list(np.shape(vocabulary)))
+    atomic_write_text(meta_path, json.dumps(meta, indent=2, sort_keys=True))
+    return path, meta_path
+
+
+def load_vocabulary(path: str, num_prototypes: Optional[int] = None, num_poses: Optional[int] = None) -> np.ndarray:
+    """Load a vocabulary (N, T, 3); checks its shape against the config values given."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"vocabulary file {path} does not exist; build one with `cophy vocab --out {path}`")
+    vocab = np.load(path)
+    if vocab.ndim != 3 or vocab.shape[-1] != 3:
+        raise ValueError(f"vocabulary {path} must have shape (N, T, 3), got {vocab.shape}")
+    if num_prototypes is not None and vocab.shape[0] != num_prototypes:
+        raise ValueError(f"vocabulary {path} has N={vocab.shape[0]} prototypes but num_prototypes={num_prototypes}")
+    if num_poses is not None and vocab.shape[1] != num_poses:
+        raise ValueError(f"vocabulary {path} has {vocab.shape[1]} poses per prototype but num_poses={num_poses}")
+    return vocab.astype(np.float32)

@@ -1,0 +1,42 @@
+"""Atomic file writes: write to a temporary file in the same folder, then rename."""
+
+from __future__ import annotations
+
+import gzip
+import os
+import pickle
+import tempfile
+from typing import Any
+
+
+def _atomic_write(path: str, write) -> str:
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            write(handle)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_bytes(path: str, data: bytes) -> str:
+    return _atomic_write(path, lambda h: h.write(data))
+
+
+def atomic_write_text(path: str, text: str) -> str:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def dump_gzip_pickle(path: str, obj: Any, compresslevel: int = 1) -> str:
+    """Gzip pickle (NAVSIM's cache format: compresslevel 1), written atomically."""
+    return atomic_write_bytes(path, gzip.compress(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL), compresslevel))
+
+
+def load_gzip_pickle(path: str) -> Any:
+    with gzip.open(path, "rb") as handle:
+        return pickle.load(handle)

@@ -1,0 +1,160 @@
+"""Pictures: BEV semantic maps (current and future) with trajectories, the stitched camera, the vocabulary."""
+
+from __future__ import annotations
+
+import os
+import textwrap
+from typing import Dict, Optional, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from cophy_agent.config import CoPhyConfig  # noqa: E402
+from cophy_agent.data.bev import BEV_PALETTE, bev_to_display, colorize  # noqa: E402
+
+
+def _bev_extent(cfg: CoPhyConfig):
+    half_w = cfg.bev_pixel_width * cfg.bev_pixel_size / 2.0
+    return (half_w, -half_w, 0.0, cfg.bev_pixel_height * cfg.bev_pixel_size)  # left=+y, right=-y
+
+
+def draw_bev(ax, sem: np.ndarray, cfg: CoPhyConfig, title: str = "") -> None:
+    """Show a BEV class map (H, W) forward-up, left-left, in metres (x up, y to the left)."""
+    ax.imshow(
+        colorize(bev_to_display(np.asarray(sem)), cfg.bev_class_names), extent=_bev_extent(cfg), interpolation="nearest"
+    )
+    ax.set_xlabel("y [m] (left +)")
+    ax.set_ylabel("x [m] (forward)")
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def draw_trajectory(
+    ax,
+    poses: np.ndarray,
+    style: str = "-o",
+    color: str = "k",
+    label: Optional[str] = None,
+    lw: float = 1.5,
+    ms: float = 3.0,
+    alpha: float = 1.0,
+) -> None:
+    """Plot poses (T, 3) on a BEV axis from :func:`draw_bev` (the origin, the ego rear axle, is prepended)."""
+    poses = np.asarray(poses)
+    xy = np.concatenate([np.zeros((1, 2)), poses[:, :2]], axis=0)
+    ax.plot(xy[:, 1], xy[:, 0], style, color=color, label=label, lw=lw, ms=ms, alpha=alpha)
+
+
+def bev_legend(ax, cfg: CoPhyConfig) -> None:
+    handles = [Patch(color=np.array(BEV_PALETTE[n]) / 255.0, label=n) for n in cfg.bev_class_names[1:]]
+    ax.legend(handles=handles, loc="lower left", fontsize=6, framealpha=0.8)
+
+
+def scene_figure(
+    targets: Dict,
+    features: Optional[Dict],
+    cfg: CoPhyConfig,
+    title: str = "",
+    vocabulary: Optional[np.ndarray] = None,
+    description: str = "",
+):
+    """Current and future BEV maps with the expert trajectory, and the stitched camera underneath."""
+    k = len(cfg.wm_step_times)
+    has_cam = features is not None and "camera_feature" in features
+    has_lidar = features is not None and "lidar_feature" in features
+    ncols = 1 + k + (1 if has_lidar else 0)
+    fig = plt.figure(figsize=(3.2 * ncols, 6.2 if has_cam else 4.4))
+    grid = fig.add_gridspec(2 if has_cam else 1, ncols, height_ratios=[3, 1.4] if has_cam else [1])
+    traj = np.asarray(targets["trajectory"])
+    ax = fig.add_subplot(grid[0, 0])
+    draw_bev(ax, np.asarray(targets["bev_semantic_map"]), cfg, "current map (t = 0 s)")
+    if vocabulary is not None:
+        for proto in vocabulary:
+            draw_trajectory(ax, proto, style="-", color="tab:purple", lw=0.4, ms=0, alpha=0.35)
+    draw_trajectory(ax, traj, color="black", label="expert")
+    bev_legend(ax, cfg)
+    future = np.asarray(targets["future_bev_semantic_maps"])
+    times = cfg.wm_step_times
+    for i in range(k):
+        ax = fig.add_subplot(grid[0, 1 + i])
+        draw_bev(ax, future[i], cfg, f"future map (t = {times[i]:.1f} s)")
+        draw_trajectory(ax, traj, color="black")
+        step = int(round(times[i] / cfg.interval_length)) - 1
+        if 0 <= step < len(traj):
+            ax.plot([traj[step, 1]], [traj[step, 0]], "*", color="gold", ms=12, mec="k")
+    if has_lidar:
+        ax = fig.add_subplot(grid[0, ncols - 1])
+        hist = np.asarray(features["lidar_feature"])[0]
+        extent = (cfg.lidar_max_y, cfg.lidar_min_y, cfg.lidar_min_x, cfg.lidar_max_x)
+        ax.imshow(hist[::-1, ::-1], extent=extent, cmap="gray_r", interpolation="nearest")
+        draw_trajectory(ax, traj, color="tab:red")
+        ax.set_title("LiDAR histogram (+-32 m)", fontsize=9)
+        ax.set_xlabel("y [m]")
+    if has_cam:
+        ax = fig.add_subplot(grid[1, :])
+        ax.imshow(np.asarray(features["camera_feature"]).transpose(1, 2, 0))
+        ax.set_title("stitched cameras l0 | f0 | r0", fontsize=9)
+        ax.axis("off")
+    if title or description:
+        fig.suptitle(title + ("\n" + _wrap(description, 150) if description else ""), fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def _wrap(text: str, width: int) -> str:
+    return "\n".join(textwrap.wrap(text, width))
+
+
+def vocabulary_figure(vocabulary: np.ndarray, cfg: CoPhyConfig, title: str = "trajectory vocabulary"):
+    """All prototypes (N, T, 3) in the ego frame, coloured by their end heading."""
+    fig, ax = plt.subplots(figsize=(5, 6))
+    end_heading = vocabulary[:, -1, 2]
+    cmap = plt.get_cmap("coolwarm")
+    lim = max(1e-3, float(np.abs(end_heading).max()))
+    for proto, h in zip(vocabulary, end_heading):
+        xy = np.concatenate([np.zeros((1, 2)), proto[:, :2]])
+        ax.plot(xy[:, 1], xy[:, 0], "-", color=cmap(0.5 + 0.5 * h / lim), lw=0.8)
+    ax.invert_xaxis()
+    ax.set_aspect("equal")
+    ax.set_xlabel("y [m] (left +)")
+    ax.set_ylabel("x [m] (forward)")
+    ax.set_title(f"{title} (N = {len(vocabulary)})", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, path: str) -> str:
+    """Save a figure atomically (temp file, then rename) and close it."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def families_figure(items: Sequence[Dict], cfg: CoPhyConfig):
+    """One row per scene: title, current BEV with expert, future map at the horizon and the stitched camera."""
+    n = len(items)
+    fig = plt.figure(figsize=(15, 3.3 * n))
+    grid = fig.add_gridspec(n, 3, width_ratios=[1, 1, 2.6])
+    for row, item in enumerate(items):
+        targets, features = item["targets"], item.get("features")
+        traj = np.asarray(targets["trajectory"])
+        ax = fig.add_subplot(grid[row, 0])
+        draw_bev(ax, np.asarray(targets["bev_semantic_map"]), cfg, f"{item['title']}: now")
+        draw_trajectory(ax, traj)
+        ax = fig.add_subplot(grid[row, 1])
+        draw_bev(ax, np.asarray(targets["future_bev_semantic_maps"])[-1], cfg, f"t = {cfg.wm_step_times[-1]:.0f} s")
+        draw_trajectory(ax, traj)
+        if features is not None and "camera_feature" in features:
+            ax = fig.add_subplot(grid[row, 2])
+            ax.imshow(np.asarray(features["camera_feature"]).transpose(1, 2, 0))
+            ax.set_title(_wrap(item.get("description", ""), 120), fontsize=7)
+            ax.axis("off")
+    fig.tight_layout()
+    return fig
