@@ -18,7 +18,9 @@ def _hw(text: str):
     try:
         h, w = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--camera-hw must look like 1080x1920 (height x width), got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"--camera-hw must look like 1080x1920 (height x width), got {text!r}"
+        ) from None
     if h <= 0 or w <= 0:
         raise argparse.ArgumentTypeError(f"--camera-hw must be positive, got {text!r}")
     return (h, w)
@@ -28,7 +30,9 @@ def _fractions(text: str):
     try:
         parts = [float(v) for v in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--split-fractions must be three numbers like 0.8,0.1,0.1, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"--split-fractions must be three numbers like 0.8,0.1,0.1, got {text!r}"
+        ) from None
     if len(parts) != 3 or any(p < 0 for p in parts) or sum(parts) <= 0:
         raise argparse.ArgumentTypeError(f"--split-fractions needs three non-negative numbers, got {text!r}")
     return tuple(p / sum(parts) for p in parts)
