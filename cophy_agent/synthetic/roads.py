@@ -55,6 +55,7 @@ class RoadLayout:
     paths: Dict[str, Path] = field(default_factory=dict)  # lane name -> centreline path
     path_ids: Dict[str, List[str]] = field(default_factory=dict)  # lane name -> map element ids
     anchors: Dict[str, np.ndarray] = field(default_factory=dict)  # named points (stop lines, lights, ...)
+    scenery: List[Tuple[str, np.ndarray]] = field(default_factory=list)  # unannotated (name, box (7,)) for sensors
     _next_id: int = 1000
 
     def add(self, layer: str, polygon: np.ndarray, centerline: Optional[np.ndarray] = None) -> str:
@@ -189,3 +190,27 @@ def route_through(layout: RoadLayout, from_arm: str, to_arm: str) -> Tuple[Path,
     p_out = layout.paths[f"out_{to_arm}"]
     path = Path.concatenate(p_in.sub(0.0, p_in.length, 1.0), p_c, p_out.sub(0.0, p_out.length, 1.0))
     return path, p_in.length, p_in.length + p_c.length
+
+
+def add_roadside_scenery(layout: RoadLayout, path: Path, offset: float, side: float, rng: np.random.Generator,
+                         s_range: Optional[Tuple[float, float]] = None) -> None:
+    """Buildings and trees along ``path``, starting ``offset`` metres to the ``side`` (+1 left, -1 right).
+
+    They are not annotated agents: the sensors see them, the BEV targets do not.
+    """
+    s0, s1 = s_range if s_range is not None else (0.0, path.length)
+    s = s0 + float(rng.uniform(0.0, 8.0))
+    while s < s1:
+        if rng.random() < 0.6:
+            length, width, height = float(rng.uniform(10, 22)), float(rng.uniform(6, 12)), float(rng.uniform(5, 16))
+            name = "building"
+        else:
+            length = width = float(rng.uniform(1.0, 2.0))
+            height, name = float(rng.uniform(4.0, 8.0)), "tree"
+        centre = s + length / 2
+        if centre > s1:
+            break
+        p = path.position(centre) + path.normal(centre) * side * (offset + width / 2 + float(rng.uniform(0.5, 3.0)))
+        heading = float(path.heading(centre))
+        layout.scenery.append((name, np.array([p[0], p[1], height / 2, length, width, height, heading])))
+        s += length + float(rng.uniform(2.0, 10.0))

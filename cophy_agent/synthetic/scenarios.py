@@ -189,7 +189,12 @@ def _traffic_on_lane(layout: roads.RoadLayout, lane: str, rng, times, count: int
 
 # ----------------------------------------------------------------------------- road families
 def _road(cfg, rng, n_same, n_opp, curvature=None, crosswalk_at=None) -> roads.RoadLayout:
-    return roads.straight_or_curved(cfg, n_same, n_opp, curvature, crosswalk_at)
+    layout = roads.straight_or_curved(cfg, n_same, n_opp, curvature, crosswalk_at)
+    ref = layout.paths["reference"]
+    w = cfg.lane_width
+    roads.add_roadside_scenery(layout, ref, w / 2 + cfg.walkway_width, -1.0, rng)
+    roads.add_roadside_scenery(layout, ref, (n_same + n_opp - 0.5) * w + cfg.walkway_width, 1.0, rng)
+    return layout
 
 
 def lane_follow(cfg: SyntheticWorldConfig, rng: np.random.Generator, curved: bool) -> Scenario:
@@ -370,6 +375,11 @@ def _junction(
     times = sim_times(cfg)
     n = len(times)
     layout = roads.intersection(cfg)
+    for phi in roads.ARM_DIRECTIONS.values():
+        u = roads._unit(phi)
+        arm = Path(np.array([(cfg.intersection_half_size + 1.0) * u, cfg.road_length_ahead * u]))
+        for side in (1.0, -1.0):
+            roads.add_roadside_scenery(layout, arm, cfg.lane_width + cfg.walkway_width, side, rng)
     route, s_entry, _ = roads.route_through(layout, "W", to_arm)
     s_stop = float(layout.anchors["stop_W"][0])
     red = {"W": ego_red, "E": ego_red, "N": not ego_red, "S": not ego_red}

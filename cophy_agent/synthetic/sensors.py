@@ -62,8 +62,10 @@ BOX_NAMES: tuple[str, ...] = (
     "barrier",
     "czone_sign",
     "generic_object",
+    "building",
+    "tree",
 )
-"""nuPlan tracked-object names accepted in :attr:`SensorScene.box_names`."""
+"""Names accepted in :attr:`SensorScene.box_names`: nuPlan tracked-object names plus unannotated scenery."""
 
 # Tunables of this module (geometry not covered by SyntheticWorldConfig).
 CAMERA_RIG_RADIUS = 0.5  # m: non-front cameras sit on a circle of this radius whose front point is cam_f0
@@ -112,6 +114,8 @@ CLASS_COLORS: dict[str, tuple[int, int, int]] = {
     "barrier": (186, 186, 180),
     "czone_sign": (250, 196, 0),
     "generic_object": (138, 98, 60),
+    "building": (176, 150, 128),
+    "tree": (46, 96, 40),
 }
 """Colours of the remaining box classes."""
 
@@ -141,6 +145,8 @@ LIDAR_INTENSITIES: dict[str, float] = {
     "traffic_cone": 90.0,
     "barrier": 60.0,
     "czone_sign": 120.0,
+    "building": 25.0,
+    "tree": 12.0,
     "generic_object": 25.0,
     "traffic_light": 40.0,
 }

@@ -58,6 +58,8 @@ class SceneRecord:
     light_states: Dict[str, bool]  # lane connector id -> is_red
     light_poles: List[Tuple[np.ndarray, bool]]  # (position (2,), is_red), global
     route: np.ndarray  # (P, 2) global, the expert's route
+    scenery_names: List[str]  # unannotated buildings and trees (sensors only)
+    scenery_boxes: np.ndarray  # (S, 7) x, y, z, length, width, height, heading, global
     num_history_frames: int
     facts: Dict[str, object] = field(default_factory=dict)
 
@@ -170,11 +172,21 @@ def _record_from_scenario(
         light_states=dict(sc.light_states),
         light_poles=poles,
         route=points_local_to_global(sc.route.points, origin),
+        scenery_names=[name for name, _ in sc.layout.scenery],
+        scenery_boxes=_boxes_to_global(np.array([box for _, box in sc.layout.scenery]).reshape(-1, 7), origin),
         num_history_frames=cfg.num_history_frames,
         facts={k: v for k, v in sc.facts.items() if isinstance(v, (bool, int, float, str))},
     )
     record.description = describe(record, sc, cfg)
     return record
+
+
+def _boxes_to_global(boxes: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    out = boxes.copy()
+    if len(boxes):
+        poses = local_to_global(boxes[:, [0, 1, 6]], origin)
+        out[:, 0], out[:, 1], out[:, 6] = poses[:, 0], poses[:, 1], poses[:, 2]
+    return out
 
 
 # ----------------------------------------------------------------------------- description text
@@ -294,6 +306,11 @@ def sensor_scene(record: SceneRecord, frame: int) -> sensors.SensorScene:
         length, width, height = record.actor_sizes[i]
         boxes.append([pose[0], pose[1], height / 2.0, length, width, height, pose[2]])
         names.append(name)
+    for name, box in zip(record.scenery_names, record.scenery_boxes):
+        pose = global_to_local(box[[0, 1, 6]][None], ego)[0]
+        if np.hypot(pose[0], pose[1]) < _SENSOR_RANGE:
+            boxes.append([pose[0], pose[1], box[2], box[3], box[4], box[5], pose[2]])
+            names.append(name)
     lights = []
     for position, red in record.light_poles:
         p = points_global_to_local(np.asarray(position)[None], ego)[0]

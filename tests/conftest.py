@@ -1,0 +1,73 @@
+"""Shared fixtures: a small synthetic world (small cameras, few LiDAR beams) and hand-built scenes."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from cophy_agent import navsim_api as nav  # noqa: E402
+from cophy_agent.config import SCENARIO_FAMILIES, CoPhyConfig, SyntheticWorldConfig  # noqa: E402
+from cophy_agent.synthetic import roads  # noqa: E402
+from cophy_agent.synthetic.map_api import SyntheticMap  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def world_cfg() -> SyntheticWorldConfig:
+    return SyntheticWorldConfig(camera_hw=(135, 240), lidar_azimuth_steps=256)
+
+
+@pytest.fixture(scope="session")
+def cfg() -> CoPhyConfig:
+    return CoPhyConfig()
+
+
+@pytest.fixture(scope="session")
+def family_records(world_cfg):
+    """One record per scenario family (seed 0, train split, index 7)."""
+    from cophy_agent.synthetic.world import generate_record
+
+    return {f: generate_record(world_cfg, 0, "train", 7, family=f) for f in SCENARIO_FAMILIES}
+
+
+def agent_sensors(cfg: CoPhyConfig):
+    from cophy_agent.data.features import CoPhyFeatureBuilder
+
+    return CoPhyFeatureBuilder(cfg).sensor_config()
+
+
+def empty_cameras():
+    return nav.Cameras(**{n: nav.Camera() for n in ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1",
+                                                     "cam_r2", "cam_b0")})
+
+
+def make_scene(ego_poses, boxes_per_frame, names_per_frame, elements=(), num_history=4):
+    """A hand-built NAVSIM Scene: global ego poses (F, 3), boxes (N, 7) per frame in that frame's ego frame."""
+    frames = []
+    for f, pose in enumerate(ego_poses):
+        boxes = np.asarray(boxes_per_frame[f], dtype=np.float64).reshape(-1, 7)
+        names = list(names_per_frame[f])
+        ann = nav.Annotations(boxes=boxes, names=names, velocity_3d=np.zeros((len(boxes), 3)),
+                              instance_tokens=[f"i{f}_{k}" for k in range(len(boxes))],
+                              track_tokens=[f"t{k}" for k in range(len(boxes))])
+        status = nav.EgoStatus(ego_pose=np.asarray(pose, dtype=np.float64), ego_velocity=np.array([5.0, 0.0]),
+                               ego_acceleration=np.zeros(2), driving_command=np.array([0, 1, 0, 0]),
+                               in_global_frame=True)
+        frames.append(nav.Frame(token=f"tok{f}", timestamp=f * 500_000, roadblock_ids=[], traffic_lights=[],
+                                annotations=ann, ego_status=status, lidar=nav.Lidar(), cameras=empty_cameras()))
+    meta = nav.SceneMetadata(log_name="log", scene_token="scene", map_name="us-ma-boston",
+                             initial_token=f"tok{num_history - 1}", num_history_frames=num_history,
+                             num_future_frames=len(ego_poses) - num_history)
+    return nav.Scene(scene_metadata=meta, map_api=SyntheticMap("us-ma-boston", list(elements)), frames=frames)
+
+
+def square(cx, cy, half):
+    return np.array([[cx - half, cy - half], [cx + half, cy - half], [cx + half, cy + half], [cx - half, cy + half]])
+
+
+def lane_element(element_id, polygon, centerline=None):
+    return roads.MapElement(element_id, roads.LANE, np.asarray(polygon, dtype=np.float64),
+                            None if centerline is None else np.asarray(centerline, dtype=np.float64))
