@@ -117,6 +117,15 @@ def drive_expert(
             dv = v[k] - obs.speed[k]
             s_star = obs.min_gap + max(0.0, v[k] * cfg.idm_time_headway + v[k] * dv / (2.0 * root_ab))
             acc = min(acc, cfg.max_accel * (1.0 - (v[k] / vd) ** cfg.idm_delta - (s_star / max(gap, 0.2)) ** 2))
+            if obs.speed[k] < 0.1:
+                # stationary obstacle (stop line, occupied crosswalk, standing vehicle): once the constant
+                # deceleration that stops at min_gap exceeds half the comfortable one, brake at exactly that
+                # rate, so the expert comes to a clean stop instead of IDM's slow creep to the line
+                room = gap - obs.min_gap
+                if room < 0.2:
+                    acc = min(acc, -min(v[k] / (times[1] - times[0]), cfg.max_decel))
+                elif v[k] ** 2 / (2.0 * room) > 0.5 * cfg.comfort_decel:
+                    acc = min(acc, -(v[k] ** 2) / (2.0 * room))
         acc = float(np.clip(acc, -cfg.max_decel, cfg.max_accel))
         a[k] = acc
         if k + 1 < n:
@@ -130,7 +139,7 @@ def drive_expert(
 
 def stopping_speed(distance: float, cfg: SyntheticWorldConfig) -> float:
     """Largest speed from which the expert stops comfortably within ``distance``."""
-    return float(np.sqrt(2.0 * cfg.comfort_decel * 0.6 * max(distance, 0.0)))
+    return float(np.sqrt(2.0 * cfg.comfort_decel * 0.8 * max(distance, 0.0)))
 
 
 def actor_on_path(name: str, size, path: Path, s: np.ndarray, times: np.ndarray) -> Actor:
@@ -393,7 +402,7 @@ def _junction(
     cruise = float(rng.uniform(7.0, 12.0))
     # ego position at t=0: some metres before the stop line
     if ego_red:
-        d_t0 = float(rng.uniform(8.0, 30.0))
+        d_t0 = float(rng.uniform(4.0, 20.0))
     elif maneuver in ("turn_left", "turn_right"):
         d_t0 = float(rng.uniform(0.0, 10.0))  # close enough that the turn happens within the horizon
     else:
