@@ -40,8 +40,9 @@ def agent_sensors(cfg: CoPhyConfig):
 
 
 def empty_cameras():
-    return nav.Cameras(**{n: nav.Camera() for n in ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1",
-                                                     "cam_r2", "cam_b0")})
+    return nav.Cameras(
+        **{n: nav.Camera() for n in ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0")}
+    )
 
 
 def make_scene(ego_poses, boxes_per_frame, names_per_frame, elements=(), num_history=4):
@@ -50,17 +51,40 @@ def make_scene(ego_poses, boxes_per_frame, names_per_frame, elements=(), num_his
     for f, pose in enumerate(ego_poses):
         boxes = np.asarray(boxes_per_frame[f], dtype=np.float64).reshape(-1, 7)
         names = list(names_per_frame[f])
-        ann = nav.Annotations(boxes=boxes, names=names, velocity_3d=np.zeros((len(boxes), 3)),
-                              instance_tokens=[f"i{f}_{k}" for k in range(len(boxes))],
-                              track_tokens=[f"t{k}" for k in range(len(boxes))])
-        status = nav.EgoStatus(ego_pose=np.asarray(pose, dtype=np.float64), ego_velocity=np.array([5.0, 0.0]),
-                               ego_acceleration=np.zeros(2), driving_command=np.array([0, 1, 0, 0]),
-                               in_global_frame=True)
-        frames.append(nav.Frame(token=f"tok{f}", timestamp=f * 500_000, roadblock_ids=[], traffic_lights=[],
-                                annotations=ann, ego_status=status, lidar=nav.Lidar(), cameras=empty_cameras()))
-    meta = nav.SceneMetadata(log_name="log", scene_token="scene", map_name="us-ma-boston",
-                             initial_token=f"tok{num_history - 1}", num_history_frames=num_history,
-                             num_future_frames=len(ego_poses) - num_history)
+        ann = nav.Annotations(
+            boxes=boxes,
+            names=names,
+            velocity_3d=np.zeros((len(boxes), 3)),
+            instance_tokens=[f"i{f}_{k}" for k in range(len(boxes))],
+            track_tokens=[f"t{k}" for k in range(len(boxes))],
+        )
+        status = nav.EgoStatus(
+            ego_pose=np.asarray(pose, dtype=np.float64),
+            ego_velocity=np.array([5.0, 0.0]),
+            ego_acceleration=np.zeros(2),
+            driving_command=np.array([0, 1, 0, 0]),
+            in_global_frame=True,
+        )
+        frames.append(
+            nav.Frame(
+                token=f"tok{f}",
+                timestamp=f * 500_000,
+                roadblock_ids=[],
+                traffic_lights=[],
+                annotations=ann,
+                ego_status=status,
+                lidar=nav.Lidar(),
+                cameras=empty_cameras(),
+            )
+        )
+    meta = nav.SceneMetadata(
+        log_name="log",
+        scene_token="scene",
+        map_name="us-ma-boston",
+        initial_token=f"tok{num_history - 1}",
+        num_history_frames=num_history,
+        num_future_frames=len(ego_poses) - num_history,
+    )
     return nav.Scene(scene_metadata=meta, map_api=SyntheticMap("us-ma-boston", list(elements)), frames=frames)
 
 
@@ -69,5 +93,9 @@ def square(cx, cy, half):
 
 
 def lane_element(element_id, polygon, centerline=None):
-    return roads.MapElement(element_id, roads.LANE, np.asarray(polygon, dtype=np.float64),
-                            None if centerline is None else np.asarray(centerline, dtype=np.float64))
+    return roads.MapElement(
+        element_id,
+        roads.LANE,
+        np.asarray(polygon, dtype=np.float64),
+        None if centerline is None else np.asarray(centerline, dtype=np.float64),
+    )

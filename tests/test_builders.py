@@ -26,7 +26,11 @@ def _poses(step=5.0, n=14, current=3):
     return local_to_global(local, EGO)
 
 
-def _rc(x, y, cfg=CoPhyConfig()):
+DEFAULT = CoPhyConfig()
+
+
+def _rc(x, y, cfg=DEFAULT):
+    """BEV (row, col) of ego-frame point (x, y)."""
     return int(x / cfg.bev_pixel_size), int(y / cfg.bev_pixel_size + cfg.bev_pixel_width / 2)
 
 
@@ -111,8 +115,9 @@ def test_camera_feature_matches_transfuser_pixel_crops_at_openscene_size(cfg):
     for n, img in images.items():
         setattr(cams, n, nav.Camera(image=img))
     ours = CoPhyFeatureBuilder(cfg).camera_feature(cams)
-    stitched = np.concatenate([images["cam_l0"][28:-28, 416:-416], images["cam_f0"][28:-28],
-                               images["cam_r0"][28:-28, 416:-416]], axis=1)
+    stitched = np.concatenate(
+        [images["cam_l0"][28:-28, 416:-416], images["cam_f0"][28:-28], images["cam_r0"][28:-28, 416:-416]], axis=1
+    )
     expected = cv2.resize(stitched, (1024, 256)).transpose(2, 0, 1) / 255.0
     np.testing.assert_allclose(ours.numpy(), expected, atol=1e-6)
 
@@ -174,8 +179,12 @@ def test_a_modality_switched_off_is_not_built_nor_loaded(cfg):
     assert set(f) == {"status_feature", "lidar_feature"}
     sc = CoPhyFeatureBuilder(no_cam).sensor_config()
     assert sc.get_sensors_at_iteration(3) == ["lidar_pc"]
-    assert CoPhyFeatureBuilder(cfg).sensor_config().get_sensors_at_iteration(3) == ["cam_f0", "cam_l0", "cam_r0",
-                                                                                     "lidar_pc"]
+    assert CoPhyFeatureBuilder(cfg).sensor_config().get_sensors_at_iteration(3) == [
+        "cam_f0",
+        "cam_l0",
+        "cam_r0",
+        "lidar_pc",
+    ]
     assert CoPhyFeatureBuilder(cfg).sensor_config().get_sensors_at_iteration(2) == []
 
 

@@ -40,8 +40,17 @@ def test_trajectory_validates_shape_against_sampling():
 
 
 def test_sensor_config_iterations():
-    sc = standins.SensorConfig(cam_f0=[3], cam_l0=False, cam_l1=False, cam_l2=False, cam_r0=[0, 3], cam_r1=False,
-                               cam_r2=False, cam_b0=True, lidar_pc=[3])
+    sc = standins.SensorConfig(
+        cam_f0=[3],
+        cam_l0=False,
+        cam_l1=False,
+        cam_l2=False,
+        cam_r0=[0, 3],
+        cam_r1=False,
+        cam_r2=False,
+        cam_b0=True,
+        lidar_pc=[3],
+    )
     assert sc.get_sensors_at_iteration(3) == ["cam_f0", "cam_r0", "cam_b0", "lidar_pc"]
     assert sc.get_sensors_at_iteration(0) == ["cam_r0", "cam_b0"]
     assert standins.SensorConfig.build_no_sensors().get_sensors_at_iteration(0) == []
@@ -51,14 +60,26 @@ def test_sensor_config_iterations():
 def test_semantic_map_layer_values_are_nuplans():
     L = standins.SemanticMapLayer
     assert (L.LANE, L.INTERSECTION, L.STOP_LINE, L.CROSSWALK, L.LANE_CONNECTOR, L.WALKWAYS, L.ROADBLOCK) == (
-        0, 1, 2, 4, 11, 14, 17)
+        0,
+        1,
+        2,
+        4,
+        11,
+        14,
+        17,
+    )
     assert L.deserialize("lane_connector") is L.LANE_CONNECTOR
 
 
 def test_annotations_reject_mismatched_lengths():
     with pytest.raises(ValueError, match="names"):
-        standins.Annotations(boxes=np.zeros((2, 7)), names=["vehicle"], velocity_3d=np.zeros((2, 3)),
-                             instance_tokens=["a", "b"], track_tokens=["a", "b"])
+        standins.Annotations(
+            boxes=np.zeros((2, 7)),
+            names=["vehicle"],
+            velocity_3d=np.zeros((2, 3)),
+            instance_tokens=["a", "b"],
+            track_tokens=["a", "b"],
+        )
 
 
 def test_init_abstract_agent_sets_sampling_for_both_signatures():

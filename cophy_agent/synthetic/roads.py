@@ -192,8 +192,14 @@ def route_through(layout: RoadLayout, from_arm: str, to_arm: str) -> Tuple[Path,
     return path, p_in.length, p_in.length + p_c.length
 
 
-def add_roadside_scenery(layout: RoadLayout, path: Path, offset: float, side: float, rng: np.random.Generator,
-                         s_range: Optional[Tuple[float, float]] = None) -> None:
+def add_roadside_scenery(
+    layout: RoadLayout,
+    path: Path,
+    offset: float,
+    side: float,
+    rng: np.random.Generator,
+    s_range: Optional[Tuple[float, float]] = None,
+) -> None:
     """Buildings and trees along ``path``, starting ``offset`` metres to the ``side`` (+1 left, -1 right).
 
     They are not annotated agents: the sensors see them, the BEV targets do not.

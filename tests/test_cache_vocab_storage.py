@@ -1,0 +1,147 @@
+"""Cache round trip and resume, vocabulary, the on-disk synthetic dataset and the CLI verbs."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from cophy_agent.cli import main as cli_main
+from cophy_agent.data.cache import builder_file, cache_scenes, cached_tokens
+from cophy_agent.data.dataset import CachedFeatureTargetDataset, SceneFeatureTargetDataset
+from cophy_agent.data.features import CoPhyFeatureBuilder
+from cophy_agent.data.targets import CoPhyTargetBuilder
+from cophy_agent.data.vocabulary import build_vocabulary, load_vocabulary, save_vocabulary
+from cophy_agent.io_utils import load_gzip_pickle
+from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
+from cophy_agent.synthetic.world import SyntheticSceneLoader, record_to_scene
+
+from .conftest import agent_sensors
+
+
+def _equal(a, b):
+    assert set(a) == set(b)
+    for k in a:
+        if isinstance(a[k], torch.Tensor):
+            assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
+        else:
+            assert a[k] == b[k], k
+
+
+def test_cache_round_trip_is_exact_and_resumes(tmp_path, world_cfg, cfg):
+    loader = SyntheticSceneLoader(world_cfg, 0, "train", 4, agent_sensors(cfg))
+    fb, tb = [CoPhyFeatureBuilder(cfg)], [CoPhyTargetBuilder(cfg)]
+    stats = cache_scenes(loader, fb, tb, str(tmp_path), progress=False)
+    assert stats == {"computed": 4, "skipped": 0}
+    token = loader.tokens[2]
+    log = loader.records[token].log_name
+    assert os.path.isfile(os.path.join(tmp_path, log, token, "cophy_feature.gz"))  # NAVSIM's layout
+    cached = CachedFeatureTargetDataset(str(tmp_path), fb, tb)
+    fresh = SceneFeatureTargetDataset(loader, fb, tb)
+    i = cached.tokens.index(token)
+    _equal(cached[i][0], fresh[fresh.tokens.index(token)][0])
+    _equal(cached[i][1], fresh[fresh.tokens.index(token)][1])
+    # a deleted file is recomputed, the rest skipped; no temporary files remain
+    os.remove(builder_file(str(tmp_path), log, token, "cophy_target"))
+    assert len(cached_tokens(str(tmp_path), fb + tb)) == 3
+    assert cache_scenes(loader, fb, tb, str(tmp_path), progress=False) == {"computed": 1, "skipped": 3}
+    leftovers = [f for _, _, files in os.walk(tmp_path) for f in files if f.endswith(".tmp")]
+    assert leftovers == []
+    batch = torch.utils.data.default_collate([cached[0], cached[1]])
+    assert batch[0]["camera_feature"].shape == (2, 3, 256, 1024) and len(batch[1]["token"]) == 2
+
+
+def test_cached_dataset_reports_missing_tokens(tmp_path, world_cfg, cfg):
+    fb, tb = [CoPhyFeatureBuilder(cfg)], [CoPhyTargetBuilder(cfg)]
+    with pytest.raises(FileNotFoundError, match="cophy cache"):
+        CachedFeatureTargetDataset(str(tmp_path / "nope"), fb, tb)
+    loader = SyntheticSceneLoader(world_cfg, 0, "val", 1, agent_sensors(cfg))
+    cache_scenes(loader, fb, tb, str(tmp_path), progress=False)
+    with pytest.raises(KeyError, match="not cached"):
+        CachedFeatureTargetDataset(str(tmp_path), fb, tb, tokens=["0123456789abcdef"])
+
+
+def test_vocabulary_clusters_and_round_trips(tmp_path):
+    rng = np.random.default_rng(0)
+    base = np.stack([np.linspace(1, 8, 8) * s for s in (1.0, 2.0, 3.0)])  # three speeds
+    trajs = np.zeros((90, 8, 3))
+    trajs[:, :, 0] = np.repeat(base, 30, axis=0) + rng.normal(0, 0.05, (90, 8))
+    vocab = build_vocabulary(trajs, 3, seed=0)
+    assert vocab.shape == (3, 8, 3) and vocab.dtype == np.float32
+    np.testing.assert_allclose(np.sort(vocab[:, -1, 0]), [8.0, 16.0, 24.0], atol=0.1)
+    path, meta = save_vocabulary(str(tmp_path / "v.npy"), vocab, {"source": "test", "seed": 0, "count": 90})
+    np.testing.assert_array_equal(load_vocabulary(path, num_prototypes=3, num_poses=8), vocab)
+    assert json.load(open(meta))["num_prototypes"] == 3
+    with pytest.raises(ValueError, match="num_prototypes=4"):
+        load_vocabulary(path, num_prototypes=4)
+    with pytest.raises(ValueError, match="distinct trajectories"):
+        build_vocabulary(trajs[:2], 3)
+    with pytest.raises(FileNotFoundError, match="cophy vocab"):
+        load_vocabulary(str(tmp_path / "missing.npy"))
+
+
+def test_dataset_on_disk_matches_generation_and_resumes(tmp_path, world_cfg, cfg):
+    root = str(tmp_path / "data")
+    counts = {"train": 3, "test": 2}
+    stats = write_dataset(root, world_cfg, 7, counts, agent_sensors(cfg), progress=False)
+    assert stats["generated"] == 5 and stats["scenes_per_second"] > 0
+    again = write_dataset(root, world_cfg, 7, counts, agent_sensors(cfg), progress=False)
+    assert again["generated"] == 0 and again["skipped"] == 5
+    data = SyntheticDataset(root)
+    assert data.splits == ["train", "test"]
+    token = data.tokens("test")[1]
+    from_disk = data.scene("test", token, agent_sensors(cfg))
+    record = data.records("test")[1]
+    rendered = record_to_scene(record, world_cfg, agent_sensors(cfg))
+    np.testing.assert_array_equal(from_disk.frames[3].cameras.cam_f0.image, rendered.frames[3].cameras.cam_f0.image)
+    np.testing.assert_array_equal(from_disk.frames[3].lidar.lidar_pc, rendered.frames[3].lidar.lidar_pc)
+    # a sensor that was not written is rendered on demand
+    from cophy_agent import navsim_api as nav
+
+    back = data.scene("test", token, nav.SensorConfig.build_all_sensors(include=[3])).frames[3].cameras.cam_b0
+    assert back.image is not None and back.image.shape == (135, 240, 3)
+    with pytest.raises(ValueError, match="different seed"):
+        write_dataset(root, world_cfg, 8, counts, agent_sensors(cfg), progress=False)
+
+
+def test_incomplete_dataset_is_refused(tmp_path, world_cfg, cfg):
+    root = str(tmp_path / "d")
+    write_dataset(root, world_cfg, 0, {"train": 1}, agent_sensors(cfg), progress=False)
+    manifest = json.load(open(os.path.join(root, "manifest.json")))
+    manifest["complete"] = False
+    json.dump(manifest, open(os.path.join(root, "manifest.json"), "w"))
+    with pytest.raises(ValueError, match="incomplete"):
+        SyntheticDataset(root)
+    with pytest.raises(FileNotFoundError, match="cophy synth"):
+        SyntheticDataset(str(tmp_path / "none"))
+
+
+def test_cli_synth_cache_vocab_viz(tmp_path, capsys):
+    data, cache, out = str(tmp_path / "data"), str(tmp_path / "cache"), str(tmp_path / "viz")
+    assert cli_main(["synth", "--out", data, "--scenes", "24", "--seed", "1", "--camera-hw", "135x240", "--quiet"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["counts"] == {"train": 20, "val": 2, "test": 2}
+    assert cli_main(["cache", "--data", data, "--cache-dir", cache, "--split", "test", "--quiet"]) == 0
+    assert json.loads(capsys.readouterr().out)["test"]["computed"] == 2
+    vocab = str(tmp_path / "vocab.npy")
+    assert cli_main(["vocab", "--data", data, "--num", "5", "--out", vocab]) == 0
+    assert json.loads(capsys.readouterr().out)["shape"] == [5, 8, 3]
+    assert cli_main(["vocab", "--cache", cache, "--num", "2", "--out", str(tmp_path / "v2.npy")]) == 0
+    assert json.loads(capsys.readouterr().out)["trajectories"] == 2
+    assert cli_main(["viz", "--data", data, "--split", "test", "--index", "0", "--vocab", vocab, "--out", out]) == 0
+    written = capsys.readouterr().out.split()
+    assert len(written) == 2 and all(os.path.getsize(p) > 10_000 for p in written)
+    assert cli_main(["viz", "--data", str(tmp_path / "missing"), "--families", "--out", out]) == 2
+    assert "cophy synth" in capsys.readouterr().err
+    meta = load_gzip_pickle(
+        os.path.join(
+            data,
+            "scenes",
+            "test",
+            json.load(open(os.path.join(data, "manifest.json")))["tokens"]["test"][0] + ".pkl.gz",
+        )
+    )
+    assert meta.split == "test"
