@@ -6,10 +6,11 @@ import pickle
 
 import numpy as np
 import pytest
+from shapely.geometry import Polygon
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import SCENARIO_FAMILIES, SyntheticWorldConfig
-from cophy_agent.geometry import global_to_local
+from cophy_agent.geometry import box_corners, global_to_local
 from cophy_agent.synthetic.paths import Path
 from cophy_agent.synthetic.world import (
     SyntheticSceneLoader,
@@ -131,10 +132,27 @@ def test_expert_yields_brakes_and_changes_lanes(world_cfg):
         assert ped.ego_velocity[-1, 0] < ped.ego_velocity[ped.current_index, 0]
     brake = generate_record(world_cfg, 5, "train", 2, family="car_follow_braking")
     assert brake.ego_velocity[-1, 0] < brake.ego_velocity[0, 0] - 1.0
-    lane = generate_record(world_cfg, 5, "train", 3, family="static_obstacle")
-    start = lane.ego_poses[0]
-    end_local = global_to_local(lane.ego_poses[-1][None], start)[0]
-    assert end_local[1] > 0.5 * world_cfg.lane_width  # moved left by about a lane
+    for i in range(4):
+        lane = generate_record(world_cfg, 5, "train", i, family="static_obstacle")
+        obstacles = [k for k, n in enumerate(lane.actor_names) if n in ("traffic_cone", "barrier", "generic_object")]
+        assert obstacles
+        ego_boxes = [
+            _footprint(p, world_cfg.ego_rear_axle_to_center, world_cfg.ego_length, world_cfg.ego_width)
+            for p in lane.ego_poses
+        ]
+        for k in obstacles:
+            length, width, _ = lane.actor_sizes[k]
+            obstacle = _footprint(lane.actor_poses[k, 0], 0.0, length, width)
+            assert not any(box.intersects(obstacle) for box in ego_boxes), f"scene {i} hits obstacle {k}"
+            # at the end the ego is beside the obstacle, to its left, by about a lane
+            side = global_to_local(lane.ego_poses[-1][None], lane.actor_poses[k, 0])[0]
+            assert side[1] > width / 2 + world_cfg.ego_width / 2, f"scene {i}: not left of obstacle {k}"
+
+
+def _footprint(pose, forward_offset, length, width):
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    corners = box_corners(pose[0] + c * forward_offset, pose[1] + s * forward_offset, pose[2], length, width)[0]
+    return Polygon(corners)
 
 
 def test_descriptions_say_what_happens(family_records):

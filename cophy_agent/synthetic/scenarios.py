@@ -339,9 +339,9 @@ def static_obstacle(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> Scen
     cruise = float(rng.uniform(6.0, 10.0))
     v0 = cruise
     s_ego_t0 = cfg.road_length_behind
-    s_obs = s_ego_t0 + float(rng.uniform(28.0, 50.0))
-    lc_len = max(25.0, 3.0 * cruise)
-    s_lc0 = s_obs - 8.0 - lc_len - cfg.ego_front
+    s_obs = s_ego_t0 + float(rng.uniform(16.0, 30.0))  # inside the 32 m BEV window at t = 0
+    lc_len = max(20.0, 2.5 * cruise)
+    s_lc0 = s_obs - 6.0 - lc_len - cfg.ego_front
     w = cfg.lane_width
 
     def offset(s):
