@@ -23,10 +23,12 @@ def _bev_extent(cfg: CoPhyConfig):
 
 
 def draw_bev(ax, sem: np.ndarray, cfg: CoPhyConfig, title: str = "") -> None:
-    """Show a BEV class map (H, W) forward-up, left-left, in metres (x up, y to the left)."""
-    ax.imshow(
-        colorize(bev_to_display(np.asarray(sem)), cfg.bev_class_names), extent=_bev_extent(cfg), interpolation="nearest"
-    )
+    """Show a BEV class map (H, W) forward-up, left-left, in metres; the axis limits stay on the map."""
+    extent = _bev_extent(cfg)
+    ax.imshow(colorize(bev_to_display(np.asarray(sem)), cfg.bev_class_names), extent=extent, interpolation="nearest")
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_autoscale_on(False)
     ax.set_xlabel("y [m] (left +)")
     ax.set_ylabel("x [m] (forward)")
     if title:
