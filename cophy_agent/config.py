@@ -95,7 +95,60 @@ class CoPhyConfig:
     # ---- trajectory vocabulary -------------------------------------------------
     num_prototypes: int = 256  # N
     vocab_seed: int = 0
-    vocab_path: str = ""  # .npy (N, num_poses, 3); empty: build from data
+    vocab_path: str = ""  # .npy (N, num_poses, 3) from `cophy vocab`; empty: taken from the checkpoint
+
+    # ---- encoder E_theta (TransFuser-style camera + LiDAR fusion) ---------------
+    image_backbone: str = "resnet34"  # a timm model name, or "tiny_resnet"
+    lidar_backbone: str = "resnet34"
+    backbone_pretrained: bool = False  # timm weights: from backbone_weights_dir, else the timm cache/hub
+    backbone_weights_dir: str = ""  # folder with <backbone name>.safetensors / .pth files
+    image_downsample: int = 1  # average-pool the stitched camera by this factor before the backbone
+    image_token_grid: Tuple[int, int] = (8, 32)  # image tokens after pooling the backbone output
+    bev_grid: int = 8  # B0 is a bev_grid x bev_grid token map over the LiDAR range (+-32 m)
+    d_model: int = 256
+    num_heads: int = 8
+    ffn_dim: int = 1024
+    dropout: float = 0.0
+    fusion_layers: int = 2
+
+    # ---- cognition (C, BE, cognitive score) --------------------------------------
+    text_encoder: str = "minilm"  # minilm (offline default, 384-d) | clip (paper: CLIP ViT-L/14 text, 768-d)
+    text_encoder_path: str = ""  # local weights; empty: the packaged / cached default
+    clip_model: str = "ViT-L-14"
+    cognitive_dim: int = 384  # = the text encoder's dimension
+    cognitive_proj_dim: int = 256  # MLP_t / MLP_c output size of the cognitive scorer
+    command: str = ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
+
+    # ---- planner: refiner pi_theta, world model WM, decoder, scores ---------------
+    refiner_layers: int = 2
+    wm_layers: int = 2
+    decoder_channels: Tuple[int, ...] = (128, 64, 64, 32, 32)  # one x2 upsampling stage each
+    score_channels: int = 128
+    trajectory_norm: Tuple[float, float, float] = (32.0, 16.0, 1.0)  # x, y, heading scales for TE / offsets
+    selection_threshold: float = 0.5  # psi: candidates with s_co >= psi are eligible
+    decode_imagined: bool = True  # decode the selected candidate's imagined maps at inference
+
+    # ---- losses (L_IL = sum of weighted terms) -----------------------------------
+    traj_loss_candidates: str = "nearest"  # nearest: the candidate whose prototype is nearest the expert | all
+    phy_sigma: float = 1.0  # s_phy target = softmax(-d / sigma), d = mean L2 to the expert (m)
+    co_temperature: float = 0.1  # epsilon of the InfoNCE cognitive loss
+    co_num_negatives: int = 5  # farthest candidates used as negatives
+    focal_gamma: float = 2.0
+    wm_loss_steps: str = "all"  # all: supervise every imagined step of candidate j | last: B_K only (paper)
+    w_traj: float = 1.0
+    w_distill: float = 1.0
+    w_wm: float = 1.0
+    w_phy: float = 1.0
+    w_co: float = 1.0
+    w_map: float = 1.0  # current-map auxiliary loss on the decoded B0
+
+    # ---- optimisation ----------------------------------------------------------------
+    lr: float = 5e-5
+    weight_decay: float = 1e-2
+    max_epochs: int = 30
+    warmup_epochs: float = 1.0
+    batch_size: int = 8
+    schedule_total_steps: int = 0  # >0: step-wise warm-up + cosine over this many steps; 0: per epoch
 
     # ---- derived values ----------------------------------------------------------
     @property
@@ -138,7 +191,66 @@ class CoPhyConfig:
             offsets.append(int(round(n)))
         return tuple(offsets)
 
+    @classmethod
+    def paper(cls, **overrides) -> "CoPhyConfig":
+        """The paper's settings: ResNet-34 branches, N=256, K=2, lr 5e-5, 30 epochs (CLIP text: set text_encoder)."""
+        return cls(**overrides)
+
+    @classmethod
+    def tiny(cls, **overrides) -> "CoPhyConfig":
+        """A model of about a million parameters that trains on a CPU in minutes."""
+        values = dict(
+            image_backbone="tiny_resnet",
+            lidar_backbone="tiny_resnet",
+            image_downsample=2,
+            image_token_grid=(4, 16),
+            d_model=64,
+            num_heads=4,
+            ffn_dim=128,
+            fusion_layers=1,
+            refiner_layers=1,
+            wm_layers=1,
+            decoder_channels=(32, 32, 16, 16, 16),
+            score_channels=32,
+            cognitive_proj_dim=64,
+            num_prototypes=64,
+            lr=2e-3,
+            max_epochs=8,
+            warmup_epochs=0.5,
+            batch_size=16,
+        )
+        values.update(overrides)
+        return cls(**values)
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "CoPhyConfig":
+        if name not in ("paper", "tiny"):
+            raise ValueError(f"unknown preset {name!r}; use 'paper' or 'tiny'")
+        return getattr(cls, name)(**overrides)
+
     def __post_init__(self) -> None:
+        for name in ("image_token_grid", "decoder_channels", "trajectory_norm", "stitched_cameras",
+                     "bev_class_names", "static_object_names", "vehicle_names", "pedestrian_names"):
+            value = getattr(self, name)
+            if isinstance(value, list):  # Hydra / JSON give lists
+                setattr(self, name, tuple(value))
+        if self.traj_loss_candidates not in ("nearest", "all"):
+            raise ValueError(f"traj_loss_candidates must be 'nearest' or 'all', got {self.traj_loss_candidates!r}")
+        if self.wm_loss_steps not in ("all", "last"):
+            raise ValueError(f"wm_loss_steps must be 'all' or 'last', got {self.wm_loss_steps!r}")
+        if self.d_model % self.num_heads:
+            raise ValueError(f"d_model={self.d_model} must be divisible by num_heads={self.num_heads}")
+        if self.bev_grid % 2:
+            raise ValueError(f"bev_grid must be even (the decoder uses its forward half), got {self.bev_grid}")
+        upsampled = (self.bev_grid // 2) * 2 ** len(self.decoder_channels)
+        if upsampled != self.bev_pixel_height:
+            raise ValueError(
+                f"decoder_channels has {len(self.decoder_channels)} x2 stages: {self.bev_grid // 2} rows -> "
+                f"{upsampled}, but bev_pixel_height is {self.bev_pixel_height}; use "
+                f"log2({self.bev_pixel_height} / {self.bev_grid // 2}) stages"
+            )
+        if self.co_num_negatives >= self.num_prototypes:
+            raise ValueError(f"co_num_negatives={self.co_num_negatives} must be < num_prototypes={self.num_prototypes}")
         if self.num_poses <= 0:
             raise ValueError(f"num_poses must be positive, got {self.num_poses}")
         if self.wm_steps <= 0:

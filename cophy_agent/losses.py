@@ -1,0 +1,99 @@
+"""CoPhy's imitation-learning losses; every term is returned separately, weights come from the config."""
+
+from __future__ import annotations
+
+from typing import Dict
+
+import torch
+import torch.nn.functional as F
+
+from cophy_agent.config import CoPhyConfig
+
+
+def focal_loss(logits: torch.Tensor, target: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Multi-class focal loss; logits (B, C, H, W), target (B, H, W) class ids."""
+    logp = F.log_softmax(logits, dim=1)
+    logp_t = logp.gather(1, target.long()[:, None]).squeeze(1)  # (B, H, W)
+    return (-(1.0 - logp_t.exp()) ** gamma * logp_t).mean()
+
+
+def trajectory_distance(candidates: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
+    """Mean L2 (m) over poses between candidates (B, N, T, 3) and the expert (B, T, 3) -> (B, N)."""
+    return (candidates[..., :2] - expert[:, None, :, :2]).norm(dim=-1).mean(-1)
+
+
+def ego_box_mask(poses: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """Pixels of the BEV grid covered by the ego footprint at rear-axle poses (B, 3) -> bool (B, H, W)."""
+    h, w, size = cfg.bev_pixel_height, cfg.bev_pixel_width, cfg.bev_pixel_size
+    xs = (torch.arange(h, device=poses.device, dtype=poses.dtype) + 0.5) * size  # row centres: x
+    ys = (torch.arange(w, device=poses.device, dtype=poses.dtype) + 0.5 - w / 2) * size  # col centres: y
+    gx, gy = torch.meshgrid(xs, ys, indexing="ij")  # (H, W)
+    c, s = torch.cos(poses[:, 2])[:, None, None], torch.sin(poses[:, 2])[:, None, None]
+    cx = poses[:, 0, None, None] + c * cfg.ego_rear_axle_to_center
+    cy = poses[:, 1, None, None] + s * cfg.ego_rear_axle_to_center
+    dx, dy = gx[None] - cx, gy[None] - cy
+    along = c * dx + s * dy
+    across = -s * dx + c * dy
+    return (along.abs() <= cfg.ego_length / 2) & (across.abs() <= cfg.ego_width / 2)
+
+
+def world_model_targets(future_maps: torch.Tensor, candidate: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """M_k^j: the future maps (B, K, H, W) with candidate j's ego box (B, T, 3) drawn at its pose at each t_k."""
+    out = future_maps.clone().long()
+    for k, offset in enumerate(cfg.future_frame_offsets()):
+        pose = candidate[:, offset - 1]  # pose index of time t_k
+        out[:, k][ego_box_mask(pose, cfg)] = cfg.bev_class_ids["ego"]
+    return out
+
+
+def il_losses(cfg: CoPhyConfig, model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict,
+              prior: torch.Tensor) -> Dict[str, torch.Tensor]:
+    """All IL terms and their weighted sum ``loss``.  ``plan`` was computed with C = ``prior``."""
+    expert = targets["trajectory"].to(plan["candidates"])  # (B, T, 3)
+    candidates = plan["candidates"]  # (B, N, T, 3)
+    b, n = candidates.shape[:2]
+    rows = torch.arange(b, device=candidates.device)
+
+    # L_traj: nearest-prototype candidate (default) or all candidates
+    if cfg.traj_loss_candidates == "nearest":
+        nearest = trajectory_distance(model.prototypes[None].expand(b, -1, -1, -1), expert).argmin(dim=1)
+        l_traj = F.l1_loss(candidates[rows, nearest], expert)
+    else:
+        l_traj = F.l1_loss(candidates, expert[:, None].expand_as(candidates))
+
+    # L_distill = 1 - cos(BE(B0), C)
+    l_distill = (1.0 - F.cosine_similarity(encoded["cognitive_vector"], prior, dim=-1)).mean()
+
+    # L_phy: soft cross-entropy to softmax(-d / sigma)
+    dist = trajectory_distance(candidates.detach(), expert)  # (B, N)
+    target_phy = F.softmax(-dist / cfg.phy_sigma, dim=-1)
+    l_phy = -(target_phy * F.log_softmax(plan["s_phy_logits"], dim=-1)).sum(-1).mean()
+
+    # L_co: InfoNCE, expert positive, the farthest candidates negative
+    scorer = model.cognitive_scorer
+    anchor = scorer.embed_cognition(prior)  # (B, P)
+    far = dist.topk(cfg.co_num_negatives, dim=1).indices  # (B, n_neg)
+    negatives = candidates[rows[:, None], far]  # (B, n_neg, T, 3)
+    embedded = scorer.embed_trajectories(torch.cat([expert[:, None], negatives], dim=1))  # (B, 1 + n_neg, P)
+    logits = (embedded * anchor[:, None]).sum(-1) / cfg.co_temperature
+    l_co = F.cross_entropy(logits, torch.zeros(b, dtype=torch.long, device=logits.device))
+
+    # L_WM: focal loss on one sampled candidate's imagined maps (ego box drawn at its poses)
+    j = torch.randint(0, n, (b,), device=candidates.device)
+    imagined = model.decode_candidates(plan["wm_states"], j)  # (B, K, C, H, W)
+    wm_target = world_model_targets(targets["future_bev_semantic_maps"].to(candidates.device),
+                                    candidates[rows, j].detach(), cfg)
+    if cfg.wm_loss_steps == "last":
+        imagined, wm_target = imagined[:, -1:], wm_target[:, -1:]
+    l_wm = focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma)
+
+    # current-map auxiliary loss on the decoded B0
+    l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device),
+                       cfg.focal_gamma)
+
+    terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
+    weights = {"traj": cfg.w_traj, "distill": cfg.w_distill, "phy": cfg.w_phy, "co": cfg.w_co, "wm": cfg.w_wm,
+               "map": cfg.w_map}
+    out = {f"loss_{k}": v for k, v in terms.items()}
+    out["loss"] = sum(weights[k] * v for k, v in terms.items())
+    return out

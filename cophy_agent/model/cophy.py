@@ -1,0 +1,91 @@
+"""The CoPhy model: encoder -> BE -> refiner -> world model -> decoder / physical and cognitive scores -> selection."""
+
+from __future__ import annotations
+
+from typing import Dict, Optional
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
+from cophy_agent.model.decoder import SpatialDecoder
+from cophy_agent.model.encoder import BEVEncoder
+from cophy_agent.model.scoring import PhysicalScoreHead
+from cophy_agent.model.selection import hierarchical_select
+from cophy_agent.model.trajectory import Refiner, TrajectoryEncoder
+from cophy_agent.model.world_model import WorldModel
+
+
+class CoPhyModel(nn.Module):
+    """All CoPhy modules but the VLM.  ``prototypes`` (N, T, 3) is a frozen buffer (not a parameter)."""
+
+    def __init__(self, cfg: CoPhyConfig, prototypes: torch.Tensor):
+        super().__init__()
+        expected = (cfg.num_prototypes, cfg.num_poses, 3)
+        if tuple(prototypes.shape) != expected:
+            raise ValueError(f"prototypes must have shape {expected} (num_prototypes, num_poses, 3), "
+                             f"got {tuple(prototypes.shape)}")
+        self.cfg = cfg
+        self.encoder = BEVEncoder(cfg)
+        self.tokenizer = BEVTokenizer(cfg)
+        self.traj_encoder = TrajectoryEncoder(cfg)
+        self.refiner = Refiner(cfg)
+        self.world_model = WorldModel(cfg)
+        self.decoder = SpatialDecoder(cfg)
+        self.physical_head = PhysicalScoreHead(cfg)
+        self.cognitive_scorer = CognitiveScorer(cfg)
+        self.register_buffer("prototypes", prototypes.detach().float().clone())
+
+    def encode(self, features: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+        """B0 (B, T, d), status token (B, d), c_hat = BE(B0) (B, c) and the decoded current map (B, classes, H, W)."""
+        bev, status = self.encoder(features)
+        return {
+            "bev_tokens": bev,
+            "status_token": status,
+            "cognitive_vector": self.tokenizer(bev),
+            "bev_semantic_map": self.decoder(bev),
+        }
+
+    def plan(self, encoded: Dict[str, torch.Tensor], c: torch.Tensor) -> Dict:
+        """Refine the N prototypes, imagine K steps for each, score them.  c: (B, cognitive_dim)."""
+        bev, status = encoded["bev_tokens"], encoded["status_token"]
+        b = bev.shape[0]
+        protos = self.prototypes[None].expand(b, -1, -1, -1)  # (B, N, T, 3)
+        memory = torch.cat([bev, status[:, None]], dim=1)
+        candidates = self.refiner(protos, self.traj_encoder(protos), memory, c)  # (B, N, T, 3)
+        maps, egos = self.world_model(bev, self.traj_encoder(candidates), c)
+        s_phy_logits = self.physical_head(maps, egos)  # (B, N)
+        return {
+            "candidates": candidates,
+            "wm_states": maps,  # K x (B, N, T, d)
+            "wm_egos": egos,  # K x (B, N, d)
+            "s_phy_logits": s_phy_logits,
+            "s_phy": F.softmax(s_phy_logits, dim=-1),
+            "s_co": self.cognitive_scorer(candidates, c),
+        }
+
+    def decode_candidates(self, wm_states, index: torch.Tensor) -> torch.Tensor:
+        """Imagined maps of one candidate per sample: index (B,) -> logits (B, K, classes, H, W)."""
+        b = index.shape[0]
+        rows = torch.arange(b, device=index.device)
+        picked = torch.stack([state[rows, index] for state in wm_states], dim=1)  # (B, K, T, d)
+        logits = self.decoder(picked.flatten(0, 1))
+        return logits.unflatten(0, (b, len(wm_states)))
+
+    def forward(self, features: Dict[str, torch.Tensor], c: Optional[torch.Tensor] = None,
+                decode_imagined: Optional[bool] = None) -> Dict[str, torch.Tensor]:
+        """Inference: C = ``c`` (e.g. an encoded command) or BE(B0); returns the selected trajectory (B, T, 3)
+        plus candidates, scores and (optionally) the selected candidate's imagined maps."""
+        encoded = self.encode(features)
+        cond = encoded["cognitive_vector"] if c is None else c.to(encoded["cognitive_vector"])
+        if cond.shape[0] == 1 and encoded["bev_tokens"].shape[0] > 1:
+            cond = cond.expand(encoded["bev_tokens"].shape[0], -1)
+        out = self.plan(encoded, cond)
+        index = hierarchical_select(out["s_phy"], out["s_co"], self.cfg.selection_threshold)
+        rows = torch.arange(index.shape[0], device=index.device)
+        result = {**encoded, **out, "selected_index": index, "trajectory": out["candidates"][rows, index]}
+        if self.cfg.decode_imagined if decode_imagined is None else decode_imagined:
+            result["imagined_maps"] = self.decode_candidates(out["wm_states"], index)
+        return result

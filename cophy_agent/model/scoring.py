@@ -1,0 +1,36 @@
+"""The physical score head: conv-compressed {B_k} + {e_k} -> MLP -> one logit per candidate."""
+
+from __future__ import annotations
+
+from typing import List
+
+import torch
+from torch import nn
+
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.model.cognition import mlp
+
+
+class PhysicalScoreHead(nn.Module):
+    """Maps K imagined states (B, N, T, d) and K ego features (B, N, d) to logits (B, N) (softmax over N)."""
+
+    def __init__(self, cfg: CoPhyConfig):
+        super().__init__()
+        self.cfg = cfg
+        c = cfg.score_channels
+        self.compress = nn.Sequential(
+            nn.Conv2d(cfg.wm_steps * cfg.d_model, c, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 3, stride=2, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 3, stride=2, padding=1), nn.ReLU(inplace=True),
+            nn.AdaptiveAvgPool2d(1),
+        )
+        self.head = mlp([c + cfg.wm_steps * cfg.d_model, cfg.d_model, 1])
+
+    def forward(self, maps: List[torch.Tensor], egos: List[torch.Tensor]) -> torch.Tensor:
+        b, n, t, d = maps[0].shape
+        g = self.cfg.bev_grid
+        stacked = torch.cat(maps, dim=-1)  # (B, N, T, K*d): temporal concatenation
+        grid = stacked.reshape(b * n, t, -1).transpose(1, 2).reshape(b * n, -1, g, g)
+        vec = self.compress(grid).flatten(1)  # (B*N, c)
+        ego = torch.cat(egos, dim=-1).reshape(b * n, -1)  # (B*N, K*d)
+        return self.head(torch.cat([vec, ego], dim=-1)).reshape(b, n)
