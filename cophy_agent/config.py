@@ -192,12 +192,12 @@ class CoPhyConfig:
         return tuple(offsets)
 
     @classmethod
-    def paper(cls, **overrides) -> "CoPhyConfig":
+    def paper(cls, **overrides) -> CoPhyConfig:
         """The paper's settings: ResNet-34 branches, N=256, K=2, lr 5e-5, 30 epochs (CLIP text: set text_encoder)."""
         return cls(**overrides)
 
     @classmethod
-    def tiny(cls, **overrides) -> "CoPhyConfig":
+    def tiny(cls, **overrides) -> CoPhyConfig:
         """A model of about a million parameters that trains on a CPU in minutes."""
         values = dict(
             image_backbone="tiny_resnet",
@@ -223,14 +223,22 @@ class CoPhyConfig:
         return cls(**values)
 
     @classmethod
-    def preset(cls, name: str, **overrides) -> "CoPhyConfig":
+    def preset(cls, name: str, **overrides) -> CoPhyConfig:
         if name not in ("paper", "tiny"):
             raise ValueError(f"unknown preset {name!r}; use 'paper' or 'tiny'")
         return getattr(cls, name)(**overrides)
 
     def __post_init__(self) -> None:
-        for name in ("image_token_grid", "decoder_channels", "trajectory_norm", "stitched_cameras",
-                     "bev_class_names", "static_object_names", "vehicle_names", "pedestrian_names"):
+        for name in (
+            "image_token_grid",
+            "decoder_channels",
+            "trajectory_norm",
+            "stitched_cameras",
+            "bev_class_names",
+            "static_object_names",
+            "vehicle_names",
+            "pedestrian_names",
+        ):
             value = getattr(self, name)
             if isinstance(value, list):  # Hydra / JSON give lists
                 setattr(self, name, tuple(value))

@@ -14,7 +14,7 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor, gamma: float) -> torc
     """Multi-class focal loss; logits (B, C, H, W), target (B, H, W) class ids."""
     logp = F.log_softmax(logits, dim=1)
     logp_t = logp.gather(1, target.long()[:, None]).squeeze(1)  # (B, H, W)
-    return (-(1.0 - logp_t.exp()) ** gamma * logp_t).mean()
+    return (-((1.0 - logp_t.exp()) ** gamma) * logp_t).mean()
 
 
 def trajectory_distance(candidates: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
@@ -46,8 +46,9 @@ def world_model_targets(future_maps: torch.Tensor, candidate: torch.Tensor, cfg:
     return out
 
 
-def il_losses(cfg: CoPhyConfig, model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict,
-              prior: torch.Tensor) -> Dict[str, torch.Tensor]:
+def il_losses(
+    cfg: CoPhyConfig, model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict, prior: torch.Tensor
+) -> Dict[str, torch.Tensor]:
     """All IL terms and their weighted sum ``loss``.  ``plan`` was computed with C = ``prior``."""
     expert = targets["trajectory"].to(plan["candidates"])  # (B, T, 3)
     candidates = plan["candidates"]  # (B, N, T, 3)
@@ -81,19 +82,25 @@ def il_losses(cfg: CoPhyConfig, model, encoded: Dict[str, torch.Tensor], plan: D
     # L_WM: focal loss on one sampled candidate's imagined maps (ego box drawn at its poses)
     j = torch.randint(0, n, (b,), device=candidates.device)
     imagined = model.decode_candidates(plan["wm_states"], j)  # (B, K, C, H, W)
-    wm_target = world_model_targets(targets["future_bev_semantic_maps"].to(candidates.device),
-                                    candidates[rows, j].detach(), cfg)
+    wm_target = world_model_targets(
+        targets["future_bev_semantic_maps"].to(candidates.device), candidates[rows, j].detach(), cfg
+    )
     if cfg.wm_loss_steps == "last":
         imagined, wm_target = imagined[:, -1:], wm_target[:, -1:]
     l_wm = focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma)
 
     # current-map auxiliary loss on the decoded B0
-    l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device),
-                       cfg.focal_gamma)
+    l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device), cfg.focal_gamma)
 
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
-    weights = {"traj": cfg.w_traj, "distill": cfg.w_distill, "phy": cfg.w_phy, "co": cfg.w_co, "wm": cfg.w_wm,
-               "map": cfg.w_map}
+    weights = {
+        "traj": cfg.w_traj,
+        "distill": cfg.w_distill,
+        "phy": cfg.w_phy,
+        "co": cfg.w_co,
+        "wm": cfg.w_wm,
+        "map": cfg.w_map,
+    }
     out = {f"loss_{k}": v for k, v in terms.items()}
     out["loss"] = sum(weights[k] * v for k, v in terms.items())
     return out

@@ -160,3 +160,55 @@ def families_figure(items: Sequence[Dict], cfg: CoPhyConfig):
             ax.axis("off")
     fig.tight_layout()
     return fig
+
+
+def figure_to_array(fig) -> np.ndarray:
+    """Render a figure to an RGB array (H, W, 3) uint8 and close it."""
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return image
+
+
+def prediction_figure(out: Dict, targets: Dict, cfg: CoPhyConfig, index: int = 0, title: str = ""):
+    """One sample: candidates (coloured by s_phy), the selected and the expert trajectory on the current map;
+    the selected candidate's imagined maps beside the ground-truth future maps (ego box at its poses)."""
+    import torch
+
+    from cophy_agent.losses import world_model_targets
+
+    def arr(x):
+        return x.detach().cpu().numpy() if torch.is_tensor(x) else np.asarray(x)
+
+    k = cfg.wm_steps
+    fig, axes = plt.subplots(2, 1 + k, figsize=(3.3 * (1 + k), 6.4))
+    cands, s_phy = arr(out["candidates"][index]), arr(out["s_phy"][index])
+    selected = arr(out["trajectory"][index])
+    expert = arr(targets["trajectory"][index])
+    ax = axes[0, 0]
+    draw_bev(ax, arr(targets["bev_semantic_map"][index]), cfg, "candidates (s_phy), selected, expert")
+    order = np.argsort(s_phy)
+    cmap = plt.get_cmap("viridis")
+    top = max(float(s_phy.max()), 1e-9)
+    for i in order:
+        draw_trajectory(ax, cands[i], style="-", color=cmap(float(s_phy[i]) / top), lw=0.6, ms=0, alpha=0.6)
+    draw_trajectory(ax, expert, color="black", label="expert")
+    draw_trajectory(ax, selected, color="red", label="selected")
+    ax.legend(loc="lower left", fontsize=6)
+    ax = axes[1, 0]
+    draw_bev(ax, arr(out["bev_semantic_map"][index]).argmax(0), cfg, "decoded current map (B0)")
+    draw_trajectory(ax, selected, color="red")
+    if "imagined_maps" in out:
+        sel = torch.as_tensor(selected)[None].float()
+        gt = world_model_targets(torch.as_tensor(arr(targets["future_bev_semantic_maps"][index]))[None], sel, cfg)[0]
+        imagined = arr(out["imagined_maps"][index]).argmax(1)  # (K, H, W)
+        for step in range(k):
+            t = cfg.wm_step_times[step]
+            draw_bev(axes[0, 1 + step], gt[step].numpy(), cfg, f"ground truth t = {t:.1f} s")
+            draw_bev(axes[1, 1 + step], imagined[step], cfg, f"imagined t = {t:.1f} s")
+            for row in (0, 1):
+                draw_trajectory(axes[row, 1 + step], selected, color="red")
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig

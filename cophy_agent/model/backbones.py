@@ -23,8 +23,15 @@ def make_backbone(name: str, in_chans: int, pretrained: bool = False, weights_di
 
         if pretrained:
             raise ValueError("tiny_resnet has no pretrained weights; set backbone_pretrained=False")
-        return ResNet(BasicBlock, [1, 1, 1, 1], num_classes=0, in_chans=in_chans, channels=(16, 32, 64, 128),
-                      stem_width=16, global_pool="")
+        return ResNet(
+            BasicBlock,
+            [1, 1, 1, 1],
+            num_classes=0,
+            in_chans=in_chans,
+            channels=(16, 32, 64, 128),
+            stem_width=16,
+            global_pool="",
+        )
     if name not in timm.list_models():
         raise ValueError(f"unknown timm backbone {name!r} (image_backbone / lidar_backbone)")
     use_hub = pretrained and not weights_dir

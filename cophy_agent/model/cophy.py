@@ -25,8 +25,9 @@ class CoPhyModel(nn.Module):
         super().__init__()
         expected = (cfg.num_prototypes, cfg.num_poses, 3)
         if tuple(prototypes.shape) != expected:
-            raise ValueError(f"prototypes must have shape {expected} (num_prototypes, num_poses, 3), "
-                             f"got {tuple(prototypes.shape)}")
+            raise ValueError(
+                f"prototypes must have shape {expected} (num_prototypes, num_poses, 3), got {tuple(prototypes.shape)}"
+            )
         self.cfg = cfg
         self.encoder = BEVEncoder(cfg)
         self.tokenizer = BEVTokenizer(cfg)
@@ -74,8 +75,12 @@ class CoPhyModel(nn.Module):
         logits = self.decoder(picked.flatten(0, 1))
         return logits.unflatten(0, (b, len(wm_states)))
 
-    def forward(self, features: Dict[str, torch.Tensor], c: Optional[torch.Tensor] = None,
-                decode_imagined: Optional[bool] = None) -> Dict[str, torch.Tensor]:
+    def forward(
+        self,
+        features: Dict[str, torch.Tensor],
+        c: Optional[torch.Tensor] = None,
+        decode_imagined: Optional[bool] = None,
+    ) -> Dict[str, torch.Tensor]:
         """Inference: C = ``c`` (e.g. an encoded command) or BE(B0); returns the selected trajectory (B, T, 3)
         plus candidates, scores and (optionally) the selected candidate's imagined maps."""
         encoded = self.encode(features)

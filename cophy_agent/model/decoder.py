@@ -16,8 +16,12 @@ class SpatialDecoder(nn.Module):
         self.cfg = cfg
         layers, ch = [], cfg.d_model
         for out_ch in cfg.decoder_channels:
-            layers += [nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
-                       nn.Conv2d(ch, out_ch, 3, padding=1), nn.BatchNorm2d(out_ch), nn.ReLU(inplace=True)]
+            layers += [
+                nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
+                nn.Conv2d(ch, out_ch, 3, padding=1),
+                nn.BatchNorm2d(out_ch),
+                nn.ReLU(inplace=True),
+            ]
             ch = out_ch
         layers.append(nn.Conv2d(ch, cfg.num_bev_classes, 1))
         self.net = nn.Sequential(*layers)

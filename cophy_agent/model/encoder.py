@@ -13,8 +13,9 @@ from cophy_agent.model.backbones import feature_channels, make_backbone
 
 
 def transformer_encoder(cfg: CoPhyConfig, layers: int) -> nn.TransformerEncoder:
-    layer = nn.TransformerEncoderLayer(cfg.d_model, cfg.num_heads, cfg.ffn_dim, cfg.dropout, batch_first=True,
-                                       norm_first=True)
+    layer = nn.TransformerEncoderLayer(
+        cfg.d_model, cfg.num_heads, cfg.ffn_dim, cfg.dropout, batch_first=True, norm_first=True
+    )
     return nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
 
 
@@ -29,14 +30,16 @@ class BEVEncoder(nn.Module):
         d = cfg.d_model
         g = cfg.bev_grid
         if cfg.use_camera:
-            self.image_backbone = make_backbone(cfg.image_backbone, 3, cfg.backbone_pretrained,
-                                                cfg.backbone_weights_dir)
+            self.image_backbone = make_backbone(
+                cfg.image_backbone, 3, cfg.backbone_pretrained, cfg.backbone_weights_dir
+            )
             self.image_proj = nn.Conv2d(feature_channels(self.image_backbone), d, 1)
             n_img = cfg.image_token_grid[0] * cfg.image_token_grid[1]
             self.image_pos = nn.Parameter(torch.randn(1, n_img, d) * 0.02)
         if cfg.use_lidar:
-            self.lidar_backbone = make_backbone(cfg.lidar_backbone, 1, cfg.backbone_pretrained,
-                                                cfg.backbone_weights_dir)
+            self.lidar_backbone = make_backbone(
+                cfg.lidar_backbone, 1, cfg.backbone_pretrained, cfg.backbone_weights_dir
+            )
             self.lidar_proj = nn.Conv2d(feature_channels(self.lidar_backbone), d, 1)
         else:
             self.bev_queries = nn.Parameter(torch.randn(1, g * g, d) * 0.02)

@@ -19,9 +19,12 @@ class PhysicalScoreHead(nn.Module):
         self.cfg = cfg
         c = cfg.score_channels
         self.compress = nn.Sequential(
-            nn.Conv2d(cfg.wm_steps * cfg.d_model, c, 1), nn.ReLU(inplace=True),
-            nn.Conv2d(c, c, 3, stride=2, padding=1), nn.ReLU(inplace=True),
-            nn.Conv2d(c, c, 3, stride=2, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(cfg.wm_steps * cfg.d_model, c, 1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 3, stride=2, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c, c, 3, stride=2, padding=1),
+            nn.ReLU(inplace=True),
             nn.AdaptiveAvgPool2d(1),
         )
         self.head = mlp([c + cfg.wm_steps * cfg.d_model, cfg.d_model, 1])

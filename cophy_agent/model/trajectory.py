@@ -30,8 +30,9 @@ class Refiner(nn.Module):
         self.cfg = cfg
         d = cfg.d_model
         self.c_proj = nn.Linear(cfg.cognitive_dim, d)
-        layer = nn.TransformerDecoderLayer(d, cfg.num_heads, cfg.ffn_dim, cfg.dropout, batch_first=True,
-                                           norm_first=True)
+        layer = nn.TransformerDecoderLayer(
+            d, cfg.num_heads, cfg.ffn_dim, cfg.dropout, batch_first=True, norm_first=True
+        )
         self.decoder = nn.TransformerDecoder(layer, cfg.refiner_layers)
         self.head = mlp([d, d, 3 * cfg.num_poses])
         nn.init.zeros_(self.head[-1].weight)
@@ -44,6 +45,7 @@ class Refiner(nn.Module):
         scale = out.new_tensor(self.cfg.trajectory_norm)
         return self.head(out).unflatten(-1, (self.cfg.num_poses, 3)) * scale
 
-    def forward(self, prototypes: torch.Tensor, proto_emb: torch.Tensor, memory: torch.Tensor,
-                c: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, prototypes: torch.Tensor, proto_emb: torch.Tensor, memory: torch.Tensor, c: torch.Tensor
+    ) -> torch.Tensor:
         return prototypes + self.offsets(proto_emb, memory, c)  # (B, N, T, 3)

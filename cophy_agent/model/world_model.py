@@ -23,8 +23,11 @@ class WorldModel(nn.Module):
         self.c_proj = nn.Linear(cfg.cognitive_dim, d)
         self.net = transformer_encoder(cfg, cfg.wm_layers)
 
-    def forward(self, bev: torch.Tensor, e0: torch.Tensor, c: torch.Tensor) -> Tuple[List[torch.Tensor], List[torch.Tensor]]:
-        """bev (B, T, d) = B0, e0 (B, N, d) = TE(T_hat), c (B, cognitive_dim) -> K maps (B, N, T, d) and K e (B, N, d)."""
+    def forward(
+        self, bev: torch.Tensor, e0: torch.Tensor, c: torch.Tensor
+    ) -> Tuple[List[torch.Tensor], List[torch.Tensor]]:
+        """bev (B, T, d) = B0, e0 (B, N, d) = TE(T_hat), c (B, cognitive_dim)
+        -> K imagined states (B, N, T, d) and K ego features (B, N, d)."""
         b, n, d = e0.shape
         t = bev.shape[1]
         state = bev[:, None].expand(b, n, t, d).reshape(b * n, t, d)

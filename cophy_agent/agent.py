@@ -1,0 +1,200 @@
+"""``CoPhyAgent``: CoPhy as a NAVSIM agent (v1.1 and main), plus the optimiser, schedule and checkpoint loading."""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Dict, List, Optional
+
+import torch
+
+from cophy_agent import navsim_api as nav
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.features import CoPhyFeatureBuilder
+from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
+from cophy_agent.data.targets import CoPhyTargetBuilder
+from cophy_agent.data.vocabulary import load_vocabulary
+from cophy_agent.losses import il_losses
+from cophy_agent.model.cophy import CoPhyModel
+
+
+def warmup_cosine(total: float, warmup: float):
+    """LR factor: linear warm-up over ``warmup`` units, then cosine annealing to 0 at ``total``."""
+
+    def factor(step: int) -> float:
+        if warmup > 0 and step < warmup:
+            return (step + 1) / warmup
+        progress = min(1.0, (step - warmup) / max(1e-9, total - warmup))
+        return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+    return factor
+
+
+def load_agent_state(agent: torch.nn.Module, checkpoint_path: str) -> None:
+    """Load a Lightning checkpoint (keys prefixed ``agent.``) or a plain state dict into ``agent``; strict."""
+    if not os.path.isfile(checkpoint_path):
+        raise FileNotFoundError(f"checkpoint_path {checkpoint_path!r} does not exist")
+    ckpt = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
+    state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, dict) else ckpt
+    state = {(k[len("agent.") :] if k.startswith("agent.") else k): v for k, v in state.items()}
+    own = agent.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    wrong = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
+    if missing or unexpected or wrong:
+        parts = []
+        if missing:
+            parts.append(f"{len(missing)} missing (e.g. {missing[:3]})")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected (e.g. {unexpected[:3]})")
+        if wrong:
+            parts.append(
+                f"{len(wrong)} with other shapes (e.g. {wrong[0]}: {tuple(state[wrong[0]].shape)} in the "
+                f"checkpoint vs {tuple(own[wrong[0]].shape)} here)"
+            )
+        raise ValueError(
+            f"checkpoint {checkpoint_path} does not match {type(agent).__name__}: "
+            + "; ".join(parts)
+            + ". Is the agent config the one it was trained with?"
+        )
+    agent.load_state_dict(state, strict=True)
+
+
+class TrainableAgentMixin:
+    """Optimiser + schedule and loss-term bookkeeping shared by CoPhy and the trained baselines."""
+
+    _config: CoPhyConfig
+    last_loss_terms: Dict[str, float]
+
+    def get_optimizers(self):
+        cfg = self._config
+        params = [p for p in self.parameters() if p.requires_grad]
+        optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        if cfg.schedule_total_steps > 0:
+            steps_per_epoch = cfg.schedule_total_steps / max(1, cfg.max_epochs)
+            factor = warmup_cosine(cfg.schedule_total_steps, cfg.warmup_epochs * steps_per_epoch)
+            interval = "step"
+        else:
+            factor, interval = warmup_cosine(cfg.max_epochs, cfg.warmup_epochs), "epoch"
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": interval}}
+
+    def get_training_callbacks(self) -> list:
+        from cophy_agent.training.callbacks import LossTermsLogger
+
+        return [LossTermsLogger()]
+
+
+class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
+    """CoPhy for NAVSIM.
+
+    ``forward`` in training mode runs the encoder only; ``compute_loss`` then plans with the teacher prior
+    C from the targets (``cognitive_prior``) and returns L_IL.  In eval mode ``forward`` is the VLM-free
+    inference: C = BE(B0), or the encoded user command; it returns ``trajectory`` (B, 8, 3) and the
+    candidates, scores and imagined maps.
+    """
+
+    def __init__(
+        self,
+        config: Optional[CoPhyConfig] = None,
+        checkpoint_path: Optional[str] = None,
+        trajectory_sampling=None,
+        prior_store: str = "",
+        requires_scene: bool = False,
+    ):
+        cfg = config or CoPhyConfig()
+        sampling = trajectory_sampling or nav.TrajectorySampling(
+            num_poses=cfg.num_poses, interval_length=cfg.interval_length
+        )
+        if sampling.num_poses != cfg.num_poses:
+            raise ValueError(
+                f"trajectory_sampling has {sampling.num_poses} poses but config.num_poses is {cfg.num_poses}"
+            )
+        nav.init_abstract_agent(self, sampling, requires_scene=requires_scene)
+        self._config = cfg
+        self._checkpoint_path = checkpoint_path
+        self._prior_store = prior_store
+        if cfg.vocab_path:
+            prototypes = torch.from_numpy(load_vocabulary(cfg.vocab_path, cfg.num_prototypes, cfg.num_poses))
+        elif checkpoint_path:
+            prototypes = torch.zeros(cfg.num_prototypes, cfg.num_poses, 3)  # filled by initialize()
+        else:
+            raise ValueError(
+                "CoPhyAgent needs the trajectory vocabulary: set config.vocab_path (build it with "
+                "`cophy vocab`) or give a checkpoint_path that contains it"
+            )
+        self.model = CoPhyModel(cfg, prototypes)
+        self.last_loss_terms = {}
+        self._command_cache: Dict[str, torch.Tensor] = {}
+
+    @property
+    def config(self) -> CoPhyConfig:
+        return self._config
+
+    def name(self) -> str:
+        return "cophy"
+
+    def initialize(self) -> None:
+        if self._checkpoint_path:
+            load_agent_state(self, self._checkpoint_path)
+        elif not self._config.vocab_path:
+            raise ValueError("initialize() without checkpoint_path leaves the model untrained")
+
+    def get_sensor_config(self):
+        return CoPhyFeatureBuilder(self._config).sensor_config()
+
+    def get_feature_builders(self) -> List:
+        return [CoPhyFeatureBuilder(self._config)]
+
+    def get_target_builders(self) -> List:
+        builders = [CoPhyTargetBuilder(self._config)]
+        if self._prior_store:
+            builders.append(CognitivePriorTargetBuilder(self._prior_store))
+        return builders
+
+    # ------------------------------------------------------------------ cognition input
+    def encode_command(self, command: str) -> torch.Tensor:
+        """C = text_encoder(command) (1, cognitive_dim), cached per command."""
+        if command not in self._command_cache:
+            from cophy_agent.cognition.text_encoder import encoder_for_config
+
+            vec = encoder_for_config(self._config).encode([command])
+            self._command_cache[command] = torch.from_numpy(vec)
+        return self._command_cache[command]
+
+    # ------------------------------------------------------------------ NAVSIM interface
+    def forward(self, features: Dict[str, torch.Tensor], command: Optional[str] = None) -> Dict[str, torch.Tensor]:
+        if self.training:
+            return self.model.encode(features)
+        command = command if command is not None else self._config.command
+        c = self.encode_command(command) if command else None
+        return self.model(features, c=c)
+
+    def compute_trajectory(self, agent_input, scene=None, command: Optional[str] = None):
+        """Plan for one ``AgentInput``; ``command`` (e.g. "slow down") overrides the config's command."""
+        self.eval()
+        features: Dict[str, torch.Tensor] = {}
+        for builder in self.get_feature_builders():
+            features.update(builder.compute_features(agent_input))
+        device = next(self.parameters()).device
+        features = {k: v.unsqueeze(0).to(device) for k, v in features.items()}
+        with torch.no_grad():
+            poses = self.forward(features, command=command)["trajectory"].squeeze(0).cpu().numpy()
+        return nav.Trajectory(poses, self._trajectory_sampling)
+
+    def compute_loss(self, features, targets, predictions) -> torch.Tensor:
+        if "cognitive_prior" not in targets:
+            raise KeyError(
+                "CoPhy training needs the target 'cognitive_prior' (the teacher's C): give the agent a "
+                "prior_store (see `cophy priors`), as `cophy train` does for the synthetic world"
+            )
+        prior = targets["cognitive_prior"].to(predictions["bev_tokens"])
+        plan = self.model.plan(predictions, prior)
+        losses = il_losses(self._config, self.model, predictions, plan, targets, prior)
+        self.last_loss_terms = {k: float(v.detach()) for k, v in losses.items() if k != "loss"}
+        return losses["loss"]
+
+    def get_training_callbacks(self) -> list:
+        from cophy_agent.training.callbacks import BEVPictureCallback
+
+        return super().get_training_callbacks() + [BEVPictureCallback()]

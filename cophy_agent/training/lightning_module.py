@@ -1,0 +1,48 @@
+"""``AgentLightningModule``: the same contract as NAVSIM's (so checkpoints carry the ``agent.`` prefix)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytorch_lightning as pl
+
+
+class AgentLightningModule(pl.LightningModule):
+    """Wraps an agent: forward -> compute_loss; optimisers from ``agent.get_optimizers()``.
+
+    Unlike NAVSIM's module it also stores the agent's config and kind in the checkpoint
+    (``cophy_config``, ``cophy_agent``) so that ``cophy eval --checkpoint`` can rebuild the agent.
+    """
+
+    def __init__(self, agent):
+        super().__init__()
+        self.agent = agent
+
+    def _step(self, batch, prefix: str):
+        features, targets = batch
+        predictions = self.agent.forward(features)
+        loss = self.agent.compute_loss(features, targets, predictions)
+        self.log(
+            f"{prefix}/loss",
+            loss,
+            on_step=prefix == "train",
+            on_epoch=True,
+            prog_bar=True,
+            batch_size=len(next(iter(features.values()))),
+        )
+        return loss
+
+    def training_step(self, batch, batch_idx):
+        return self._step(batch, "train")
+
+    def validation_step(self, batch, batch_idx):
+        return self._step(batch, "val")
+
+    def configure_optimizers(self):
+        return self.agent.get_optimizers()
+
+    def on_save_checkpoint(self, checkpoint) -> None:
+        config = getattr(self.agent, "config", None)
+        if config is not None and dataclasses.is_dataclass(config):
+            checkpoint["cophy_config"] = dataclasses.asdict(config)
+        checkpoint["cophy_agent"] = self.agent.name()
