@@ -233,10 +233,88 @@ def cmd_viz(args) -> int:
     return 0
 
 
+def parse_overrides(pairs: Sequence[str]) -> dict:
+    """``key=value`` pairs (YAML values) for CoPhyConfig fields."""
+    import dataclasses
+
+    import yaml
+
+    from cophy_agent.config import CoPhyConfig
+
+    names = {f.name for f in dataclasses.fields(CoPhyConfig)}
+    out = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise ValueError(f"--set expects key=value, got {pair!r}")
+        key, value = pair.split("=", 1)
+        if key not in names:
+            raise ValueError(f"--set {key}: not a CoPhyConfig field")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def cmd_train(args) -> int:
+    from cophy_agent.config import CoPhyConfig
+    from cophy_agent.synthetic.storage import SyntheticDataset
+    from cophy_agent.training.pipeline import prepare, train_planner
+
+    overrides = parse_overrides(args.set)
+    if args.epochs is not None:
+        overrides["max_epochs"] = args.epochs
+    if args.batch_size is not None:
+        overrides["batch_size"] = args.batch_size
+    cfg = CoPhyConfig.preset(args.preset, **overrides)
+    data = SyntheticDataset(args.data)
+    prepared = prepare(data, cfg, data.splits, progress=not args.quiet)
+    info = train_planner(
+        args.agent,
+        data,
+        cfg,
+        args.out,
+        prepared,
+        max_time_s=args.max_minutes * 60 if args.max_minutes else None,
+        resume=not args.no_resume,
+        seed=args.seed,
+        progress=not args.quiet,
+    )
+    info.pop("agent")
+    print(json.dumps(info, indent=2, default=str))
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from cophy_agent.config import CoPhyConfig
+    from cophy_agent.synthetic.storage import SyntheticDataset
+    from cophy_agent.training.pipeline import build_agent, evaluate_agent, expert_metrics, load_trained_agent, prepare
+
+    data = SyntheticDataset(args.data)
+    results = {}
+    agents = [load_trained_agent(path) for path in args.checkpoint or []]
+    for kind in args.agent or []:
+        agents.append(build_agent(kind, CoPhyConfig()))  # untrained kinds only (constant_velocity)
+    if not agents and not args.expert:
+        raise ValueError("cophy eval: give --checkpoint CKPT (repeatable), --agent constant_velocity or --expert")
+    cfg = agents[0].config if agents else CoPhyConfig()
+    prepared = prepare(data, cfg, [args.split], progress=not args.quiet)
+    for agent in agents:
+        results[agent.name()] = evaluate_agent(agent, data, args.split, prepared["cache_dir"])
+    if args.expert:
+        results["expert"] = expert_metrics(data, args.split, cfg)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        from cophy_agent.eval.report import metrics_table
+
+        print(metrics_table(results))
+    return 0
+
+
 def cmd_demo(args) -> int:
     from cophy_agent.demo import run_demo
 
-    summary = run_demo(args.out, scenes=args.scenes, seed=args.seed, camera_hw=args.camera_hw, quiet=args.quiet)
+    summary = run_demo(
+        args.out, scenes=args.scenes, seed=args.seed, camera_hw=args.camera_hw, minutes=args.minutes, quiet=args.quiet
+    )
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -302,9 +380,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_viz)
 
+    p = sub.add_parser("train", help="train a planner (CoPhy or a baseline) on a synthetic dataset")
+    p.add_argument("--data", required=True, help="dataset folder from `cophy synth`")
+    p.add_argument("--out", required=True, help="run folder: config.json, checkpoints/, tensorboard/")
+    p.add_argument("--agent", default="cophy", choices=["cophy", "transfuser_style", "ego_status_mlp"])
+    p.add_argument("--preset", default="tiny", choices=["tiny", "paper"])
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--max-minutes", type=float, default=None, help="stop training after this wall time")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a CoPhyConfig field")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-resume", action="store_true", help="start over even if checkpoints/last.ckpt exists")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="open-loop metrics (L2 1/2/3 s, collision, off-road) on a split")
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--checkpoint", action="append", help="checkpoint written by `cophy train` (repeatable)")
+    p.add_argument("--agent", action="append", choices=["constant_velocity"], help="an untrained planner")
+    p.add_argument("--expert", action="store_true", help="also score the logged expert")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_eval)
+
     p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
     p.add_argument("--out", default=DEFAULT_OUT)
-    p.add_argument("--scenes", type=int, default=600)
+    p.add_argument("--scenes", type=int, default=1000)
+    p.add_argument("--minutes", type=float, default=12.0, help="training budget for all planners together")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--camera-hw", type=_hw, default=(270, 480), help="camera size HxW for the demo world")
     p.add_argument("--quiet", action="store_true")

@@ -1,0 +1,1 @@
+"""Evaluation on the synthetic world: open-loop metrics (L2, collisions, off-road) from ground-truth geometry."""

@@ -1,0 +1,167 @@
+"""The standalone pipeline on a synthetic dataset: priors -> cache -> vocabulary -> train -> evaluate.
+
+Derived artefacts live beside the dataset: ``<data>/cache`` (NAVSIM layout), ``<data>/priors/<encoder>``
+(embedded-teacher priors) and ``<data>/vocab_N<N>.npy``.  Every step is skipped when its output exists.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+import torch
+
+from cophy_agent.baseline_agents import agent_class
+from cophy_agent.cognition.synthetic_priors import build_caption_priors
+from cophy_agent.cognition.text_encoder import encoder_for_config
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.cache import cache_scenes
+from cophy_agent.data.features import CoPhyFeatureBuilder
+from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
+from cophy_agent.data.targets import CoPhyTargetBuilder
+from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
+from cophy_agent.eval.metrics import evaluate, predict
+from cophy_agent.io_utils import atomic_write_text
+from cophy_agent.synthetic.storage import SyntheticDataset
+from cophy_agent.training.train import cached_dataset, fit
+
+
+def config_from_dict(values: Dict) -> CoPhyConfig:
+    names = {f.name for f in dataclasses.fields(CoPhyConfig)}
+    unknown = set(values) - names
+    if unknown:
+        raise ValueError(f"unknown CoPhyConfig fields {sorted(unknown)}")
+    return CoPhyConfig(**values)
+
+
+def prior_dir(data_dir: str, cfg: CoPhyConfig) -> str:
+    return os.path.join(data_dir, "priors", cfg.text_encoder)
+
+
+def prepare(data: SyntheticDataset, cfg: CoPhyConfig, splits: Sequence[str], progress: bool = True) -> Dict:
+    """Priors (embedded teacher), feature/target cache and the vocabulary; returns paths and timings."""
+    timings = {}
+    t0 = time.perf_counter()
+    priors = prior_dir(data.root, cfg)
+    build_caption_priors(data, data.splits, encoder_for_config(cfg), priors)
+    timings["priors_s"] = time.perf_counter() - t0
+    cache_dir = os.path.join(data.root, "cache")
+    feature, target = CoPhyFeatureBuilder(cfg), CoPhyTargetBuilder(cfg)
+    prior_builder = CognitivePriorTargetBuilder(priors)
+    t0 = time.perf_counter()
+    for split in splits:
+        cache_scenes(
+            data.loader(split, feature.sensor_config()),
+            [feature],
+            [target, prior_builder],
+            cache_dir,
+            progress=progress,
+        )
+    timings["cache_s"] = time.perf_counter() - t0
+    vocab_path = os.path.join(data.root, f"vocab_N{cfg.num_prototypes}.npy")
+    if not os.path.isfile(vocab_path):
+        from cophy_agent.cli import trajectories_from_dataset
+
+        trajs = trajectories_from_dataset(data, "train")
+        save_vocabulary(
+            vocab_path,
+            build_vocabulary(trajs, cfg.num_prototypes, cfg.vocab_seed),
+            {
+                "source": "synthetic",
+                "data": data.root,
+                "split": "train",
+                "seed": cfg.vocab_seed,
+                "count": int(len(trajs)),
+            },
+        )
+    return {"cache_dir": cache_dir, "prior_dir": priors, "vocab_path": vocab_path, "timings": timings}
+
+
+def build_agent(kind: str, cfg: CoPhyConfig, prior_store: str = "", checkpoint_path: Optional[str] = None):
+    cls = agent_class(kind)
+    if kind == "cophy":
+        return cls(cfg, checkpoint_path=checkpoint_path, prior_store=prior_store)
+    return cls(cfg, checkpoint_path=checkpoint_path)
+
+
+def train_planner(
+    kind: str,
+    data: SyntheticDataset,
+    cfg: CoPhyConfig,
+    out_dir: str,
+    prepared: Dict,
+    max_time_s: Optional[float] = None,
+    resume: bool = True,
+    seed: int = 0,
+    progress: bool = True,
+    in_memory: bool = True,
+) -> Dict:
+    """Train one planner on the train split (validated on val); writes ``out_dir/config.json``."""
+    os.makedirs(out_dir, exist_ok=True)
+    cfg = cfg.replace(vocab_path=prepared["vocab_path"])
+    atomic_write_text(
+        os.path.join(out_dir, "config.json"), json.dumps({"agent": kind, "config": dataclasses.asdict(cfg)}, indent=2)
+    )
+    agent = build_agent(kind, cfg, prior_store=prepared["prior_dir"])
+    if kind == "constant_velocity":
+        return {"agent": agent, "trained": False}
+    train_set = cached_dataset(agent, prepared["cache_dir"], data.tokens("train"), in_memory)
+    val_set = (
+        cached_dataset(agent, prepared["cache_dir"], data.tokens("val"), in_memory) if data.tokens("val") else None
+    )
+    t0 = time.perf_counter()
+    info = fit(
+        agent,
+        train_set,
+        val_set,
+        out_dir,
+        cfg.max_epochs,
+        cfg.batch_size,
+        max_time_s=max_time_s,
+        resume=resume,
+        seed=seed,
+        progress=progress,
+    )
+    info["train_seconds"] = time.perf_counter() - t0
+    info["parameters"] = int(sum(p.numel() for p in agent.parameters()))
+    info["agent"] = agent
+    info["trained"] = True
+    return info
+
+
+def load_trained_agent(checkpoint_path: str, kind: Optional[str] = None):
+    """Rebuild an agent from a checkpoint written by ``cophy train`` (config and kind stored inside)."""
+    ckpt = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
+    values = dict(ckpt.get("cophy_config") or {})
+    kind = kind or ckpt.get("cophy_agent")
+    if not values or not kind:
+        raise ValueError(
+            f"{checkpoint_path} has no cophy_config / cophy_agent entry: pass --agent and use a "
+            "checkpoint written by `cophy train`"
+        )
+    values["vocab_path"] = ""  # the prototypes come from the checkpoint
+    agent = build_agent(kind, config_from_dict(values), checkpoint_path=checkpoint_path)
+    agent.initialize()
+    return agent
+
+
+def evaluate_agent(agent, data: SyntheticDataset, split: str, cache_dir: str, progress: bool = False) -> Dict:
+    """Open-loop metrics of ``agent`` on a split (features from the cache, geometry from the scenes)."""
+    dataset = cached_dataset(agent, cache_dir, data.tokens(split))
+    predictions = predict(agent, dataset, progress=progress)
+    loader = data.loader(split)
+    families = {r.token: r.family for r in loader.records.values()}
+    return evaluate(predictions, loader, agent.config, families)
+
+
+def expert_metrics(data: SyntheticDataset, split: str, cfg: CoPhyConfig) -> Dict:
+    """The same metrics for the logged expert (a sanity reference: 0 L2, and its own collision / off-road rate)."""
+    loader = data.loader(split)
+    predictions = {
+        t: np.asarray(loader.get_scene_from_token(t).get_future_trajectory(cfg.num_poses).poses) for t in loader.tokens
+    }
+    return evaluate(predictions, loader, cfg, {r.token: r.family for r in loader.records.values()})

@@ -1,0 +1,94 @@
+"""Standalone training on a NAVSIM-layout cache with pytorch-lightning (CPU here, GPU / DDP where available)."""
+
+from __future__ import annotations
+
+import glob
+import os
+from typing import Dict, Optional, Sequence
+
+import pytorch_lightning as pl
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from cophy_agent.data.dataset import CachedFeatureTargetDataset
+from cophy_agent.training.lightning_module import AgentLightningModule
+
+
+class InMemoryDataset(Dataset):
+    """All samples of a dataset loaded once (small synthetic sets: no gzip decoding per step)."""
+
+    def __init__(self, dataset: Dataset):
+        self.samples = [dataset[i] for i in range(len(dataset))]
+        self.tokens = list(getattr(dataset, "tokens", []))
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, idx):
+        return self.samples[idx]
+
+
+def cached_dataset(agent, cache_dir: str, tokens: Sequence[str], in_memory: bool = False) -> Dataset:
+    ds = CachedFeatureTargetDataset(cache_dir, agent.get_feature_builders(), agent.get_target_builders(), tokens=tokens)
+    return InMemoryDataset(ds) if in_memory else ds
+
+
+def last_checkpoint(out_dir: str) -> Optional[str]:
+    path = os.path.join(out_dir, "checkpoints", "last.ckpt")
+    return path if os.path.isfile(path) else None
+
+
+def fit(
+    agent,
+    train_set: Dataset,
+    val_set: Optional[Dataset],
+    out_dir: str,
+    max_epochs: int,
+    batch_size: int,
+    num_workers: int = 0,
+    max_time_s: Optional[float] = None,
+    resume: bool = True,
+    seed: int = 0,
+    accelerator: str = "auto",
+    devices="auto",
+    progress: bool = True,
+    log_every_n_steps: int = 10,
+) -> Dict:
+    """Train ``agent`` with Lightning; TensorBoard logs and checkpoints under ``out_dir``; resumes from last.ckpt."""
+    pl.seed_everything(seed, workers=True)
+    module = AgentLightningModule(agent)
+    loader_args = {"batch_size": batch_size, "num_workers": num_workers, "persistent_workers": num_workers > 0}
+    train_loader = DataLoader(train_set, shuffle=True, drop_last=len(train_set) > batch_size, **loader_args)
+    val_loader = DataLoader(val_set, shuffle=False, **loader_args) if val_set is not None and len(val_set) else None
+    ckpt_dir = os.path.join(out_dir, "checkpoints")
+    callbacks = [
+        pl.callbacks.ModelCheckpoint(
+            dirpath=ckpt_dir, filename="epoch{epoch:03d}", save_last=True, auto_insert_metric_name=False
+        )
+    ]
+    callbacks += agent.get_training_callbacks()
+    trainer = pl.Trainer(
+        default_root_dir=out_dir,
+        max_epochs=max_epochs,
+        max_time={"seconds": int(max_time_s)} if max_time_s else None,
+        accelerator=accelerator,
+        devices=devices,
+        logger=pl.loggers.TensorBoardLogger(out_dir, name="tensorboard", version=""),
+        callbacks=callbacks,
+        enable_progress_bar=progress,
+        enable_model_summary=False,
+        log_every_n_steps=log_every_n_steps,
+        num_sanity_val_steps=0,
+        deterministic=False,
+    )
+    ckpt_path = last_checkpoint(out_dir) if resume else None
+    trainer.fit(module, train_loader, val_loader, ckpt_path=ckpt_path)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
+    return {
+        "last_checkpoint": last_checkpoint(out_dir),
+        "checkpoints": sorted(glob.glob(os.path.join(ckpt_dir, "*.ckpt"))),
+        "epochs": trainer.current_epoch,
+        "global_step": trainer.global_step,
+        "resumed_from": ckpt_path,
+        "metrics": metrics,
+    }

@@ -1,0 +1,242 @@
+"""The CoPhy model and IL stage: shapes, losses that learn, VLM-free and command inference, checkpoints."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from cophy_agent import navsim_api as nav
+from cophy_agent.agent import CoPhyAgent, load_agent_state, warmup_cosine
+from cophy_agent.baseline_agents import ConstantVelocityAgent, EgoStatusMLPAgent, TransFuserStyleAgent
+from cophy_agent.cognition.text_encoder import build_text_encoder
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.bev import BEVRasterizer
+from cophy_agent.data.features import CoPhyFeatureBuilder
+from cophy_agent.data.targets import CoPhyTargetBuilder
+from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
+from cophy_agent.losses import ego_box_mask, focal_loss, world_model_targets
+from cophy_agent.model.selection import hierarchical_select
+from cophy_agent.synthetic.world import generate_record, record_to_scene
+
+from .conftest import agent_sensors
+
+N = 16
+
+
+def small_config(**kw) -> CoPhyConfig:
+    values = dict(
+        num_prototypes=N,
+        d_model=32,
+        num_heads=2,
+        ffn_dim=64,
+        decoder_channels=(8, 8, 8, 8, 8),
+        score_channels=16,
+        cognitive_proj_dim=32,
+        image_downsample=8,
+        image_token_grid=(1, 4),
+        lr=3e-3,
+        co_num_negatives=3,
+    )
+    values.update(kw)
+    return CoPhyConfig.tiny(**values)
+
+
+@pytest.fixture(scope="module")
+def batch(world_cfg, tmp_path_factory):
+    """Features, targets (with the embedded-teacher prior) of 8 turn / red-light scenes, and a vocabulary."""
+    cfg = small_config()
+    fb, tb = CoPhyFeatureBuilder(cfg), CoPhyTargetBuilder(cfg)
+    encoder = build_text_encoder("minilm")
+    feats, targs, records, inputs = [], [], [], []
+    for i in range(8):
+        record = generate_record(world_cfg, 11, "train", i, family="turn" if i % 2 else "red_light")
+        scene = record_to_scene(record, world_cfg, agent_sensors(cfg))
+        inputs.append(scene.get_agent_input())
+        feats.append(fb.compute_features(inputs[-1]))
+        t = tb.compute_targets(scene)
+        t["cognitive_prior"] = torch.from_numpy(encoder.encode([record.description])[0])
+        targs.append(t)
+        records.append(record)
+    features = torch.utils.data.default_collate(feats)
+    targets = torch.utils.data.default_collate(targs)
+    trajs = np.stack([r for r in targets["trajectory"].numpy()])
+    noise = np.random.default_rng(0).normal(0, 0.3, (40, 8, 3)) * np.array([3.0, 1.0, 0.1])
+    pool = np.concatenate([trajs, trajs[np.arange(40) % 8] + noise])
+    vocab = str(tmp_path_factory.mktemp("vocab") / "v.npy")
+    save_vocabulary(vocab, build_vocabulary(pool, N, seed=0), {"source": "test"})
+    return {"features": features, "targets": targets, "records": records, "vocab": vocab, "inputs": inputs}
+
+
+def test_every_output_has_the_documented_shape(batch):
+    cfg = small_config(vocab_path=batch["vocab"])
+    agent = CoPhyAgent(cfg).eval()
+    b = 8
+    with torch.no_grad():
+        out = agent(batch["features"])
+    assert out["trajectory"].shape == (b, 8, 3)
+    assert out["candidates"].shape == (b, N, 8, 3)
+    assert out["s_phy"].shape == out["s_co"].shape == (b, N)
+    torch.testing.assert_close(out["s_phy"].sum(-1), torch.ones(b))
+    assert out["bev_tokens"].shape == (b, cfg.bev_grid**2, cfg.d_model)
+    assert out["cognitive_vector"].shape == (b, cfg.cognitive_dim)
+    assert out["bev_semantic_map"].shape == (b, 8, 128, 256)
+    assert out["imagined_maps"].shape == (b, cfg.wm_steps, 8, 128, 256)
+    assert len(out["wm_states"]) == cfg.wm_steps and out["wm_states"][0].shape == (b, N, 64, cfg.d_model)
+    rows = torch.arange(b)
+    torch.testing.assert_close(out["trajectory"], out["candidates"][rows, out["selected_index"]])
+    # untrained refiner: T_hat starts at the prototypes (zero-initialised offsets)
+    torch.testing.assert_close(out["candidates"], agent.model.prototypes[None].expand(b, -1, -1, -1))
+    agent.train()
+    enc = agent(batch["features"])
+    assert set(enc) == {"bev_tokens", "status_token", "cognitive_vector", "bev_semantic_map"}
+
+
+@pytest.fixture(scope="module")
+def trained(batch):
+    """A small CoPhy overfitted on the batch; records the loss terms before and after."""
+    torch.manual_seed(0)
+    cfg = small_config(vocab_path=batch["vocab"])
+    agent = CoPhyAgent(cfg)
+    protos = agent.model.prototypes.clone()
+    opt = torch.optim.AdamW(agent.parameters(), lr=cfg.lr)
+    agent.train()
+    history = []
+    for _ in range(60):
+        loss = agent.compute_loss(batch["features"], batch["targets"], agent(batch["features"]))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        history.append(dict(agent.last_loss_terms))
+    return {"agent": agent.eval(), "history": history, "prototypes": protos}
+
+
+def test_overfitting_drives_every_loss_term_down(trained):
+    first, last = trained["history"][:3], trained["history"][-3:]
+    for term in ("loss_traj", "loss_distill", "loss_phy", "loss_co", "loss_wm", "loss_map"):
+        before = np.mean([h[term] for h in first])
+        after = np.mean([h[term] for h in last])
+        assert after < 0.8 * before, f"{term}: {before:.4f} -> {after:.4f}"
+
+
+def test_prototypes_are_a_frozen_buffer(trained):
+    model = trained["agent"].model
+    assert "prototypes" in dict(model.named_buffers())
+    assert all(p is not model.prototypes for p in model.parameters())
+    assert torch.equal(model.prototypes, trained["prototypes"])
+
+
+def test_inference_is_vlm_free_and_a_command_changes_the_choice(trained, batch):
+    agent = trained["agent"]
+    features = {k: v[:1] for k, v in batch["features"].items()}  # a red-light scene: the expert stops
+    with torch.no_grad():
+        free = agent(features)
+    assert "cognitive_prior" not in features and free["trajectory"].shape == (1, 8, 3)
+    # without any prior, C = BE(B0), which distillation pulled towards the scene's own caption
+    prior = batch["targets"]["cognitive_prior"][:1]
+    assert torch.nn.functional.cosine_similarity(free["cognitive_vector"], prior).item() > 0.5
+    # an intent command replaces C; the cognitive score follows the text
+    stop_text = batch["records"][0].description  # "... should stop before the stop line ..."
+    go_text = next(r.description for r in batch["records"] if "go straight" in r.description)
+    with torch.no_grad():
+        stop = agent(features, command=stop_text)
+        go = agent(features, command=go_text)
+    assert not torch.allclose(go["s_co"], stop["s_co"])
+
+    def chosen_progress(out):  # the selection with psi at the 80th percentile of s_co
+        psi = torch.quantile(out["s_co"], 0.8).item()
+        index = hierarchical_select(out["s_phy"], out["s_co"], psi)
+        return out["candidates"][0, index[0], -1, 0].item()
+
+    assert chosen_progress(go) > chosen_progress(stop) + 2.0, "'go straight' should pick a candidate that drives on"
+    traj = agent.compute_trajectory(batch["inputs"][0], command=go_text)
+    np.testing.assert_allclose(traj.poses, go["trajectory"][0].numpy(), atol=1e-5)
+
+
+def test_checkpoint_round_trip_is_exact(trained, batch, tmp_path):
+    agent = trained["agent"]
+    path = tmp_path / "last.ckpt"
+    torch.save({"state_dict": {f"agent.{k}": v for k, v in agent.state_dict().items()}}, path)
+    fresh = CoPhyAgent(agent.config.replace(vocab_path=""), checkpoint_path=str(path))
+    fresh.initialize()
+    fresh.eval()
+    with torch.no_grad():
+        a, b = agent(batch["features"]), fresh(batch["features"])
+    for key in ("trajectory", "candidates", "s_phy", "s_co", "imagined_maps"):
+        assert torch.equal(a[key], b[key]), key
+    other = copy.deepcopy(agent.state_dict())
+    other.pop("model.refiner.c_proj.weight")
+    torch.save({"state_dict": {f"agent.{k}": v for k, v in other.items()}}, tmp_path / "bad.ckpt")
+    with pytest.raises(ValueError, match="1 missing .*refiner.c_proj.weight"):
+        load_agent_state(CoPhyAgent(agent.config), str(tmp_path / "bad.ckpt"))
+    with pytest.raises(ValueError, match="vocabulary"):
+        CoPhyAgent(agent.config.replace(vocab_path=""))
+
+
+def test_hierarchical_selection():
+    s_phy = torch.tensor([[0.5, 0.3, 0.2], [0.5, 0.3, 0.2]])
+    s_co = torch.tensor([[0.1, 0.9, 0.8], [0.1, 0.2, 0.3]])
+    # row 0: candidates 1 and 2 pass psi = 0.5, the higher s_phy among them is 1; row 1: none passes -> argmax s_phy
+    assert hierarchical_select(s_phy, s_co, 0.5).tolist() == [1, 0]
+
+
+def test_ego_box_mask_matches_the_rasteriser_and_wm_targets_draw_it(cfg):
+    pose = np.array([12.0, -3.0, 0.4])
+    cv2_mask = BEVRasterizer(cfg).draw_ego(np.zeros((128, 256), np.uint8), pose) == cfg.bev_class_ids["ego"]
+    torch_mask = ego_box_mask(torch.tensor(pose)[None], cfg)[0].numpy()
+    agree = (cv2_mask == torch_mask).mean()
+    assert agree > 0.998 and torch_mask.sum() == pytest.approx(cv2_mask.sum(), rel=0.1)
+    future = torch.zeros(1, 2, 128, 256, dtype=torch.uint8)
+    cand = torch.zeros(1, 8, 3)
+    cand[0, :, 0] = torch.arange(1, 9) * 2.0  # 2 m per pose: 8 m at 2 s, 16 m at 4 s
+    tgt = world_model_targets(future, cand, cfg)
+    ego = cfg.bev_class_ids["ego"]
+    assert tgt[0, 0, int(8.0 / 0.25) + 4, 128] == ego and tgt[0, 1, int(16.0 / 0.25) + 4, 128] == ego
+    assert tgt[0, 0, int(16.0 / 0.25) + 4, 128] != ego
+
+
+def test_focal_loss_reduces_to_cross_entropy_at_gamma_zero():
+    logits = torch.randn(2, 8, 4, 5)
+    target = torch.randint(0, 8, (2, 4, 5))
+    torch.testing.assert_close(focal_loss(logits, target, 0.0), torch.nn.functional.cross_entropy(logits, target))
+    assert focal_loss(logits, target, 2.0) < focal_loss(logits, target, 0.0)
+
+
+def test_warmup_then_cosine_schedule():
+    f = warmup_cosine(total=10, warmup=2)
+    assert f(0) == pytest.approx(0.5) and f(1) == pytest.approx(1.0)
+    assert f(2) == pytest.approx(1.0) and f(6) == pytest.approx(0.5) and f(10) == pytest.approx(0.0)
+
+
+def test_baselines_plan_and_train(batch):
+    cfg = small_config(vocab_path=batch["vocab"])
+    f, t = batch["features"], batch["targets"]
+    cv = ConstantVelocityAgent(cfg)
+    out = cv(f)["trajectory"]
+    v = f["status_feature"][:, 4]
+    torch.testing.assert_close(out[:, -1, 0], v * 4.0)
+    for cls in (EgoStatusMLPAgent, TransFuserStyleAgent):
+        agent = cls(cfg).train()
+        opt = torch.optim.AdamW(agent.parameters(), lr=3e-3)
+        losses = []
+        for _ in range(15):
+            loss = agent.compute_loss(f, t, agent(f))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(float(loss))
+        assert losses[-1] < losses[0] and agent.eval()(f)["trajectory"].shape == (8, 8, 3), cls.__name__
+    sampling = CoPhyAgent(cfg)._trajectory_sampling
+    assert sampling.num_poses == 8 and isinstance(sampling, nav.TrajectorySampling)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="decoder_channels"):
+        CoPhyConfig(decoder_channels=(8, 8))
+    with pytest.raises(ValueError, match="traj_loss_candidates"):
+        CoPhyConfig(traj_loss_candidates="some")
+    with pytest.raises(ValueError, match="preset"):
+        CoPhyConfig.preset("huge")
+    assert CoPhyConfig(image_token_grid=[4, 16]).image_token_grid == (4, 16)
