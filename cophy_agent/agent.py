@@ -189,10 +189,20 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
                 "prior_store (see `cophy priors`), as `cophy train` does for the synthetic world"
             )
         prior = targets["cognitive_prior"].to(predictions["bev_tokens"])
-        plan = self.model.plan(predictions, prior)
+        plan = self.model.plan(predictions, self.planner_condition(prior, predictions["cognitive_vector"]))
         losses = il_losses(self._config, self.model, predictions, plan, targets, prior)
         self.last_loss_terms = {k: float(v.detach()) for k, v in losses.items() if k != "loss"}
         return losses["loss"]
+
+    def planner_condition(self, prior: torch.Tensor, distilled: torch.Tensor) -> torch.Tensor:
+        """The C that the refiner, world model and scorer see in training (``cognition_input``)."""
+        mode = self._config.cognition_input
+        if mode == "prior":
+            return prior
+        if mode == "distilled" or not self.training:  # validation sees what inference sees
+            return distilled
+        use_prior = torch.rand(prior.shape[0], 1, device=prior.device) < self._config.cognition_prior_prob
+        return torch.where(use_prior, prior, distilled)
 
     def get_training_callbacks(self) -> list:
         from cophy_agent.training.callbacks import BEVPictureCallback

@@ -118,6 +118,10 @@ class CoPhyConfig:
     cognitive_dim: int = 384  # = the text encoder's dimension
     cognitive_proj_dim: int = 256  # MLP_t / MLP_c output size of the cognitive scorer
     command: str = ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
+    # C seen by refiner / WM / scorer in training: "prior" (the teacher's C, the paper's teacher forcing),
+    # "distilled" (BE(B0), what inference sees) or "mixed" (per sample, the prior with cognition_prior_prob)
+    cognition_input: str = "mixed"
+    cognition_prior_prob: float = 0.5
 
     # ---- planner: refiner pi_theta, world model WM, decoder, scores ---------------
     refiner_layers: int = 2
@@ -244,6 +248,8 @@ class CoPhyConfig:
                 setattr(self, name, tuple(value))
         if self.traj_loss_candidates not in ("nearest", "all"):
             raise ValueError(f"traj_loss_candidates must be 'nearest' or 'all', got {self.traj_loss_candidates!r}")
+        if self.cognition_input not in ("prior", "distilled", "mixed"):
+            raise ValueError(f"cognition_input must be prior, distilled or mixed, got {self.cognition_input!r}")
         if self.wm_loss_steps not in ("all", "last"):
             raise ValueError(f"wm_loss_steps must be 'all' or 'last', got {self.wm_loss_steps!r}")
         if self.d_model % self.num_heads:

@@ -1,0 +1,136 @@
+"""Open-loop metrics on hand-built geometry; `cophy train` / `cophy eval` end to end, resume included."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from cophy_agent.cli import main as cli_main
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.eval.metrics import SceneGeometry, trajectory_metrics
+from cophy_agent.geometry import local_to_global
+from cophy_agent.training.pipeline import load_trained_agent
+
+from .conftest import lane_element, make_scene
+
+EGO = np.array([10.0, 20.0, 0.3])
+
+
+def _straight_scene(box_at=None):
+    """Ego drives +x in its frame at 5 m per 0.5 s; a straight 3.5 m wide lane along it; optionally a box."""
+    local = np.array([[(f - 3) * 2.5, 0.0, 0.0] for f in range(14)])
+    poses = local_to_global(local, EGO)
+    lane_local = np.array([[-20.0, -1.75], [80.0, -1.75], [80.0, 1.75], [-20.0, 1.75]])
+    lane = lane_element("1", local_to_global(np.c_[lane_local, np.zeros(4)], EGO)[:, :2])
+    boxes = [np.zeros((0, 7)) for _ in range(14)]
+    names = [[] for _ in range(14)]
+    if box_at is not None:  # a parked vehicle at this position of the current frame, seen from each frame
+        for f in range(14):
+            rel = box_at[0] - local[f, 0]
+            boxes[f] = np.array([[rel, box_at[1], 0.8, 4.5, 2.0, 1.6, 0.0]])
+            names[f] = ["vehicle"]
+    return make_scene(poses, boxes, names, elements=[lane])
+
+
+def test_metrics_detect_collisions_and_leaving_the_road():
+    cfg = CoPhyConfig()
+    clear = SceneGeometry(_straight_scene(), cfg)
+    expert = clear.expert
+    m = trajectory_metrics(expert, clear, cfg)
+    assert m["l2_3s"] == 0.0 and m["collision"] == 0.0 and m["off_road"] == 0.0
+    shifted = expert.copy()
+    shifted[:, 1] += 3.0  # 3 m to the left: off the single lane
+    m = trajectory_metrics(shifted, clear, cfg)
+    assert m["off_road"] == 1.0 and m["l2_1s"] == pytest.approx(3.0)
+    blocked = SceneGeometry(_straight_scene(box_at=(12.0, 0.0)), cfg)
+    assert trajectory_metrics(expert, blocked, cfg)["collision"] == 1.0
+    stop = np.zeros_like(expert)  # standing still never reaches the box
+    assert trajectory_metrics(stop, blocked, cfg)["collision"] == 0.0
+
+
+def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
+    data, run = str(tmp_path / "data"), str(tmp_path / "run")
+    assert cli_main(["synth", "--out", data, "--scenes", "30", "--seed", "2", "--camera-hw", "135x240", "--quiet"]) == 0
+    capsys.readouterr()
+    small = [
+        "--set",
+        "num_prototypes=8",
+        "--set",
+        "d_model=32",
+        "--set",
+        "num_heads=2",
+        "--set",
+        "ffn_dim=64",
+        "--set",
+        "co_num_negatives=3",
+        "--set",
+        "image_downsample=8",
+        "--set",
+        "image_token_grid=[1, 4]",
+        "--set",
+        "decoder_channels=[8, 8, 8, 8, 8]",
+        "--set",
+        "score_channels=16",
+    ]
+    args = [
+        "train",
+        "--data",
+        data,
+        "--out",
+        run,
+        "--preset",
+        "tiny",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "4",
+        "--quiet",
+    ] + small
+    assert cli_main(args) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["epochs"] == 1 and first["resumed_from"] is None and os.path.isfile(first["last_checkpoint"])
+    assert "train/loss_wm" in first["metrics"] and "val/loss" in first["metrics"]
+    assert os.path.isfile(os.path.join(data, "priors", "minilm", "index.json"))
+    assert os.path.isfile(os.path.join(data, "vocab_N8.npy"))
+    assert os.listdir(os.path.join(run, "tensorboard"))
+    # a second run with more epochs resumes from last.ckpt
+    assert cli_main(args[:8] + ["2"] + args[9:]) == 0
+    second = json.loads(capsys.readouterr().out)
+    assert second["resumed_from"].endswith("last.ckpt") and second["global_step"] > first["global_step"]
+    agent = load_trained_agent(second["last_checkpoint"])
+    assert agent.name() == "cophy" and agent.config.num_prototypes == 8
+    assert not torch.equal(agent.model.prototypes, torch.zeros_like(agent.model.prototypes))
+    assert (
+        cli_main(
+            [
+                "eval",
+                "--data",
+                data,
+                "--checkpoint",
+                second["last_checkpoint"],
+                "--agent",
+                "constant_velocity",
+                "--expert",
+                "--json",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    results = json.loads(capsys.readouterr().out)
+    assert set(results) == {"cophy", "constant_velocity", "expert"}
+    assert results["expert"]["l2_3s"] == 0.0 and results["cophy"]["scenes"] == 3
+    assert set(results["cophy"]["per_family"]) <= {
+        "lane_follow_straight",
+        "lane_follow_curve",
+        "car_follow_braking",
+        "red_light",
+        "green_light",
+        "pedestrian_crossing",
+        "static_obstacle",
+        "turn",
+    }
