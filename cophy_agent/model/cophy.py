@@ -57,7 +57,7 @@ class CoPhyModel(nn.Module):
         memory = torch.cat([bev, status[:, None]], dim=1)
         candidates = self.refiner(protos, self.traj_encoder(protos), memory, c)  # (B, N, T, 3)
         maps, egos = self.world_model(bev, self.traj_encoder(candidates), c)
-        s_phy_logits = self.physical_head(maps, egos)  # (B, N)
+        s_phy_logits = self.physical_head(maps, egos, status)  # (B, N)
         return {
             "candidates": candidates,
             "wm_states": maps,  # K x (B, N, T, d)

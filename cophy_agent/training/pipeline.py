@@ -27,6 +27,7 @@ from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
 from cophy_agent.eval.metrics import evaluate, predict
 from cophy_agent.io_utils import atomic_write_text
 from cophy_agent.synthetic.storage import SyntheticDataset
+from cophy_agent.training.calibrate import apply_threshold, calibrate_threshold, save_selection
 from cophy_agent.training.train import cached_dataset, fit
 
 
@@ -128,6 +129,11 @@ def train_planner(
     )
     info["train_seconds"] = time.perf_counter() - t0
     info["parameters"] = int(sum(p.numel() for p in agent.parameters()))
+    if kind == "cophy" and val_set is not None:
+        selection = calibrate_threshold(agent, val_set)
+        apply_threshold(agent, selection["selection_threshold"])
+        save_selection(out_dir, selection)
+        info["selection"] = selection
     info["agent"] = agent
     info["trained"] = True
     return info
@@ -146,6 +152,9 @@ def load_trained_agent(checkpoint_path: str, kind: Optional[str] = None):
     values["vocab_path"] = ""  # the prototypes come from the checkpoint
     agent = build_agent(kind, config_from_dict(values), checkpoint_path=checkpoint_path)
     agent.initialize()
+    selection = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(checkpoint_path))), "selection.json")
+    if kind == "cophy" and os.path.isfile(selection):  # psi calibrated on validation by train_planner
+        apply_threshold(agent, json.load(open(selection))["selection_threshold"])
     return agent
 
 

@@ -1,0 +1,97 @@
+"""Inference latency on the CPU: CoPhy vs the TransFuser-style baseline with the same encoder, side by side.
+
+For each preset (paper, tiny) and batch size, times the full VLM-free forward of CoPhy (with and without
+decoding the selected candidate's imagined maps) and of the TransFuser-style planner, and breaks CoPhy
+down by module (encoder, BE, refiner, world model, physical score, cognitive score, decoder).
+
+    python scripts/bench_latency.py [--presets paper tiny] [--batches 1] [--repeats 5] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from functools import partial
+from typing import Callable, Dict
+
+import torch
+
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.model.baselines import TransFuserStyle
+from cophy_agent.model.cophy import CoPhyModel
+from cophy_agent.model.selection import hierarchical_select
+
+
+def timed(fn: Callable, repeats: int) -> float:
+    """Median seconds of ``fn()`` over ``repeats`` runs after one warm-up."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return sorted(times)[len(times) // 2]
+
+
+def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int) -> Dict[str, float]:
+    """Seconds per module of one CoPhy forward (each stage timed on the previous stage's cached outputs)."""
+    enc_bev, enc_status = model.encoder(features)
+    c = model.tokenizer(enc_bev)
+    b = enc_bev.shape[0]
+    protos = model.prototypes[None].expand(b, -1, -1, -1)
+    memory = torch.cat([enc_bev, enc_status[:, None]], dim=1)
+    cands = model.refiner(protos, model.traj_encoder(protos), memory, c)
+    maps, egos = model.world_model(enc_bev, model.traj_encoder(cands), c)
+    s_phy = model.physical_head(maps, egos, enc_status)
+    s_co = model.cognitive_scorer(cands, c)
+    index = hierarchical_select(s_phy.softmax(-1), s_co, model.cfg.selection_threshold)
+    return {
+        "encoder": timed(lambda: model.encoder(features), repeats),
+        "BE": timed(lambda: model.tokenizer(enc_bev), repeats),
+        "refiner (+TE)": timed(lambda: model.refiner(protos, model.traj_encoder(protos), memory, c), repeats),
+        "world model (+TE)": timed(lambda: model.world_model(enc_bev, model.traj_encoder(cands), c), repeats),
+        "physical score": timed(lambda: model.physical_head(maps, egos, enc_status), repeats),
+        "cognitive score": timed(lambda: model.cognitive_scorer(cands, c), repeats),
+        "current-map decoder": timed(lambda: model.decoder(enc_bev), repeats),
+        "imagined-map decoder (selected)": timed(lambda: model.decode_candidates(maps, index), repeats),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--presets", nargs="+", default=["paper", "tiny"])
+    parser.add_argument("--batches", nargs="+", type=int, default=[1])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} CPU threads, median of {args.repeats} runs\n")
+    for preset in args.presets:
+        cfg = CoPhyConfig.preset(preset)
+        cophy = CoPhyModel(cfg, torch.randn(cfg.num_prototypes, cfg.num_poses, 3)).eval()
+        baseline = TransFuserStyle(cfg).eval()
+        for b in args.batches:
+            features = {
+                "camera_feature": torch.rand(b, 3, cfg.camera_height, cfg.camera_width),
+                "lidar_feature": torch.rand(b, 1, *cfg.lidar_hw),
+                "status_feature": torch.rand(b, cfg.status_dim),
+            }
+            with torch.no_grad():
+                full = timed(partial(cophy, features, decode_imagined=True), args.repeats)
+                bare = timed(partial(cophy, features, decode_imagined=False), args.repeats)
+                tf = timed(partial(baseline, features), args.repeats)
+                parts = breakdown(cophy, features, args.repeats)
+            n_cophy = sum(p.numel() for p in cophy.parameters()) / 1e6
+            n_tf = sum(p.numel() for p in baseline.parameters()) / 1e6
+            print(f"== preset {preset}, batch {b}, N={cfg.num_prototypes}, K={cfg.wm_steps}")
+            print(f"{'TransFuser-style baseline':40s} {tf * 1e3:9.1f} ms   ({n_tf:.2f} M params)")
+            print(f"{'CoPhy (no imagined-map decoding)':40s} {bare * 1e3:9.1f} ms   ({n_cophy:.2f} M params)")
+            print(f"{'CoPhy (with imagined maps)':40s} {full * 1e3:9.1f} ms")
+            print(f"{'ratio CoPhy / TransFuser-style':40s} {full / tf:9.2f} x")
+            for name, sec in parts.items():
+                print(f"  {name:38s} {sec * 1e3:9.1f} ms")
+            print()
+
+
+if __name__ == "__main__":
+    main()
