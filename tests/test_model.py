@@ -84,7 +84,7 @@ def test_every_output_has_the_documented_shape(batch):
     assert out["cognitive_vector"].shape == (b, cfg.cognitive_dim)
     assert out["bev_semantic_map"].shape == (b, 8, 128, 256)
     assert out["imagined_maps"].shape == (b, cfg.wm_steps, 8, 128, 256)
-    assert len(out["wm_states"]) == cfg.wm_steps and out["wm_states"][0].shape == (b, N, 64, cfg.d_model)
+    assert len(out["wm_states"]) == cfg.wm_steps and out["wm_states"][0].shape == (b, N, cfg.bev_grid**2, cfg.d_model)
     rows = torch.arange(b)
     torch.testing.assert_close(out["trajectory"], out["candidates"][rows, out["selected_index"]])
     # untrained refiner: T_hat starts at the prototypes (zero-initialised offsets)
@@ -234,9 +234,43 @@ def test_baselines_plan_and_train(batch):
 
 def test_config_validation():
     with pytest.raises(ValueError, match="decoder_channels"):
-        CoPhyConfig(decoder_channels=(8, 8))
+        CoPhyConfig(decoder_channels=(8, 8))  # 4 rows x 4 = 16, not 128
     with pytest.raises(ValueError, match="traj_loss_candidates"):
         CoPhyConfig(traj_loss_candidates="some")
     with pytest.raises(ValueError, match="preset"):
         CoPhyConfig.preset("huge")
     assert CoPhyConfig(image_token_grid=[4, 16]).image_token_grid == (4, 16)
+
+
+def test_config_and_agent_are_hydra_instantiable(batch):
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    spec = OmegaConf.create(
+        {
+            "_target_": "cophy_agent.agent.CoPhyAgent",
+            "_convert_": "all",
+            "config": {
+                "_target_": "cophy_agent.config.CoPhyConfig",
+                "num_prototypes": N,
+                "d_model": 32,
+                "num_heads": 2,
+                "ffn_dim": 64,
+                "image_backbone": "tiny_resnet",
+                "lidar_backbone": "tiny_resnet",
+                "decoder_channels": [8, 8, 8, 8, 8],
+                "image_token_grid": [1, 4],
+                "image_downsample": 8,
+                "co_num_negatives": 3,
+                "vocab_path": batch["vocab"],
+            },
+            "trajectory_sampling": {
+                "_target_": "cophy_agent.navsim_api.TrajectorySampling",
+                "time_horizon": 4,
+                "interval_length": 0.5,
+            },
+        }
+    )
+    agent = instantiate(spec)
+    assert isinstance(agent, CoPhyAgent) and agent.config.decoder_channels == (8, 8, 8, 8, 8, 8)
+    assert agent.config.image_token_grid == (1, 4) and agent._trajectory_sampling.num_poses == 8
