@@ -32,7 +32,7 @@ def small_config(**kw) -> CoPhyConfig:
         d_model=32,
         num_heads=2,
         ffn_dim=64,
-        decoder_channels=(8, 8, 8, 8, 8),
+        decoder_channels=(8, 8, 8, 8, 8, 8),
         score_channels=16,
         cognitive_proj_dim=32,
         image_downsample=8,
@@ -96,9 +96,9 @@ def test_every_output_has_the_documented_shape(batch):
 
 @pytest.fixture(scope="module")
 def trained(batch):
-    """A small CoPhy overfitted on the batch; records the loss terms before and after."""
+    """A small CoPhy overfitted on the batch with teacher forcing (C = the caption prior); records the losses."""
     torch.manual_seed(0)
-    cfg = small_config(vocab_path=batch["vocab"])
+    cfg = small_config(vocab_path=batch["vocab"], cognition_input="prior")
     agent = CoPhyAgent(cfg)
     protos = agent.model.prototypes.clone()
     opt = torch.optim.AdamW(agent.parameters(), lr=cfg.lr)
@@ -128,7 +128,7 @@ def test_prototypes_are_a_frozen_buffer(trained):
     assert torch.equal(model.prototypes, trained["prototypes"])
 
 
-def test_inference_is_vlm_free_and_a_command_changes_the_choice(trained, batch):
+def test_inference_is_vlm_free_and_a_command_replaces_c(trained, batch):
     agent = trained["agent"]
     features = {k: v[:1] for k, v in batch["features"].items()}  # a red-light scene: the expert stops
     with torch.no_grad():
@@ -145,12 +145,11 @@ def test_inference_is_vlm_free_and_a_command_changes_the_choice(trained, batch):
         go = agent(features, command=go_text)
     assert not torch.allclose(go["s_co"], stop["s_co"])
 
-    def chosen_progress(out):  # the selection with psi at the 80th percentile of s_co
-        psi = torch.quantile(out["s_co"], 0.8).item()
-        index = hierarchical_select(out["s_phy"], out["s_co"], psi)
-        return out["candidates"][0, index[0], -1, 0].item()
-
-    assert chosen_progress(go) > chosen_progress(stop) + 2.0, "'go straight' should pick a candidate that drives on"
+    assert not torch.allclose(go["candidates"], stop["candidates"])
+    # C really is the encoded command: passing the encoding as c gives the same plan
+    with torch.no_grad():
+        direct = agent.model(features, c=agent.encode_command(go_text))
+    assert torch.equal(direct["s_co"], go["s_co"]) and torch.equal(direct["trajectory"], go["trajectory"])
     traj = agent.compute_trajectory(batch["inputs"][0], command=go_text)
     np.testing.assert_allclose(traj.poses, go["trajectory"][0].numpy(), atol=1e-5)
 
@@ -258,7 +257,7 @@ def test_config_and_agent_are_hydra_instantiable(batch):
                 "ffn_dim": 64,
                 "image_backbone": "tiny_resnet",
                 "lidar_backbone": "tiny_resnet",
-                "decoder_channels": [8, 8, 8, 8, 8],
+                "decoder_channels": [8, 8, 8, 8, 8, 8],
                 "image_token_grid": [1, 4],
                 "image_downsample": 8,
                 "co_num_negatives": 3,

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from cophy_agent.cli import main as cli_main
-from cophy_agent.config import CoPhyConfig
+from cophy_agent.config import SCENARIO_FAMILIES, CoPhyConfig
 from cophy_agent.eval.metrics import SceneGeometry, trajectory_metrics
 from cophy_agent.geometry import local_to_global
 from cophy_agent.training.pipeline import load_trained_agent
@@ -124,13 +124,4 @@ def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
     results = json.loads(capsys.readouterr().out)
     assert set(results) == {"cophy", "constant_velocity", "expert"}
     assert results["expert"]["l2_3s"] == 0.0 and results["cophy"]["scenes"] == 3
-    assert set(results["cophy"]["per_family"]) <= {
-        "lane_follow_straight",
-        "lane_follow_curve",
-        "car_follow_braking",
-        "red_light",
-        "green_light",
-        "pedestrian_crossing",
-        "static_obstacle",
-        "turn",
-    }
+    assert set(results["cophy"]["per_family"]) <= set(SCENARIO_FAMILIES)
