@@ -214,8 +214,7 @@ class CoPhyConfig:
             fusion_layers=1,
             refiner_layers=1,
             wm_layers=1,
-            bev_grid=4,  # 4 x 4 BEV tokens: the world model's cost falls 4x
-            decoder_channels=(16, 16, 8, 8, 8, 8),
+            decoder_channels=(16, 16, 8, 8, 8),
             score_channels=32,
             cognitive_proj_dim=64,
             num_prototypes=64,

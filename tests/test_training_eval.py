@@ -72,6 +72,8 @@ def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
         "--set",
         "image_token_grid=[1, 4]",
         "--set",
+        "bev_grid=4",
+        "--set",
         "decoder_channels=[8, 8, 8, 8, 8, 8]",
         "--set",
         "score_channels=16",
