@@ -147,3 +147,26 @@ def test_navsims_datasets_run_our_builders_and_read_our_cache(tmp_path, world_cf
         assert torch.equal(f_ours[key], f_navsim[key]), key
     for key in ("bev_semantic_map", "future_bev_semantic_maps", "trajectory"):
         assert torch.equal(t_ours[key], t_navsim[key]), key
+
+
+def test_cophy_agent_is_a_navsim_agent(tmp_path, world_cfg):
+    from navsim.agents.abstract_agent import AbstractAgent
+    from navsim.common.dataclasses import Trajectory
+    from navsim.planning.training.agent_lightning_module import AgentLightningModule
+
+    from cophy_agent.agent import CoPhyAgent
+
+    vocab = tmp_path / "v.npy"
+    np.save(vocab, np.random.default_rng(0).normal(size=(64, 8, 3)).astype(np.float32))
+    cfg = CoPhyConfig.tiny(vocab_path=str(vocab))
+    agent = CoPhyAgent(cfg)
+    assert isinstance(agent, AbstractAgent) and agent.requires_scene is False
+    scene = record_to_scene(generate_record(world_cfg, 0, "test", 0), world_cfg, agent.get_sensor_config())
+    traj = agent.compute_trajectory(scene.get_agent_input())
+    assert type(traj) is Trajectory and traj.poses.shape == (8, 3) and traj.trajectory_sampling.num_poses == 8
+    module = AgentLightningModule(agent)  # NAVSIM's own wrapper: keys carry "agent."
+    assert all(k.startswith("agent.") for k in module.state_dict())
+    torch.save({"state_dict": module.state_dict()}, tmp_path / "navsim.ckpt")
+    again = CoPhyAgent(cfg.replace(vocab_path=""), checkpoint_path=str(tmp_path / "navsim.ckpt"))
+    again.initialize()
+    np.testing.assert_allclose(again.compute_trajectory(scene.get_agent_input()).poses, traj.poses, atol=1e-6)
