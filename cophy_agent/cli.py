@@ -9,8 +9,6 @@ import sys
 import time
 from typing import List, Optional, Sequence
 
-import numpy as np
-
 DEFAULT_OUT = os.path.join("outputs", "demo")
 
 
@@ -101,38 +99,9 @@ def cmd_cache(args) -> int:
     return 0
 
 
-def trajectories_from_dataset(data, split: str) -> np.ndarray:
-    """Expert trajectories (M, 8, 3) of a synthetic dataset split (no sensors needed)."""
-    from cophy_agent.config import CoPhyConfig
-    from cophy_agent.synthetic.world import record_to_scene
-
-    cfg = CoPhyConfig()
-    return np.stack(
-        [record_to_scene(r, data.world_config).get_future_trajectory(cfg.num_poses).poses for r in data.records(split)]
-    ).astype(np.float32)
-
-
-def trajectories_from_cache(cache_dir: str, target_name: str = "cophy_target") -> np.ndarray:
-    """Expert trajectories (M, 8, 3) from a NAVSIM-layout cache of our (or TransFuser's) target builder."""
-    from cophy_agent.io_utils import load_gzip_pickle
-
-    out = []
-    for log in sorted(os.listdir(cache_dir)):
-        folder = os.path.join(cache_dir, log)
-        if not os.path.isdir(folder):
-            continue
-        for token in sorted(os.listdir(folder)):
-            path = os.path.join(folder, token, target_name + ".gz")
-            if os.path.isfile(path):
-                out.append(np.asarray(load_gzip_pickle(path)["trajectory"], dtype=np.float32))
-    if not out:
-        raise ValueError(f"no {target_name}.gz files under {cache_dir}")
-    return np.stack(out)
-
-
 def cmd_vocab(args) -> int:
     from cophy_agent.config import CoPhyConfig
-    from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
+    from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary, trajectories_from_cache
 
     cfg = CoPhyConfig()
     num = args.num or cfg.num_prototypes
@@ -143,7 +112,7 @@ def cmd_vocab(args) -> int:
     if args.data is not None:
         from cophy_agent.synthetic.storage import SyntheticDataset
 
-        trajs = trajectories_from_dataset(SyntheticDataset(args.data), args.split)
+        trajs = SyntheticDataset(args.data).expert_trajectories(args.split, cfg.num_poses)
         source = {"source": "synthetic", "data": args.data, "split": args.split}
     else:
         trajs = trajectories_from_cache(args.cache, args.target_name)

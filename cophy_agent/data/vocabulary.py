@@ -10,7 +10,7 @@ from typing import Dict, Optional, Tuple
 import numpy as np
 from sklearn.cluster import KMeans
 
-from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text
+from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, load_gzip_pickle
 
 
 def build_vocabulary(trajectories: np.ndarray, num_prototypes: int, seed: int = 0) -> np.ndarray:
@@ -62,3 +62,19 @@ def load_vocabulary(path: str, num_prototypes: Optional[int] = None, num_poses: 
     if num_poses is not None and vocab.shape[1] != num_poses:
         raise ValueError(f"vocabulary {path} has {vocab.shape[1]} poses per prototype but num_poses={num_poses}")
     return vocab.astype(np.float32)
+
+
+def trajectories_from_cache(cache_dir: str, target_name: str = "cophy_target") -> np.ndarray:
+    """Expert trajectories (M, T, 3) from a NAVSIM-layout cache of our (or TransFuser's) target builder."""
+    out = []
+    for log in sorted(os.listdir(cache_dir)):
+        folder = os.path.join(cache_dir, log)
+        if not os.path.isdir(folder):
+            continue
+        for token in sorted(os.listdir(folder)):
+            path = os.path.join(folder, token, target_name + ".gz")
+            if os.path.isfile(path):
+                out.append(np.asarray(load_gzip_pickle(path)["trajectory"], dtype=np.float32))
+    if not out:
+        raise ValueError(f"no {target_name}.gz files under {cache_dir}")
+    return np.stack(out)

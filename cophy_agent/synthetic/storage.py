@@ -227,6 +227,13 @@ class SyntheticDataset:
             source=DiskSensorSource(self.root),
         )
 
+    def expert_trajectories(self, split: str, num_poses: int = 8) -> np.ndarray:
+        """The expert's future trajectories (M, num_poses, 3) of a split (no sensors are rendered)."""
+        trajs = [
+            record_to_scene(r, self.world_config).get_future_trajectory(num_poses).poses for r in self.records(split)
+        ]
+        return np.stack(trajs).astype(np.float32)
+
     def scene(self, split: str, token: str, sensor_config=None) -> nav.Scene:
         record = load_gzip_pickle(_scene_path(self.root, split, token))
         return record_to_scene(record, self.world_config, sensor_config, DiskSensorSource(self.root))

@@ -65,9 +65,7 @@ def prepare(data: SyntheticDataset, cfg: CoPhyConfig, splits: Sequence[str], pro
     timings["cache_s"] = time.perf_counter() - t0
     vocab_path = os.path.join(data.root, f"vocab_N{cfg.num_prototypes}.npy")
     if not os.path.isfile(vocab_path):
-        from cophy_agent.cli import trajectories_from_dataset
-
-        trajs = trajectories_from_dataset(data, "train")
+        trajs = data.expert_trajectories("train", cfg.num_poses)
         save_vocabulary(
             vocab_path,
             build_vocabulary(trajs, cfg.num_prototypes, cfg.vocab_seed),
