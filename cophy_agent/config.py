@@ -119,8 +119,9 @@ class CoPhyConfig:
     cognitive_proj_dim: int = 256  # MLP_t / MLP_c output size of the cognitive scorer
     command: str = ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
     # C seen by refiner / WM / scorer in training: "prior" (the teacher's C, the paper's teacher forcing),
-    # "distilled" (BE(B0), what inference sees) or "mixed" (per sample, the prior with cognition_prior_prob)
-    cognition_input: str = "mixed"
+    # "distilled" (BE(B0), what inference sees; our default, see docs/model.md) or "mixed" (per sample, the
+    # prior with probability cognition_prior_prob)
+    cognition_input: str = "distilled"
     cognition_prior_prob: float = 0.5
 
     # ---- planner: refiner pi_theta, world model WM, decoder, scores ---------------
