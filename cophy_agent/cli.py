@@ -376,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
     p.add_argument("--out", default=DEFAULT_OUT)
     p.add_argument("--scenes", type=int, default=1000)
-    p.add_argument("--minutes", type=float, default=20.0, help="training budget for all planners together")
+    p.add_argument("--minutes", type=float, default=25.0, help="training budget for all planners together")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--camera-hw", type=_hw, default=(270, 480), help="camera size HxW for the demo world")
     p.add_argument("--quiet", action="store_true")

@@ -28,7 +28,7 @@ def run_demo(
     scenes: int = 1000,
     seed: int = 0,
     camera_hw: Tuple[int, int] = (270, 480),
-    minutes: float = 20.0,
+    minutes: float = 25.0,
     quiet: bool = False,
 ) -> Dict:
     from cophy_agent import viz
