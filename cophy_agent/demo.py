@@ -41,10 +41,12 @@ def run_demo(
     from cophy_agent.training.pipeline import evaluate_agent, expert_metrics, prepare, train_planner
 
     progress = not quiet
-    cfg = CoPhyConfig.tiny()
+    counts = split_counts(scenes, (0.8, 0.1, 0.1))
+    # the tiny preset's N = 64 prototypes, fewer for small worlds (k-means needs several trajectories per cluster)
+    num_prototypes = min(CoPhyConfig.tiny().num_prototypes, max(8, counts["train"] // 4))
+    cfg = CoPhyConfig.tiny(num_prototypes=num_prototypes)
     world = SyntheticWorldConfig(camera_hw=camera_hw)
     fig_dir = os.path.join(out, "figures")
-    counts = split_counts(scenes, (0.8, 0.1, 0.1))
 
     # 1. the world
     t0 = time.perf_counter()
