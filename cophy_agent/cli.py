@@ -133,24 +133,20 @@ def cmd_vocab(args) -> int:
     return 0
 
 
-def scene_items(data, split: str, tokens: Sequence[str], cfg):
-    """Features, targets, title and description of the given tokens, for pictures."""
-    fb, tb = _builders(cfg)
-    by_token = {r.token: r for r in data.records(split)}
-    items = []
+def scene_items(data, records: Sequence, cfg):
+    """Features, targets, title and description of the given scene records of ``data``, for pictures."""
     from cophy_agent.synthetic.storage import DiskSensorSource
     from cophy_agent.synthetic.world import record_to_scene
 
-    for token in tokens:
-        if token not in by_token:
-            raise KeyError(f"token {token} is not in split {split} of {data.root}")
-        record = by_token[token]
+    fb, tb = _builders(cfg)
+    items = []
+    for record in records:
         scene = record_to_scene(record, data.world_config, fb[0].sensor_config(), DiskSensorSource(data.root))
         items.append(
             {
                 "features": fb[0].compute_features(scene.get_agent_input()),
                 "targets": tb[0].compute_targets(scene),
-                "title": f"{record.family} ({token})",
+                "title": f"{record.family} ({record.token})",
                 "description": record.description,
                 "record": record,
             }
@@ -158,13 +154,14 @@ def scene_items(data, split: str, tokens: Sequence[str], cfg):
     return items
 
 
-def one_per_family(records) -> List[str]:
-    seen, tokens = set(), []
+def one_per_family(records) -> List:
+    """The first record of each scenario family, in order."""
+    seen, picked = set(), []
     for r in records:
         if r.family not in seen:
             seen.add(r.family)
-            tokens.append(r.token)
-    return tokens
+            picked.append(r)
+    return picked
 
 
 def cmd_viz(args) -> int:
@@ -178,13 +175,16 @@ def cmd_viz(args) -> int:
     vocab = load_vocabulary(args.vocab) if args.vocab else None
     os.makedirs(args.out, exist_ok=True)
     written = []
+    records = data.records(args.split)  # loaded once for the families and the named scenes
     if args.families:
-        items = scene_items(data, args.split, one_per_family(data.records(args.split)), cfg)
+        items = scene_items(data, one_per_family(records), cfg)
         written.append(viz.save(viz.families_figure(items, cfg), os.path.join(args.out, "families.png")))
-    tokens = list(args.token or [])
-    if args.index is not None:
-        tokens += [data.tokens(args.split)[i] for i in args.index]
-    for item in scene_items(data, args.split, tokens, cfg):
+    by_token = {r.token: r for r in records}
+    tokens = list(args.token or []) + [records[i].token for i in args.index or []]
+    missing = [t for t in tokens if t not in by_token]
+    if missing:
+        raise KeyError(f"tokens {missing} are not in split {args.split} of {data.root}")
+    for item in scene_items(data, [by_token[t] for t in tokens], cfg):
         fig = viz.scene_figure(
             item["targets"],
             item["features"],

@@ -99,7 +99,7 @@ def run_demo(
     # 5. pictures
     test_records = data.records("test")
     pictures = {}
-    items = scene_items(data, "test", one_per_family(test_records), cfg)
+    items = scene_items(data, one_per_family(test_records), cfg)
     pictures["families"] = viz.save(viz.families_figure(items, cfg), os.path.join(fig_dir, "families.png"))
     pictures["vocabulary"] = viz.save(viz.vocabulary_figure(vocab, cfg), os.path.join(fig_dir, "vocabulary.png"))
     cophy = runs["cophy"]["agent"].eval()

@@ -109,15 +109,25 @@ class BEVRasterizer:
 
     def ego_box(self, pose: np.ndarray) -> np.ndarray:
         """The ego footprint (5,) x, y, heading, length, width for a rear-axle pose (3,)."""
-        cfg = self.config
-        c, s = np.cos(pose[2]), np.sin(pose[2])
-        d = cfg.ego_rear_axle_to_center
-        return np.array([pose[0] + c * d, pose[1] + s * d, pose[2], cfg.ego_length, cfg.ego_width])
+        return ego_boxes(np.asarray(pose, dtype=np.float64)[None], self.config)[0]
 
     def draw_ego(self, sem: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Draw the ego box at rear-axle pose (3,) (current ego frame) into ``sem`` in place."""
         sem[self.boxes_mask(self.ego_box(pose)[None])] = self.ids["ego"]
         return sem
+
+
+def ego_boxes(poses: np.ndarray, config: CoPhyConfig) -> np.ndarray:
+    """Ego footprints (T, 5) x, y, heading, length, width for rear-axle poses (T, 3): the box centre sits
+    ``ego_rear_axle_to_center`` ahead of the rear axle."""
+    d = config.ego_rear_axle_to_center
+    out = np.empty((len(poses), 5), dtype=np.float64)
+    out[:, 0] = poses[:, 0] + np.cos(poses[:, 2]) * d
+    out[:, 1] = poses[:, 1] + np.sin(poses[:, 2]) * d
+    out[:, 2] = poses[:, 2]
+    out[:, 3] = config.ego_length
+    out[:, 4] = config.ego_width
+    return out
 
 
 def bev_to_display(sem: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.bev import ego_boxes
 from cophy_agent.geometry import box_corners, global_to_local, local_to_global, points_global_to_local
 
 L2_TIMES = (1.0, 2.0, 3.0)
@@ -28,15 +29,8 @@ DRIVABLE_TOLERANCE = 0.3  # metres a footprint may stick out of the drivable pol
 
 def footprints(poses: np.ndarray, cfg: CoPhyConfig) -> List[Polygon]:
     """Ego footprints for rear-axle poses (T, 3)."""
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    d = cfg.ego_rear_axle_to_center
-    corners = box_corners(
-        poses[:, 0] + c * d,
-        poses[:, 1] + s * d,
-        poses[:, 2],
-        np.full(len(poses), cfg.ego_length),
-        np.full(len(poses), cfg.ego_width),
-    )
+    boxes = ego_boxes(np.asarray(poses, dtype=np.float64), cfg)  # (T, 5)
+    corners = box_corners(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3], boxes[:, 4])
     return [Polygon(c4) for c4 in corners]
 
 
