@@ -1,0 +1,143 @@
+# CoPhy agent for NAVSIM's scripts, imitation-learning (IL) stage:
+#   python $NAVSIM_DEVKIT_ROOT/navsim/planning/script/run_training.py agent=cophy ...
+# Found through the Hydra search-path plugin hydra_plugins/cophy_searchpath (installed with cophy-agent).
+# Works with NAVSIM v1.1 (AbstractAgent without trajectory_sampling) and main / v2: CoPhyAgent takes the
+# sampling itself.  Every field of cophy_agent.config.CoPhyConfig is listed under `config:` (paper preset);
+# agent/cophy_tiny.yaml is the tiny preset.  Override any of them: agent.config.lr=1e-4.
+# Paths come from environment variables (none is absolute here):
+#   COPHY_VOCAB_PATH   trajectory vocabulary .npy (needed unless checkpoint_path holds it)
+#   COPHY_PRIOR_STORE  prior store folder (token -> teacher's cognitive prior C); needed for training
+#   COPHY_CHECKPOINT   checkpoint for evaluation / submission (or agent.checkpoint_path=...)
+_target_: cophy_agent.agent.CoPhyAgent
+_convert_: 'all'
+
+checkpoint_path: ${oc.env:COPHY_CHECKPOINT,null}
+prior_store: ${oc.env:COPHY_PRIOR_STORE,""}
+requires_scene: false
+
+trajectory_sampling:
+  _target_: nuplan.planning.simulation.trajectory.trajectory_sampling.TrajectorySampling
+  _convert_: 'all'
+  num_poses: ${..config.num_poses}
+  interval_length: ${..config.interval_length}
+
+config:
+  _target_: cophy_agent.config.CoPhyConfig
+  _convert_: 'all'
+
+  # ---- trajectory / time
+  num_poses: 8  # future poses predicted (NAVSIM: 4 s at 0.5 s)
+  interval_length: 0.5  # seconds between poses
+  num_history_frames: 4  # frames in AgentInput (1.5 s back to now)
+
+  # ---- modalities
+  use_camera: true
+  use_lidar: true
+
+  # ---- camera features (TransFuser conventions)
+  # cameras stitched left-front-right; crops are fractions of the image so the
+  # TransFuser pixel crops (28 rows, 416 cols of 1080x1920) hold at any size.
+  stitched_cameras: ["cam_l0", "cam_f0", "cam_r0"]
+  camera_crop_rows: 0.025925925925925925  # 28 / 1080: cropped from top and bottom
+  camera_crop_cols_side: 0.21666666666666667  # 416 / 1920: cropped from both sides of l0 / r0
+  camera_height: 256  # stitched feature image height
+  camera_width: 1024  # stitched feature image width
+
+  # ---- LiDAR features (TransFuser conventions)
+  lidar_min_x: -32.0
+  lidar_max_x: 32.0
+  lidar_min_y: -32.0
+  lidar_max_y: 32.0
+  lidar_pixels_per_meter: 4.0
+  lidar_hist_max_per_pixel: 5
+  lidar_split_height: 0.2  # points above it form the histogram
+  lidar_max_height: 100.0
+
+  # ---- ego status feature
+  status_dim: 8  # driving command (4) + velocity (2) + acceleration (2)
+
+  # ---- BEV semantic maps
+  bev_pixel_height: 128  # rows: x forward from 0 to 32 m
+  bev_pixel_width: 256  # cols: y lateral from -32 to 32 m
+  bev_pixel_size: 0.25  # metres per pixel
+  # half-size of the single (axis-aligned, global) map query per scene; >= 32*sqrt(2) so that a
+  # rotated ego still gets every object under its 32 x 64 m BEV window (TransFuser uses 32)
+  bev_map_query_radius: 50.0
+  bev_centerline_thickness: 2  # pixels
+  bev_class_names: ["background", "road", "walkway", "centerline", "static_object", "vehicle", "pedestrian", "ego"]
+  static_object_names: ["czone_sign", "barrier", "traffic_cone", "generic_object"]
+  vehicle_names: ["vehicle"]
+  pedestrian_names: ["pedestrian"]
+  max_agents: 30  # agent boxes kept in the targets (nearest first)
+
+  # ---- ego vehicle (nuPlan Pacifica)
+  ego_length: 5.176
+  ego_width: 2.297
+  ego_rear_axle_to_center: 1.461
+
+  # ---- world model / planning horizon
+  wm_steps: 2  # K imagined steps over the horizon (paper best: 2)
+  wm_horizon: 4.0  # seconds covered by the K steps
+
+  # ---- trajectory vocabulary
+  num_prototypes: 256  # N
+  vocab_seed: 0
+  vocab_path: ${oc.env:COPHY_VOCAB_PATH,""}  # (N, num_poses, 3) .npy from `cophy vocab` or `cophy synth --navsim-out`; env COPHY_VOCAB_PATH
+
+  # ---- encoder E_theta (TransFuser-style camera + LiDAR fusion)
+  image_backbone: "resnet34"  # a timm model name, or "tiny_resnet"
+  lidar_backbone: "resnet34"
+  backbone_pretrained: false  # timm weights: from backbone_weights_dir, else the timm cache/hub
+  backbone_weights_dir: ${oc.env:COPHY_BACKBONE_WEIGHTS_DIR,""}  # folder with <backbone>.safetensors / .pth; env COPHY_BACKBONE_WEIGHTS_DIR
+  image_downsample: 1  # average-pool the stitched camera by this factor before the backbone
+  image_token_grid: [8, 32]  # image tokens after pooling the backbone output
+  bev_grid: 8  # B0 is a bev_grid x bev_grid token map over the LiDAR range (+-32 m)
+  d_model: 256
+  num_heads: 8
+  ffn_dim: 1024
+  dropout: 0.0
+  fusion_layers: 2
+
+  # ---- cognition (C, BE, cognitive score)
+  text_encoder: "minilm"  # minilm (offline default, 384-d) | clip (paper: CLIP ViT-L/14 text, 768-d)
+  text_encoder_path: ${oc.env:COPHY_TEXT_ENCODER_PATH,""}  # local text-encoder weights; env COPHY_TEXT_ENCODER_PATH
+  clip_model: "ViT-L-14"
+  cognitive_dim: 384  # = the text encoder's dimension
+  cognitive_proj_dim: 256  # MLP_t / MLP_c output size of the cognitive scorer
+  command: ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
+  # C seen by refiner / WM / scorer in training: "prior" (the teacher's C, the paper's teacher forcing),
+  # "distilled" (BE(B0), what inference sees; our default, see docs/model.md) or "mixed" (per sample, the
+  # prior with probability cognition_prior_prob)
+  cognition_input: "distilled"
+  cognition_prior_prob: 0.5
+
+  # ---- planner: refiner pi_theta, world model WM, decoder, scores
+  refiner_layers: 2
+  wm_layers: 2
+  decoder_channels: [128, 64, 64, 32, 32]  # one x2 upsampling stage each
+  score_channels: 128
+  trajectory_norm: [32.0, 16.0, 1.0]  # x, y, heading scales for TE / offsets
+  selection_threshold: 0.5  # psi: candidates with s_co >= psi are eligible
+  decode_imagined: true  # decode the selected candidate's imagined maps at inference
+
+  # ---- losses (L_IL = sum of weighted terms)
+  traj_loss_candidates: "nearest"  # nearest: the candidate whose prototype is nearest the expert | all
+  phy_sigma: 1.0  # s_phy target = softmax(-d / sigma), d = mean L2 to the expert (m)
+  co_temperature: 0.1  # epsilon of the InfoNCE cognitive loss
+  co_num_negatives: 5  # farthest candidates used as negatives
+  focal_gamma: 2.0
+  wm_loss_steps: "all"  # all: supervise every imagined step of candidate j | last: B_K only (paper)
+  w_traj: 1.0
+  w_distill: 1.0
+  w_wm: 1.0
+  w_phy: 1.0
+  w_co: 1.0
+  w_map: 1.0  # current-map auxiliary loss on the decoded B0
+
+  # ---- optimisation
+  lr: 5e-05
+  weight_decay: 0.01
+  max_epochs: 30
+  warmup_epochs: 1.0
+  batch_size: 8
+  schedule_total_steps: 0  # >0: step-wise warm-up + cosine over this many steps; 0: per epoch

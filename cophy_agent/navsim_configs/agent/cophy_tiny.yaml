@@ -1,0 +1,25 @@
+# CoPhy, tiny preset (CoPhyConfig.tiny(): ~1M parameters, trains on a CPU in minutes): agent=cophy_tiny.
+# Everything else, paths included, comes from agent/cophy.yaml.
+defaults:
+  - cophy
+  - _self_
+
+config:
+  num_prototypes: 64
+  image_backbone: tiny_resnet
+  lidar_backbone: tiny_resnet
+  image_downsample: 4
+  image_token_grid: [2, 8]
+  d_model: 64
+  num_heads: 4
+  ffn_dim: 128
+  fusion_layers: 1
+  cognitive_proj_dim: 64
+  refiner_layers: 1
+  wm_layers: 1
+  decoder_channels: [16, 16, 8, 8, 8]
+  score_channels: 32
+  lr: 2e-3
+  max_epochs: 8
+  warmup_epochs: 0.5
+  batch_size: 16
