@@ -1,0 +1,651 @@
+"""Export the synthetic world in the official OpenScene / nuPlan formats, so NAVSIM's own scripts run on it.
+
+``export_openscene(out, ...)`` writes, for the same scenes as :func:`cophy_agent.synthetic.world.generate_record`::
+
+    navsim_logs/<data split>/<log>.pkl       one log per scene: a list of 14 OpenScene frame dicts
+    sensor_blobs/<data split>/<log>/CAM_*/<frame token>.jpg
+    sensor_blobs/<data split>/<log>/MergedPointCloud/<frame token>.pcd   (PCD v0.7, binary)
+    maps/nuplan-maps-v1.0.json               a version for each of the four nuPlan map locations
+    maps/<location>/<version>/map.gpkg       nuPlan's vector layers (lanes, lane graph, roadblocks, ...)
+    cophy_splits.json                        data splits, train / val / test logs and tokens
+
+Point ``OPENSCENE_DATA_ROOT`` at ``out`` and ``NUPLAN_MAPS_ROOT`` at ``out/maps``; the data splits are
+``synthetic_trainval`` (train + val scenes) and ``synthetic_test``, with the packaged
+``train_test_split=synthetic_trainval`` / ``synthetic_test`` configs.
+
+Global placement: scenes that share a map location are moved (a pure translation) onto a grid,
+so that their roads never overlap in the shared map; ids of map objects are renumbered so they are
+unique per map.  :func:`exported_records` returns the records exactly as exported (same coordinates and
+ids), for comparing NAVSIM's loaded scenes with in-memory ones.
+
+Lane graph: consecutive lane pieces of the synthetic world become one nuPlan lane (nuPlan joins lanes only
+through lane connectors); parallel lanes of one direction form one lane group (roadblock); every lane
+connector has its own lane-group connector.  The frames' ``roadblock_ids`` are the roadblocks along the
+expert's route.  geopandas (the ``navsim-export`` extra) writes the GPKG files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import os
+import pickle
+import sys
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import cv2
+import numpy as np
+from shapely.geometry import LineString, Point, Polygon
+from shapely.ops import unary_union
+
+from cophy_agent.config import SyntheticWorldConfig
+from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text
+from cophy_agent.synthetic import roads, sensors
+from cophy_agent.synthetic.world import (
+    MAP_LOCATIONS,
+    SceneRecord,
+    frame_annotations,
+    generate_record,
+    render_frame_sensors,
+)
+
+MAP_VERSION = "nuplan-maps-v1.0"  # fixed in NAVSIM (Scene._build_map_api)
+LOCATION_MAP_VERSION = "synthetic-1.0"
+# UTM zones of the real nuPlan cities; the layers are written in this CRS, so reading them is the identity.
+LOCATION_CRS = {
+    "sg-one-north": "EPSG:32648",
+    "us-ma-boston": "EPSG:32619",
+    "us-nv-las-vegas-strip": "EPSG:32611",
+    "us-pa-pittsburgh-hazelwood": "EPSG:32617",
+}
+TRAINVAL_SPLIT = "synthetic_trainval"
+TEST_SPLIT = "synthetic_test"
+DATA_SPLIT_OF = {"train": TRAINVAL_SPLIT, "val": TRAINVAL_SPLIT, "test": TEST_SPLIT}
+SPLITS_FILE = "cophy_splits.json"
+FORMAT = "cophy-openscene-export-v1"
+SLOT_SPACING = 2000.0  # metres between the current ego positions of scenes sharing a map
+SPEED_LIMIT_MPS = 15.0
+JPEG_QUALITY = 95
+LIDAR_FOLDER = "MergedPointCloud"
+_JOIN_TOL = 1e-3  # metres: lane pieces / connectors whose end and start points meet
+_ROUTE_TOL = 1.0  # metres: a lane is on the route when enough route points are this close to its centreline
+
+GEOPANDAS_HINT = (
+    "the nuPlan map export needs geopandas: pip install 'cophy-agent[navsim-export]' "
+    "(NAVSIM's environments already have it)"
+)
+
+
+def _require_geopandas():
+    try:
+        import geopandas
+        import pandas
+    except ImportError as error:
+        raise ImportError(f"{GEOPANDAS_HINT} ({error})") from error
+    return geopandas, pandas
+
+
+# ----------------------------------------------------------------------------- placement and ids
+def relocate_record(record: SceneRecord, offset: np.ndarray, id_map: Dict[str, str], log_name: str) -> SceneRecord:
+    """The record translated by ``offset`` (2,), with map-object ids renamed by ``id_map`` and a new log name."""
+    offset = np.asarray(offset, dtype=np.float64)
+
+    def shift(points: np.ndarray) -> np.ndarray:
+        out = np.array(points, dtype=np.float64, copy=True)
+        out[..., :2] += offset
+        return out
+
+    elements = [
+        roads.MapElement(id_map[e.id], e.layer, shift(e.polygon), None if e.centerline is None else shift(e.centerline))
+        for e in record.map_elements
+    ]
+    return dataclasses.replace(
+        record,
+        log_name=log_name,
+        ego_poses=shift(record.ego_poses),
+        actor_poses=shift(record.actor_poses),
+        map_elements=elements,
+        lane_marks=[roads.LaneMark(shift(m.points), m.dashed) for m in record.lane_marks],
+        light_states={id_map[k]: v for k, v in record.light_states.items()},
+        light_poles=[(shift(np.asarray(p)), red) for p, red in record.light_poles],
+        route=shift(record.route),
+        scenery_boxes=shift(record.scenery_boxes),
+    )
+
+
+def log_name_of(record: SceneRecord) -> str:
+    """One log per scene: ``synthetic-<split>-seed<seed>-<index>``."""
+    return f"synthetic-{record.split}-seed{record.seed}-{record.index:05d}"
+
+
+class _FidCounter:
+    def __init__(self, start: int = 1):
+        self.value = start
+
+    def __call__(self) -> int:
+        self.value += 1
+        return self.value
+
+
+def place_records(records: Sequence[SceneRecord]) -> Tuple[List[SceneRecord], Dict[str, int]]:
+    """Records moved onto a per-map grid with ids unique per map; returns them and the next free fid per map."""
+    slots: Dict[str, int] = {}
+    counters: Dict[str, _FidCounter] = {}
+    placed = []
+    for record in records:
+        slot = slots.get(record.map_name, 0)
+        slots[record.map_name] = slot + 1
+        counter = counters.setdefault(record.map_name, _FidCounter())
+        current = record.ego_poses[record.current_index, :2]
+        offset = np.array([slot * SLOT_SPACING, 0.0]) - current
+        id_map = {e.id: str(counter()) for e in record.map_elements}
+        placed.append(relocate_record(record, offset, id_map, log_name_of(record)))
+    return placed, {name: c.value + 1 for name, c in counters.items()}
+
+
+# ----------------------------------------------------------------------------- lane graph
+@dataclasses.dataclass
+class _Lane:
+    """A nuPlan lane (merged lane pieces) or lane connector."""
+
+    fid: int
+    centerline: np.ndarray  # (P, 2)
+    polygon: Polygon
+    is_connector: bool
+    piece_ids: List[str]
+    group: int = -1  # lane_group_fid or lane_group_connector_fid
+    lane_index: int = 0
+    exit_lane: int = -1  # connectors: the lane it leaves
+    entry_lane: int = -1  # connectors: the lane it enters
+
+    @property
+    def width(self) -> float:
+        length = LineString(self.centerline).length
+        return float(self.polygon.area / max(length, 1e-6))
+
+
+def _heading(points: np.ndarray, at_end: bool) -> float:
+    d = points[-1] - points[-2] if at_end else points[1] - points[0]
+    return math.atan2(d[1], d[0])
+
+
+def _as_polygon(geometry) -> Polygon:
+    geometry = geometry.buffer(0)
+    if geometry.geom_type == "MultiPolygon":
+        geometry = max(geometry.geoms, key=lambda g: g.area)
+    return geometry
+
+
+def build_lane_graph(record: SceneRecord, next_fid: _FidCounter) -> List[_Lane]:
+    """nuPlan lanes (consecutive pieces merged) and connectors of one record, linked end to start."""
+    pieces = [e for e in record.map_elements if e.layer == roads.LANE and e.centerline is not None]
+    following: Dict[str, roads.MapElement] = {}
+    has_previous = set()
+    for a in pieces:
+        for b in pieces:
+            if a is not b and np.linalg.norm(a.centerline[-1] - b.centerline[0]) < _JOIN_TOL:
+                following[a.id] = b
+                has_previous.add(b.id)
+    lanes: List[_Lane] = []
+    for start in pieces:
+        if start.id in has_previous:
+            continue
+        chain = [start]
+        while chain[-1].id in following:
+            chain.append(following[chain[-1].id])
+        points = np.concatenate([chain[0].centerline] + [p.centerline[1:] for p in chain[1:]])
+        polygon = _as_polygon(unary_union([Polygon(p.polygon).buffer(0) for p in chain]))
+        lanes.append(_Lane(next_fid(), points, polygon, False, [p.id for p in chain]))
+    connectors = []
+    for element in record.map_elements:
+        if element.layer != roads.LANE_CONNECTOR or element.centerline is None:
+            continue
+        lane = _Lane(int(element.id), element.centerline, _as_polygon(Polygon(element.polygon)), True, [element.id])
+        for other in lanes:
+            if np.linalg.norm(other.centerline[-1] - element.centerline[0]) < _JOIN_TOL:
+                lane.exit_lane = other.fid
+            if np.linalg.norm(other.centerline[0] - element.centerline[-1]) < _JOIN_TOL:
+                lane.entry_lane = other.fid
+        if lane.exit_lane < 0 or lane.entry_lane < 0:
+            raise ValueError(f"lane connector {element.id} of scene {record.token} does not join two lanes")
+        connectors.append(lane)
+    _group_parallel_lanes(lanes, next_fid)
+    for connector in connectors:
+        connector.group = next_fid()
+    return lanes + connectors
+
+
+def _group_parallel_lanes(lanes: List[_Lane], next_fid: _FidCounter) -> None:
+    """Lanes starting side by side with the same heading share a lane group; lane_index 0 is the leftmost."""
+    remaining = list(lanes)
+    while remaining:
+        seed = remaining.pop(0)
+        h = _heading(seed.centerline, at_end=False)
+        forward, left = np.array([math.cos(h), math.sin(h)]), np.array([-math.sin(h), math.cos(h)])
+        members = [seed]
+        for other in list(remaining):
+            d = other.centerline[0] - seed.centerline[0]
+            dh = abs((_heading(other.centerline, at_end=False) - h + math.pi) % (2 * math.pi) - math.pi)
+            if dh < 0.2 and abs(float(d @ forward)) < 1.0 and abs(float(d @ left)) < 20.0:
+                members.append(other)
+                remaining.remove(other)
+        group = next_fid()
+        members.sort(key=lambda lane: -float((lane.centerline[0] - seed.centerline[0]) @ left))
+        for index, lane in enumerate(members):
+            lane.group, lane.lane_index = group, index
+
+
+def route_roadblocks(record: SceneRecord, lanes: Sequence[_Lane]) -> List[str]:
+    """Roadblock (lane group) ids along the expert's route, in driving order."""
+    route = np.asarray(record.route, dtype=np.float64)
+    if len(route) < 2:
+        return []
+    route_line = LineString(route)
+    hits = []
+    for lane in lanes:
+        line = LineString(lane.centerline)
+        close = [
+            i
+            for i, p in enumerate(route)
+            if line.distance(Point(p)) < _ROUTE_TOL
+            and i + 1 < len(route)
+            and _aligned(lane.centerline, route[i], route[i + 1] - route[i])
+        ]
+        if len(close) >= 2 or (close and line.length < 3.0):
+            hits.append((route_line.project(Point(route[close[0]])), lane.group))
+    ordered = []
+    for _, group in sorted(hits):
+        if str(group) not in ordered:
+            ordered.append(str(group))
+    return ordered
+
+
+def _aligned(centerline: np.ndarray, point: np.ndarray, direction: np.ndarray) -> bool:
+    i = int(np.argmin(np.linalg.norm(centerline - point, axis=1)))
+    j = min(i + 1, len(centerline) - 1)
+    seg = centerline[j] - centerline[max(j - 1, 0)]
+    norm = np.linalg.norm(seg) * np.linalg.norm(direction)
+    return norm > 0 and float(seg @ direction) / norm > 0.5
+
+
+# ----------------------------------------------------------------------------- map writing
+def _boundaries(lane: _Lane, next_fid: _FidCounter) -> List[Tuple[int, LineString]]:
+    line = LineString(lane.centerline)
+    half = lane.width / 2.0
+    out = []
+    for side in (half, -half):  # left (positive offset), then right
+        curve = line.offset_curve(side)
+        if curve.is_empty or curve.geom_type != "LineString":
+            curve = LineString(lane.centerline + side * 0.0)
+        out.append((next_fid(), curve))
+    return out
+
+
+def map_tables(records: Sequence[SceneRecord], first_fid: int) -> Tuple[Dict[str, List[dict]], Dict[str, List[str]]]:
+    """Rows of every nuPlan vector layer for the records of one map, and the route roadblocks per scene token."""
+    next_fid = _FidCounter(first_fid)
+    t: Dict[str, List[dict]] = {
+        name: []
+        for name in (
+            "lanes_polygons",
+            "lane_groups_polygons",
+            "lane_connectors",
+            "gen_lane_connectors_scaled_width_polygons",
+            "lane_group_connectors",
+            "baseline_paths",
+            "boundaries",
+            "intersections",
+            "stop_polygons",
+            "crosswalks",
+            "walkways",
+            "carpark_areas",
+            "generic_drivable_areas",
+            "road_segments",
+        )
+    }
+    routes: Dict[str, List[str]] = {}
+    for record in records:
+        lanes = build_lane_graph(record, next_fid)
+        by_fid = {lane.fid: lane for lane in lanes}
+        intersections = [e for e in record.map_elements if e.layer == roads.INTERSECTION]
+        intersection_fid = int(intersections[0].id) if intersections else -1
+        groups: Dict[int, List[_Lane]] = {}
+        for lane in lanes:
+            groups.setdefault(lane.group, []).append(lane)
+            (left_fid, left), (right_fid, right) = _boundaries(lane, next_fid)
+            t["boundaries"] += [{"fid": left_fid, "geometry": left}, {"fid": right_fid, "geometry": right}]
+            t["baseline_paths"].append(
+                {
+                    "fid": next_fid(),
+                    "lane_fid": -1 if lane.is_connector else lane.fid,
+                    "lane_connector_fid": lane.fid if lane.is_connector else -1,
+                    "geometry": LineString(lane.centerline),
+                }
+            )
+            common = {"speed_limit_mps": SPEED_LIMIT_MPS}
+            if lane.is_connector:
+                t["lane_connectors"].append(
+                    {
+                        "fid": lane.fid,
+                        "exit_lane_fid": lane.exit_lane,
+                        "entry_lane_fid": lane.entry_lane,
+                        "lane_group_connector_fid": lane.group,
+                        "traffic_light_stop_line_fids": "",
+                        **common,
+                        "geometry": LineString(lane.centerline),
+                    }
+                )
+                t["gen_lane_connectors_scaled_width_polygons"].append(
+                    {
+                        "fid": next_fid(),
+                        "lane_connector_fid": lane.fid,
+                        "left_boundary_fid": left_fid,
+                        "right_boundary_fid": right_fid,
+                        "geometry": lane.polygon,
+                    }
+                )
+            else:
+                t["lanes_polygons"].append(
+                    {
+                        "fid": lane.fid,
+                        "lane_fid": lane.fid,
+                        "lane_group_fid": lane.group,
+                        "lane_index": lane.lane_index,
+                        "left_boundary_fid": left_fid,
+                        "right_boundary_fid": right_fid,
+                        **common,
+                        "geometry": lane.polygon,
+                    }
+                )
+        for group, members in groups.items():
+            polygon = _as_polygon(unary_union([m.polygon for m in members]))
+            if members[0].is_connector:
+                t["lane_group_connectors"].append(
+                    {
+                        "fid": group,
+                        "from_lane_group_fid": by_fid[members[0].exit_lane].group,
+                        "to_lane_group_fid": by_fid[members[0].entry_lane].group,
+                        "intersection_fid": intersection_fid,
+                        "geometry": polygon,
+                    }
+                )
+            else:
+                t["lane_groups_polygons"].append({"fid": group, "geometry": polygon})
+                t["road_segments"].append({"fid": next_fid(), "geometry": polygon})
+        layer_rows = {
+            roads.INTERSECTION: "intersections",
+            roads.CROSSWALK: "crosswalks",
+            roads.WALKWAY: "walkways",
+            roads.STOP_LINE: "stop_polygons",
+        }
+        for element in record.map_elements:
+            name = layer_rows.get(element.layer)
+            if name is None:
+                continue
+            row = {"fid": int(element.id), "geometry": _as_polygon(Polygon(element.polygon))}
+            if name == "stop_polygons":
+                row["stop_polygon_type_fid"] = 3  # StopLineType.TRAFFIC_LIGHT
+            if name == "intersections":
+                row["intersection_type_fid"] = 1
+            t[name].append(row)
+        routes[record.token] = route_roadblocks(record, [lane for lane in lanes])
+    return t, routes
+
+
+def write_map(maps_root: str, location: str, tables: Dict[str, List[dict]]) -> str:
+    """Write ``<maps_root>/<location>/<version>/map.gpkg`` with the ``meta`` table and every vector layer."""
+    gpd, pd = _require_geopandas()
+    crs = LOCATION_CRS[location]
+    folder = os.path.join(maps_root, location, LOCATION_MAP_VERSION)
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, "map.gpkg")
+    if os.path.exists(path):
+        os.remove(path)
+    meta = pd.DataFrame({"key": ["projectedCoordSystem", "version"], "value": [crs, LOCATION_MAP_VERSION]})
+    gpd.GeoDataFrame(meta).to_file(path, layer="meta", driver="GPKG", engine="pyogrio")
+    for name, rows in tables.items():
+        if not rows:  # an empty layer still needs its columns: a far-away placeholder row keeps the schema simple
+            rows = [_placeholder_row(name)]
+        frame = gpd.GeoDataFrame(pd.DataFrame(rows), geometry="geometry", crs=crs)
+        frame.to_file(path, layer=name, driver="GPKG", engine="pyogrio")
+    return path
+
+
+_PLACEHOLDER_COLUMNS = {
+    "lanes_polygons": ("lane_fid", "lane_group_fid", "lane_index", "left_boundary_fid", "right_boundary_fid"),
+    "lane_connectors": ("exit_lane_fid", "entry_lane_fid", "lane_group_connector_fid"),
+    "gen_lane_connectors_scaled_width_polygons": ("lane_connector_fid", "left_boundary_fid", "right_boundary_fid"),
+    "lane_group_connectors": ("from_lane_group_fid", "to_lane_group_fid", "intersection_fid"),
+    "baseline_paths": ("lane_fid", "lane_connector_fid"),
+    "stop_polygons": ("stop_polygon_type_fid",),
+    "intersections": ("intersection_type_fid",),
+}
+_LINE_LAYERS = ("lane_connectors", "baseline_paths", "boundaries")
+
+
+def _placeholder_row(name: str) -> dict:
+    """A tiny object 1e6 m away (fid 1, which ``place_records`` never hands out)."""
+    far = 1e6
+    geometry = (
+        LineString([(far, far), (far + 1.0, far)])
+        if name in _LINE_LAYERS
+        else Polygon([(far, far), (far + 1, far), (far + 1, far + 1), (far, far + 1)])
+    )
+    row = {"fid": 1, "geometry": geometry}
+    row.update({column: -1 for column in _PLACEHOLDER_COLUMNS.get(name, ())})
+    if name in ("lanes_polygons", "lane_connectors"):
+        row["speed_limit_mps"] = SPEED_LIMIT_MPS
+    if name == "lane_connectors":
+        row["traffic_light_stop_line_fids"] = ""
+    return row
+
+
+def write_map_version_file(maps_root: str) -> str:
+    """``nuplan-maps-v1.0.json``: the version of each of the four locations (all are written)."""
+    content = {location: {"version": LOCATION_MAP_VERSION} for location in MAP_LOCATIONS}
+    return atomic_write_text(os.path.join(maps_root, f"{MAP_VERSION}.json"), json.dumps(content, indent=2))
+
+
+# ----------------------------------------------------------------------------- logs and sensors
+def yaw_quaternion(heading: float) -> np.ndarray:
+    """Quaternion (w, x, y, z) of a rotation by ``heading`` about z."""
+    return np.array([math.cos(heading / 2.0), 0.0, 0.0, math.sin(heading / 2.0)], dtype=np.float64)
+
+
+def encode_pcd(lidar_pc: np.ndarray) -> bytes:
+    """PCD v0.7 binary bytes of a (6, N) point cloud: x y z intensity ring lidar_info, all float32."""
+    points = np.ascontiguousarray(np.asarray(lidar_pc, dtype=np.float32).T)  # (N, 6)
+    n = len(points)
+    header = (
+        "# .PCD v0.7 - Point Cloud Data file format\n"
+        "VERSION 0.7\nFIELDS x y z intensity ring lidar_info\nSIZE 4 4 4 4 4 4\nTYPE F F F F F F\n"
+        f"COUNT 1 1 1 1 1 1\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n"
+    )
+    return header.encode("ascii") + points.tobytes()
+
+
+def decode_pcd(data: bytes) -> np.ndarray:
+    """Inverse of :func:`encode_pcd` (for checks without nuplan-devkit): (6, N) float32."""
+    stream = io.BytesIO(data)
+    n = 0
+    while True:
+        line = stream.readline().decode("ascii").strip()
+        if line.startswith("POINTS"):
+            n = int(line.split()[1])
+        if line.startswith("DATA"):
+            break
+    return np.frombuffer(stream.read(), dtype=np.float32).reshape(n, 6).T.copy()
+
+
+def _camera_key(name: str) -> str:
+    return name.upper()  # cam_f0 -> CAM_F0 (NAVSIM lower-cases the keys of ``cams``)
+
+
+def frame_dicts(
+    record: SceneRecord, cfg: SyntheticWorldConfig, roadblock_ids: List[str], sensor_config, blob_root: str
+) -> List[dict]:
+    """The OpenScene frame dicts of one scene; writes the sensors ``sensor_config`` asks for under ``blob_root``."""
+    rig = sensors.camera_rig(cfg)
+    frames = []
+    lights = [(int(cid), bool(red)) for cid, red in sorted(record.light_states.items())]
+    for f in range(record.num_frames):
+        token = record.frame_tokens[f]
+        x, y, heading = (float(v) for v in record.ego_poses[f])
+        annotations = frame_annotations(record, f, cfg)
+        names = sensor_config.get_sensors_at_iteration(f) if sensor_config is not None else []
+        cameras, lidar = render_frame_sensors(record, f, names, cfg)
+        cams = {}
+        for name in sensors.CAMERA_NAMES:
+            spec = rig[name]
+            rel = f"{record.log_name}/{_camera_key(name)}/{token}.jpg"
+            cams[_camera_key(name)] = {
+                "data_path": rel,
+                "sensor2lidar_rotation": spec.sensor2lidar_rotation,
+                "sensor2lidar_translation": spec.sensor2lidar_translation,
+                "cam_intrinsic": spec.intrinsics,
+                "distortion": spec.distortion,
+            }
+            if name in names:
+                image = cv2.cvtColor(getattr(cameras, name).image, cv2.COLOR_RGB2BGR)
+                ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+                if not ok:
+                    raise OSError(f"could not encode {name} of {token} as JPEG")
+                atomic_write_bytes(os.path.join(blob_root, rel), jpg.tobytes())
+        lidar_rel = f"{record.log_name}/{LIDAR_FOLDER}/{token}.pcd"
+        if "lidar_pc" in names:
+            atomic_write_bytes(os.path.join(blob_root, lidar_rel), encode_pcd(lidar.lidar_pc))
+        ego2global = np.eye(4)
+        c, s = math.cos(heading), math.sin(heading)
+        ego2global[:2, :2] = [[c, -s], [s, c]]
+        ego2global[:2, 3] = [x, y]
+        frames.append(
+            {
+                "token": token,
+                "frame_idx": f,
+                "timestamp": int(record.timestamps[f]),
+                "log_name": record.log_name,
+                "log_token": record.log_name,
+                "scene_name": record.scene_token,
+                "scene_token": record.scene_token,
+                "map_location": record.map_name,
+                "roadblock_ids": list(roadblock_ids),
+                "traffic_lights": lights,
+                "vehicle_name": "synthetic",
+                "can_bus": np.zeros(18, dtype=np.float64),
+                "lidar_path": lidar_rel,
+                "lidar2ego_translation": np.zeros(3),
+                "lidar2ego_rotation": np.array([1.0, 0.0, 0.0, 0.0]),
+                "ego2global_translation": np.array([x, y, 0.0], dtype=np.float64),
+                "ego2global_rotation": yaw_quaternion(heading),
+                "ego2global": ego2global,
+                "ego_dynamic_state": [
+                    float(record.ego_velocity[f, 0]),
+                    float(record.ego_velocity[f, 1]),
+                    float(record.ego_acceleration[f, 0]),
+                    float(record.ego_acceleration[f, 1]),
+                ],
+                "driving_command": record.driving_command.astype(np.int64),
+                "cams": cams,
+                "anns": {
+                    "gt_boxes": np.asarray(annotations.boxes, dtype=np.float64),
+                    "gt_names": np.array(annotations.names, dtype=object),
+                    "gt_velocity_3d": np.asarray(annotations.velocity_3d, dtype=np.float64),
+                    "instance_tokens": np.array(annotations.instance_tokens, dtype=object),
+                    "track_tokens": np.array(annotations.track_tokens, dtype=object),
+                },
+            }
+        )
+    return frames
+
+
+# ----------------------------------------------------------------------------- the export
+def exported_records(cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int]) -> List[SceneRecord]:
+    """The records :func:`export_openscene` writes for these settings (placed and renumbered as on disk)."""
+    raw = [generate_record(cfg, seed, split, i) for split, n in counts.items() for i in range(int(n))]
+    return place_records(raw)[0]
+
+
+def export_openscene(
+    out: str,
+    cfg: SyntheticWorldConfig,
+    seed: int,
+    counts: Dict[str, int],
+    sensor_config=None,
+    progress: bool = True,
+) -> Dict:
+    """Write logs, sensor blobs, nuPlan maps and ``cophy_splits.json`` for ``counts[split]`` scenes per split."""
+    _require_geopandas()  # fail before any scene is simulated
+    unknown = set(counts) - set(DATA_SPLIT_OF)
+    if unknown:
+        raise ValueError(f"unknown splits {sorted(unknown)}; use train, val and test")
+    raw = [generate_record(cfg, seed, split, i) for split, n in counts.items() for i in range(int(n))]
+    records, next_fids = place_records(raw)
+    maps_root = os.path.join(out, "maps")
+    write_map_version_file(maps_root)
+    routes: Dict[str, List[str]] = {}
+    for location in MAP_LOCATIONS:
+        on_map = [r for r in records if r.map_name == location]
+        tables, location_routes = map_tables(on_map, next_fids.get(location, 2) + 1)
+        routes.update(location_routes)
+        write_map(maps_root, location, tables)
+    logs: Dict[str, List[str]] = {"train": [], "val": [], "test": []}
+    tokens: Dict[str, List[str]] = {"train": [], "val": [], "test": []}
+    no_route = []
+    for i, record in enumerate(records):
+        data_split = DATA_SPLIT_OF[record.split]
+        blob_root = os.path.join(out, "sensor_blobs", data_split)
+        frames = frame_dicts(record, cfg, routes[record.token], sensor_config, blob_root)
+        path = os.path.join(out, "navsim_logs", data_split, f"{record.log_name}.pkl")
+        atomic_write_bytes(path, pickle.dumps(frames, protocol=pickle.HIGHEST_PROTOCOL))
+        logs[record.split].append(record.log_name)
+        tokens[record.split].append(record.token)
+        if not routes[record.token]:
+            no_route.append(record.token)
+        if progress:
+            print(f"\rexported {i + 1}/{len(records)} scenes", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    summary = {
+        "format": FORMAT,
+        "seed": int(seed),
+        "counts": {k: int(v) for k, v in counts.items()},
+        "camera_hw": list(cfg.camera_hw),
+        "data_splits": {"train": TRAINVAL_SPLIT, "val": TRAINVAL_SPLIT, "test": TEST_SPLIT},
+        "train_logs": logs["train"],
+        "val_logs": logs["val"],
+        "test_logs": logs["test"],
+        "tokens": tokens,
+        "scenes_without_route": no_route,
+        "env": {"OPENSCENE_DATA_ROOT": os.path.abspath(out), "NUPLAN_MAPS_ROOT": os.path.abspath(maps_root)},
+    }
+    atomic_write_text(os.path.join(out, SPLITS_FILE), json.dumps(summary, indent=2))
+    return summary
+
+
+def read_splits(root: str) -> Dict:
+    path = os.path.join(root, SPLITS_FILE)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path} not found: export the synthetic world with `cophy synth --navsim-out {root}`")
+    return json.load(open(path))
+
+
+def log_overrides(root: str) -> str:
+    """Hydra overrides ``train_logs=[...] val_logs=[...]`` for NAVSIM's run_training.py on an export."""
+    splits = read_splits(root)
+    return f"train_logs=[{','.join(splits['train_logs'])}] val_logs=[{','.join(splits['val_logs'] or splits['train_logs'])}]"
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``python -m cophy_agent.synthetic.openscene_export overrides ROOT``: print the training log overrides."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 2 or args[0] != "overrides":
+        print("usage: python -m cophy_agent.synthetic.openscene_export overrides OPENSCENE_DATA_ROOT", file=sys.stderr)
+        return 2
+    print(log_overrides(args[1]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

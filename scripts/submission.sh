@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Submission pickle: NAVSIM's run_create_submission_pickle.py with agent=cophy (v1.1 and main).
+#   CHECKPOINT (required), SPLIT (default: private_test_e2e on v1.1, private_test_hard_two_stage on main),
+#   TEAM, AUTHORS, EMAIL, INSTITUTION, COUNTRY. Writes $NAVSIM_EXP_ROOT/$EXPERIMENT/submission.pkl.
+source "$(dirname "$0")/_navsim_common.sh"
+: "${CHECKPOINT:?set CHECKPOINT to a checkpoint of scripts/train_il.sh}"
+if navsim_is_v1; then DEFAULT_SPLIT=private_test_e2e; else DEFAULT_SPLIT=private_test_hard_two_stage; fi
+SPLIT=${SPLIT:-$DEFAULT_SPLIT}
+AGENT=${AGENT:-cophy}
+EXPERIMENT=${EXPERIMENT:-cophy_submission_$SPLIT}
+exec "$PYTHON" "$NAVSIM_SCRIPTS/run_create_submission_pickle.py" agent="$AGENT" agent.checkpoint_path="$CHECKPOINT" \
+    train_test_split="$SPLIT" experiment_name="$EXPERIMENT" \
+    team_name="${TEAM:-cophy}" authors="[${AUTHORS:-anonymous}]" email="${EMAIL:-none@example.com}" \
+    institution="${INSTITUTION:-none}" country="${COUNTRY:-none}" "${CPU_WORKER_OVERRIDES[@]}" "$@"
