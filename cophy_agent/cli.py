@@ -65,6 +65,17 @@ def cmd_synth(args) -> int:
 
     world = SyntheticWorldConfig(camera_hw=args.camera_hw)
     counts = split_counts(args.scenes, args.split_fractions)
+    if args.out is None and args.navsim_out is None:
+        raise ValueError("give --out DIR (cophy's format), --navsim-out DIR (OpenScene / nuPlan format) or both")
+    if args.navsim_out is not None:
+        from cophy_agent.synthetic.openscene_export import export_openscene
+
+        summary = export_openscene(
+            args.navsim_out, world, args.seed, counts, _sensor_config(args.sensors, CoPhyConfig()), not args.quiet
+        )
+        print(json.dumps({"navsim_out": args.navsim_out, "counts": counts, "env": summary["env"]}, indent=2))
+        if args.out is None:
+            return 0
     stats = write_dataset(
         args.out, world, args.seed, counts, _sensor_config(args.sensors, CoPhyConfig()), progress=not args.quiet
     )
@@ -307,7 +318,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="verb", required=True)
 
     p = sub.add_parser("synth", help="write a synthetic NAVSIM-shaped dataset to disk")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", help="output folder (cophy's format)")
+    p.add_argument(
+        "--navsim-out",
+        help="also/instead write the scenes in NAVSIM's official format (OpenScene logs, sensor blobs, nuPlan maps)",
+    )
     p.add_argument("--scenes", type=int, required=True, help="total number of scenes over the splits")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--split-fractions", type=_fractions, default=(0.8, 0.1, 0.1), help="train,val,test")
