@@ -634,7 +634,8 @@ def read_splits(root: str) -> Dict:
 def log_overrides(root: str) -> str:
     """Hydra overrides ``train_logs=[...] val_logs=[...]`` for NAVSIM's run_training.py on an export."""
     splits = read_splits(root)
-    return f"train_logs=[{','.join(splits['train_logs'])}] val_logs=[{','.join(splits['val_logs'] or splits['train_logs'])}]"
+    train, val = splits["train_logs"], splits["val_logs"] or splits["train_logs"]
+    return f"train_logs=[{','.join(train)}] val_logs=[{','.join(val)}]"
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
