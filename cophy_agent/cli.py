@@ -1,4 +1,4 @@
-"""The ``cophy`` command line: synth, cache, vocab, viz, demo, info."""
+"""The ``cophy`` command line: synth, cache, vocab, viz, train, eval, demo, vlm-train, priors, info."""
 
 from __future__ import annotations
 
@@ -396,6 +396,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-hw", type=_hw, default=(270, 480), help="camera size HxW for the demo world")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_demo)
+
+    from cophy_agent.cognition.vlm_cli import add_priors_parser, add_vlm_train_parser
+
+    add_vlm_train_parser(sub)  # cophy vlm-train
+    add_priors_parser(sub)  # cophy priors
 
     p = sub.add_parser("info", help="versions and which NAVSIM backend is active")
     p.set_defaults(func=cmd_info)
