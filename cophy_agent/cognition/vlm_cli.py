@@ -14,6 +14,8 @@ def _pairs(values: Sequence[str], flag: str, cast=str) -> Dict[str, object]:
         if "=" not in item:
             raise ValueError(f"{flag} expects NAME=VALUE (e.g. drivelm=...), got {item!r}")
         name, value = item.split("=", 1)
+        if name in out:
+            raise ValueError(f"{flag} names {name!r} twice; give each source once")
         try:
             out[name] = cast(value)
         except ValueError:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import asdict, dataclass
-from typing import List, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 LLM_PROJECTIONS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
 META = "cophy_vlm.json"
@@ -69,7 +69,7 @@ def trainable_parameter_names(model) -> List[str]:
     return [name for name, p in model.named_parameters() if p.requires_grad]
 
 
-def save_adapter(model, folder: str, base_model: str, extra: dict = None) -> str:
+def save_adapter(model, folder: str, base_model: str, extra: Optional[dict] = None) -> str:
     """The adapter weights and config (peft format) plus which base model they belong to."""
     model.save_pretrained(folder)
     meta = {"base_model": base_model, **(extra or {})}
