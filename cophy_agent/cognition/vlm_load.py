@@ -66,15 +66,36 @@ def torch_dtype(name: str):
     return getattr(torch, name)
 
 
+def require_internvl() -> None:
+    """transformers with InternVL (``InternVLForConditionalGeneration``, 4.52 and later), else a clear error."""
+    try:
+        from transformers import InternVLForConditionalGeneration  # noqa: F401
+    except ImportError:
+        import transformers
+
+        raise ImportError(
+            f"transformers {transformers.__version__} has no InternVL; the VLM teacher needs transformers>=4.56 "
+            "(pip install 'cophy-agent[vlm]')"
+        ) from None
+
+
+def _dtype_kwarg(name: str) -> dict:
+    import transformers
+
+    major, minor = (int(v) for v in transformers.__version__.split(".")[:2])
+    return {"dtype" if (major, minor) >= (4, 56) else "torch_dtype": torch_dtype(name)}
+
+
 def load_vlm(model: str = DEFAULT_VLM, dtype: str = "bfloat16", device: str = "cpu") -> Tuple[object, object]:
     """(model, processor) of an image-text-to-text VLM (InternVL3 by default), in eval mode on ``device``."""
     source = resolve_vlm_source(model)
+    require_internvl()
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
     local = os.path.isdir(source) or hub_offline()
     try:
         processor = AutoProcessor.from_pretrained(source, local_files_only=local)
-        net = AutoModelForImageTextToText.from_pretrained(source, dtype=torch_dtype(dtype), local_files_only=local)
+        net = AutoModelForImageTextToText.from_pretrained(source, local_files_only=local, **_dtype_kwarg(dtype))
     except OSError as error:
         raise VLMUnavailableError(f"could not load VLM {model!r} ({error}). Fix: {_how_to_fix(model)}") from error
     return net.to(device).eval(), processor

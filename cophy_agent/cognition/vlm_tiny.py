@@ -44,6 +44,10 @@ def build_tiny_internvl(corpus: Iterable[str] = (), image_size: int = 28, seed: 
     """
     import torch
     from tokenizers import Tokenizer, models, pre_tokenizers
+
+    from cophy_agent.cognition.vlm_load import require_internvl
+
+    require_internvl()
     from transformers import (
         GotOcr2ImageProcessor,
         InternVLConfig,
