@@ -14,6 +14,6 @@ EXPERIMENT=${EXPERIMENT:-cophy_pdms_$SPLIT}
 METRIC_CACHE=${METRIC_CACHE:-$NAVSIM_EXP_ROOT/metric_cache_v1_$SPLIT}
 "$PYTHON" "$NAVSIM_SCRIPTS/run_metric_caching.py" train_test_split="$SPLIT" cache.cache_path="$METRIC_CACHE" \
     "${CPU_WORKER_OVERRIDES[@]}"
-exec "$PYTHON" "$NAVSIM_SCRIPTS/run_pdm_score.py" agent="$AGENT" agent.checkpoint_path="$CHECKPOINT" \
+exec "$PYTHON" "$NAVSIM_SCRIPTS/run_pdm_score.py" agent="$AGENT" agent.checkpoint_path="'$CHECKPOINT'" \
     train_test_split="$SPLIT" metric_cache_path="$METRIC_CACHE" experiment_name="$EXPERIMENT" \
     "${CPU_WORKER_OVERRIDES[@]}" "$@"

@@ -8,7 +8,12 @@ if navsim_is_v1; then DEFAULT_SPLIT=private_test_e2e; else DEFAULT_SPLIT=private
 SPLIT=${SPLIT:-$DEFAULT_SPLIT}
 AGENT=${AGENT:-cophy}
 EXPERIMENT=${EXPERIMENT:-cophy_submission_$SPLIT}
-exec "$PYTHON" "$NAVSIM_SCRIPTS/run_create_submission_pickle.py" agent="$AGENT" agent.checkpoint_path="$CHECKPOINT" \
+EXTRA=()
+if ! navsim_is_v1 && [[ "$SPLIT" == synthetic_* ]]; then
+    # main's submission script also runs a second stage; the one-stage synthetic split has no synthetic scenes
+    EXTRA=(+train_test_split.scene_filter.reactive_synthetic_initial_tokens=[])
+fi
+exec "$PYTHON" "$NAVSIM_SCRIPTS/run_create_submission_pickle.py" agent="$AGENT" agent.checkpoint_path="'$CHECKPOINT'" \
     train_test_split="$SPLIT" experiment_name="$EXPERIMENT" \
     team_name="${TEAM:-cophy}" authors="[${AUTHORS:-anonymous}]" email="${EMAIL:-none@example.com}" \
-    institution="${INSTITUTION:-none}" country="${COUNTRY:-none}" "${CPU_WORKER_OVERRIDES[@]}" "$@"
+    institution="${INSTITUTION:-none}" country="${COUNTRY:-none}" "${EXTRA[@]}" "${CPU_WORKER_OVERRIDES[@]}" "$@"

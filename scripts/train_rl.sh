@@ -15,6 +15,6 @@ LOG_OVERRIDES=()
 if [[ "$SPLIT" == synthetic_* ]]; then
     read -r -a LOG_OVERRIDES <<< "$(synthetic_log_overrides)"
 fi
-exec "$PYTHON" "$NAVSIM_SCRIPTS/run_training.py" agent=cophy_rl agent.checkpoint_path="$IL_CHECKPOINT" \
+exec "$PYTHON" "$NAVSIM_SCRIPTS/run_training.py" agent=cophy_rl agent.checkpoint_path="'$IL_CHECKPOINT'" \
     train_test_split="$SPLIT" experiment_name="$EXPERIMENT" cache_path="$NAVSIM_EXP_ROOT/training_cache_rl_$SPLIT" \
     "${LOG_OVERRIDES[@]}" "${CPU_TRAIN_OVERRIDES[@]}" "${CPU_WORKER_OVERRIDES[@]}" "$@"

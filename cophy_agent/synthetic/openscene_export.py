@@ -69,6 +69,9 @@ SLOT_SPACING = 2000.0  # metres between the current ego positions of scenes shar
 SPEED_LIMIT_MPS = 15.0
 JPEG_QUALITY = 95
 LIDAR_FOLDER = "MergedPointCloud"
+# Every log holds one simulated scene plus EXTRA_FRAMES more future frames, so a test log yields two scenes
+# 0.5 s apart (frame_interval 1): NAVSIM v2's one-stage scoring pairs adjacent scenes for its two-frame comfort.
+EXTRA_FRAMES = 1
 _JOIN_TOL = 1e-3  # metres: lane pieces / connectors whose end and start points meet
 _ROUTE_TOL = 1.0  # metres: a lane is on the route when enough route points are this close to its centreline
 
@@ -127,6 +130,15 @@ class _FidCounter:
     def __call__(self) -> int:
         self.value += 1
         return self.value
+
+
+def _next_fids(records: Sequence[SceneRecord]) -> Dict[str, int]:
+    """The first fid not used by the placed records, per map."""
+    out: Dict[str, int] = {}
+    for record in records:
+        used = max((int(e.id) for e in record.map_elements), default=1)
+        out[record.map_name] = max(out.get(record.map_name, 2), used + 1)
+    return out
 
 
 def place_records(records: Sequence[SceneRecord]) -> Tuple[List[SceneRecord], Dict[str, int]]:
@@ -494,7 +506,7 @@ def frame_dicts(
         token = record.frame_tokens[f]
         x, y, heading = (float(v) for v in record.ego_poses[f])
         annotations = frame_annotations(record, f, cfg)
-        names = sensor_config.get_sensors_at_iteration(f) if sensor_config is not None else []
+        names = _sensors_at_log_frame(sensor_config, f, record.num_history_frames)
         cameras, lidar = render_frame_sensors(record, f, names, cfg)
         cams = {}
         for name in sensors.CAMERA_NAMES:
@@ -560,10 +572,37 @@ def frame_dicts(
     return frames
 
 
+def _sensors_at_log_frame(sensor_config, frame: int, num_history: int) -> List[str]:
+    """Sensors needed at log frame ``frame`` by any scene of the log (scenes start at frames 0..EXTRA_FRAMES)."""
+    if sensor_config is None:
+        return []
+    names: List[str] = []
+    for start in range(EXTRA_FRAMES + 1):
+        if 0 <= frame - start < num_history:
+            names += [n for n in sensor_config.get_sensors_at_iteration(frame - start) if n not in names]
+    return names
+
+
+def scene_tokens(record: SceneRecord) -> List[str]:
+    """Tokens (current frames) of the scenes NAVSIM extracts from an exported log with frame_interval 1."""
+    first = record.num_history_frames - 1
+    return list(record.frame_tokens[first : first + 1 + EXTRA_FRAMES])
+
+
+def simulation_config(cfg: SyntheticWorldConfig) -> SyntheticWorldConfig:
+    """The world config the export simulates with: EXTRA_FRAMES more future frames (same scenes otherwise)."""
+    return cfg.replace(num_future_frames=cfg.num_future_frames + EXTRA_FRAMES)
+
+
 # ----------------------------------------------------------------------------- the export
 def exported_records(cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int]) -> List[SceneRecord]:
-    """The records :func:`export_openscene` writes for these settings (placed and renumbered as on disk)."""
-    raw = [generate_record(cfg, seed, split, i) for split, n in counts.items() for i in range(int(n))]
+    """The records :func:`export_openscene` writes for these settings (placed and renumbered as on disk).
+
+    They have ``num_future_frames + EXTRA_FRAMES`` future frames; the first frames equal those of
+    ``generate_record(cfg, ...)`` exactly (the simulation does not depend on the horizon).
+    """
+    sim = simulation_config(cfg)
+    raw = [generate_record(sim, seed, split, i) for split, n in counts.items() for i in range(int(n))]
     return place_records(raw)[0]
 
 
@@ -580,8 +619,8 @@ def export_openscene(
     unknown = set(counts) - set(DATA_SPLIT_OF)
     if unknown:
         raise ValueError(f"unknown splits {sorted(unknown)}; use train, val and test")
-    raw = [generate_record(cfg, seed, split, i) for split, n in counts.items() for i in range(int(n))]
-    records, next_fids = place_records(raw)
+    records = exported_records(cfg, seed, counts)
+    next_fids = _next_fids(records)
     maps_root = os.path.join(out, "maps")
     write_map_version_file(maps_root)
     routes: Dict[str, List[str]] = {}
@@ -600,7 +639,7 @@ def export_openscene(
         path = os.path.join(out, "navsim_logs", data_split, f"{record.log_name}.pkl")
         atomic_write_bytes(path, pickle.dumps(frames, protocol=pickle.HIGHEST_PROTOCOL))
         logs[record.split].append(record.log_name)
-        tokens[record.split].append(record.token)
+        tokens[record.split] += scene_tokens(record) if record.split == "test" else [record.token]
         if not routes[record.token]:
             no_route.append(record.token)
         if progress:

@@ -2,6 +2,6 @@
 # run_training.py also needs train_logs=[...] val_logs=[...]; scripts/train_il.sh reads them from
 # $OPENSCENE_DATA_ROOT/cophy_splits.json (written by the export).
 defaults:
-  - scene_filter: synthetic
+  - scene_filter: synthetic_trainval
 
 data_split: synthetic_trainval
