@@ -10,7 +10,7 @@ import torch
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.data.features import CoPhyFeatureBuilder
+from cophy_agent.data.features import CoPhyFeatureBuilder, status_velocity
 from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
 from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import load_vocabulary
@@ -69,6 +69,10 @@ class TrainableAgentMixin:
     def get_optimizers(self):
         cfg = self._config
         params = [p for p in self.parameters() if p.requires_grad]
+        if cfg.stage == "rl":  # GRPO: the refiner only, constant warm-up-free cosine over rl_max_epochs
+            optimizer = torch.optim.AdamW(params, lr=cfg.rl_lr, weight_decay=0.0)
+            scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, warmup_cosine(cfg.rl_max_epochs, 0.0))
+            return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
         optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if cfg.schedule_total_steps > 0:
             steps_per_epoch = cfg.schedule_total_steps / max(1, cfg.max_epochs)
@@ -116,8 +120,8 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         self._prior_store = prior_store
         if cfg.vocab_path:
             prototypes = torch.from_numpy(load_vocabulary(cfg.vocab_path, cfg.num_prototypes, cfg.num_poses))
-        elif checkpoint_path:
-            prototypes = torch.zeros(cfg.num_prototypes, cfg.num_poses, 3)  # filled by initialize()
+        elif checkpoint_path or (cfg.stage == "rl" and cfg.rl_init_checkpoint):
+            prototypes = torch.zeros(cfg.num_prototypes, cfg.num_poses, 3)  # filled from the checkpoint
         else:
             raise ValueError(
                 "CoPhyAgent needs the trajectory vocabulary: set config.vocab_path (build it with "
@@ -126,6 +130,51 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         self.model = CoPhyModel(cfg, prototypes)
         self.last_loss_terms = {}
         self._command_cache: Dict[str, torch.Tensor] = {}
+        self._grpo = None
+        if cfg.stage == "rl":
+            if cfg.rl_init_checkpoint:  # NAVSIM's run_training does not call initialize(): load here
+                load_agent_state(self, cfg.rl_init_checkpoint)
+            elif not checkpoint_path:
+                raise ValueError(
+                    "stage='rl' starts from an IL checkpoint: set config.rl_init_checkpoint (a checkpoint of "
+                    "`cophy train` or NAVSIM's run_training.py with agent=cophy)"
+                )
+        self._set_trainable()
+
+    # ------------------------------------------------------------------ stages
+    def trainable_prefixes(self) -> tuple:
+        """Parameter-name prefixes that train in this stage (IL: all but the RL policy std; RL: the refiner)."""
+        if self._config.stage == "rl":
+            return ("model.refiner.",)
+        return ("",)
+
+    def _set_trainable(self) -> None:
+        cfg = self._config
+        prefixes = self.trainable_prefixes()
+        for name, param in self.named_parameters():
+            is_std = name.startswith("model.refiner.policy.")
+            if cfg.stage == "il":
+                param.requires_grad_(not is_std)  # the Gaussian policy only exists for the RL stage
+            else:
+                param.requires_grad_(name.startswith(prefixes) and (cfg.rl_learn_std or not is_std))
+
+    def frozen_modules(self) -> List[torch.nn.Module]:
+        """Modules kept in eval mode during training (RL: everything but the refiner)."""
+        if self._config.stage != "rl":
+            return []
+        m = self.model
+        return [m.encoder, m.tokenizer, m.traj_encoder, m.world_model, m.decoder, m.physical_head, m.cognitive_scorer]
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        for module in self.frozen_modules():
+            module.eval()
+        return self
+
+    def _check_frozen(self) -> None:
+        bad = [m.__class__.__name__ for m in self.frozen_modules() if any(x.training for x in m.modules())]
+        grads = [n for n, p in self.named_parameters() if p.requires_grad and not n.startswith("model.refiner.")]
+        assert not bad and not grads, f"RL stage: frozen modules in train mode {bad} / trainable {grads[:3]}"
 
     @property
     def config(self) -> CoPhyConfig:
@@ -137,7 +186,7 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
     def initialize(self) -> None:
         if self._checkpoint_path:
             load_agent_state(self, self._checkpoint_path)
-        elif not self._config.vocab_path:
+        elif not (self._config.vocab_path or (self._config.stage == "rl" and self._config.rl_init_checkpoint)):
             raise ValueError("initialize() without checkpoint_path leaves the model untrained")
 
     def get_sensor_config(self):
@@ -165,6 +214,9 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
     # ------------------------------------------------------------------ NAVSIM interface
     def forward(self, features: Dict[str, torch.Tensor], command: Optional[str] = None) -> Dict[str, torch.Tensor]:
         if self.training:
+            if self._config.stage == "rl":  # the encoder is frozen: no graph
+                with torch.no_grad():
+                    return self.model.encode(features)
             return self.model.encode(features)
         command = command if command is not None else self._config.command
         c = self.encode_command(command) if command else None
@@ -189,10 +241,23 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
                 "prior_store (see `cophy priors`), as `cophy train` does for the synthetic world"
             )
         prior = targets["cognitive_prior"].to(predictions["bev_tokens"])
-        plan = self.model.plan(predictions, self.planner_condition(prior, predictions["cognitive_vector"]))
+        cond = self.planner_condition(prior, predictions["cognitive_vector"])
+        plan = self.model.plan(predictions, cond)
         losses = il_losses(self._config, self.model, predictions, plan, targets, prior)
         self.last_loss_terms = {k: float(v.detach()) for k, v in losses.items() if k != "loss"}
-        return losses["loss"]
+        if self._config.stage == "il":
+            return losses["loss"]
+        # RL stage: GRPO on the refiner, L_IL as the anchor to expert data
+        if self.training:
+            self._check_frozen()
+        if self._grpo is None:
+            from cophy_agent.rl.grpo import GRPOTrainer
+
+            self._grpo = GRPOTrainer(self._config)
+        encoded = {**predictions, "velocity": status_velocity(features["status_feature"]).to(prior)}
+        loss, terms = self._grpo.loss(self.model, encoded, plan, losses["loss"], cond, prior, training=self.training)
+        self.last_loss_terms.update(terms)
+        return loss
 
     def planner_condition(self, prior: torch.Tensor, distilled: torch.Tensor) -> torch.Tensor:
         """The C that the refiner, world model and scorer see in training (``cognition_input``)."""

@@ -8,11 +8,17 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+import torch  # noqa: E402
 
 from cophy_agent import navsim_api as nav  # noqa: E402
+from cophy_agent.cognition.text_encoder import build_text_encoder  # noqa: E402
 from cophy_agent.config import SCENARIO_FAMILIES, CoPhyConfig, SyntheticWorldConfig  # noqa: E402
+from cophy_agent.data.features import CoPhyFeatureBuilder  # noqa: E402
+from cophy_agent.data.targets import CoPhyTargetBuilder  # noqa: E402
+from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary  # noqa: E402
 from cophy_agent.synthetic import roads  # noqa: E402
 from cophy_agent.synthetic.map_api import SyntheticMap  # noqa: E402
+from cophy_agent.synthetic.world import generate_record, record_to_scene  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -99,3 +105,52 @@ def lane_element(element_id, polygon, centerline=None):
         np.asarray(polygon, dtype=np.float64),
         None if centerline is None else np.asarray(centerline, dtype=np.float64),
     )
+
+
+# ----------------------------------------------------------------------------- a small CoPhy and its batch
+N = 16
+
+
+def small_config(**kw) -> CoPhyConfig:
+    values = dict(
+        num_prototypes=N,
+        d_model=32,
+        num_heads=2,
+        ffn_dim=64,
+        bev_grid=4,
+        decoder_channels=(8, 8, 8, 8, 8, 8),
+        score_channels=16,
+        cognitive_proj_dim=32,
+        image_downsample=8,
+        image_token_grid=(1, 4),
+        lr=3e-3,
+        co_num_negatives=3,
+    )
+    values.update(kw)
+    return CoPhyConfig.tiny(**values)
+
+
+@pytest.fixture(scope="session")
+def batch(world_cfg, tmp_path_factory):
+    """Features, targets (with the embedded-teacher prior) of 8 turn / red-light scenes, and a vocabulary."""
+    cfg = small_config()
+    fb, tb = CoPhyFeatureBuilder(cfg), CoPhyTargetBuilder(cfg)
+    encoder = build_text_encoder("minilm")
+    feats, targs, records, inputs = [], [], [], []
+    for i in range(8):
+        record = generate_record(world_cfg, 11, "train", i, family="turn" if i % 2 else "red_light")
+        scene = record_to_scene(record, world_cfg, agent_sensors(cfg))
+        inputs.append(scene.get_agent_input())
+        feats.append(fb.compute_features(inputs[-1]))
+        t = tb.compute_targets(scene)
+        t["cognitive_prior"] = torch.from_numpy(encoder.encode([record.description])[0])
+        targs.append(t)
+        records.append(record)
+    features = torch.utils.data.default_collate(feats)
+    targets = torch.utils.data.default_collate(targs)
+    trajs = np.stack([r for r in targets["trajectory"].numpy()])
+    noise = np.random.default_rng(0).normal(0, 0.3, (40, 8, 3)) * np.array([3.0, 1.0, 0.1])
+    pool = np.concatenate([trajs, trajs[np.arange(40) % 8] + noise])
+    vocab = str(tmp_path_factory.mktemp("vocab") / "v.npy")
+    save_vocabulary(vocab, build_vocabulary(pool, N, seed=0), {"source": "test"})
+    return {"features": features, "targets": targets, "records": records, "vocab": vocab, "inputs": inputs}

@@ -11,64 +11,12 @@ import torch
 from cophy_agent import navsim_api as nav
 from cophy_agent.agent import CoPhyAgent, load_agent_state, warmup_cosine
 from cophy_agent.baseline_agents import ConstantVelocityAgent, EgoStatusMLPAgent, TransFuserStyleAgent
-from cophy_agent.cognition.text_encoder import build_text_encoder
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
-from cophy_agent.data.features import CoPhyFeatureBuilder
-from cophy_agent.data.targets import CoPhyTargetBuilder
-from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
 from cophy_agent.losses import ego_box_mask, focal_loss, world_model_targets
 from cophy_agent.model.selection import hierarchical_select
-from cophy_agent.synthetic.world import generate_record, record_to_scene
 
-from .conftest import agent_sensors
-
-N = 16
-
-
-def small_config(**kw) -> CoPhyConfig:
-    values = dict(
-        num_prototypes=N,
-        d_model=32,
-        num_heads=2,
-        ffn_dim=64,
-        bev_grid=4,
-        decoder_channels=(8, 8, 8, 8, 8, 8),
-        score_channels=16,
-        cognitive_proj_dim=32,
-        image_downsample=8,
-        image_token_grid=(1, 4),
-        lr=3e-3,
-        co_num_negatives=3,
-    )
-    values.update(kw)
-    return CoPhyConfig.tiny(**values)
-
-
-@pytest.fixture(scope="module")
-def batch(world_cfg, tmp_path_factory):
-    """Features, targets (with the embedded-teacher prior) of 8 turn / red-light scenes, and a vocabulary."""
-    cfg = small_config()
-    fb, tb = CoPhyFeatureBuilder(cfg), CoPhyTargetBuilder(cfg)
-    encoder = build_text_encoder("minilm")
-    feats, targs, records, inputs = [], [], [], []
-    for i in range(8):
-        record = generate_record(world_cfg, 11, "train", i, family="turn" if i % 2 else "red_light")
-        scene = record_to_scene(record, world_cfg, agent_sensors(cfg))
-        inputs.append(scene.get_agent_input())
-        feats.append(fb.compute_features(inputs[-1]))
-        t = tb.compute_targets(scene)
-        t["cognitive_prior"] = torch.from_numpy(encoder.encode([record.description])[0])
-        targs.append(t)
-        records.append(record)
-    features = torch.utils.data.default_collate(feats)
-    targets = torch.utils.data.default_collate(targs)
-    trajs = np.stack([r for r in targets["trajectory"].numpy()])
-    noise = np.random.default_rng(0).normal(0, 0.3, (40, 8, 3)) * np.array([3.0, 1.0, 0.1])
-    pool = np.concatenate([trajs, trajs[np.arange(40) % 8] + noise])
-    vocab = str(tmp_path_factory.mktemp("vocab") / "v.npy")
-    save_vocabulary(vocab, build_vocabulary(pool, N, seed=0), {"source": "test"})
-    return {"features": features, "targets": targets, "records": records, "vocab": vocab, "inputs": inputs}
+from .conftest import N, small_config
 
 
 def test_every_output_has_the_documented_shape(batch):

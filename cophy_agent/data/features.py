@@ -11,6 +11,16 @@ import torch
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
 
+# layout of ``status_feature`` (8,): driving command one-hot, velocity (vx, vy), acceleration (ax, ay)
+STATUS_COMMAND = slice(0, 4)
+STATUS_VELOCITY = slice(4, 6)
+STATUS_ACCELERATION = slice(6, 8)
+
+
+def status_velocity(status: torch.Tensor) -> torch.Tensor:
+    """Ego velocity (..., 2) in the current ego frame from ``status_feature`` (..., 8)."""
+    return status[..., STATUS_VELOCITY]
+
 
 class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
     """Builds ``camera_feature`` (3, 256, 1024), ``lidar_feature`` (1, 256, 256) and ``status_feature`` (8,).

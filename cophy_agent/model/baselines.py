@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.features import status_velocity
 from cophy_agent.model.cognition import mlp
 from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
@@ -16,7 +17,7 @@ from cophy_agent.model.encoder import BEVEncoder
 def constant_velocity(status: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
     """Poses (B, T, 3) from the current velocity (status_feature[:, 4:6]), heading kept."""
     t = torch.arange(1, cfg.num_poses + 1, device=status.device, dtype=status.dtype) * cfg.interval_length
-    v = status[:, 4:6]  # (B, 2)
+    v = status_velocity(status)  # (B, 2)
     xy = v[:, None, :] * t[None, :, None]
     return torch.cat([xy, torch.zeros_like(xy[..., :1])], dim=-1)
 

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
+from torch.distributions import Normal
 
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.cognition import flatten_trajectory, mlp
@@ -37,6 +40,7 @@ class Refiner(nn.Module):
         self.head = mlp([d, d, 3 * cfg.num_poses])
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
+        self.policy = GaussianWaypointPolicy(cfg)  # the stochastic refiner of the RL stage
 
     def offsets(self, proto_emb: torch.Tensor, memory: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         """proto_emb (B, N, d), memory (B, M, d), c (B, cognitive_dim) -> offsets (B, N, T, 3) in metres / rad."""
@@ -49,3 +53,40 @@ class Refiner(nn.Module):
         self, prototypes: torch.Tensor, proto_emb: torch.Tensor, memory: torch.Tensor, c: torch.Tensor
     ) -> torch.Tensor:
         return prototypes + self.offsets(proto_emb, memory, c)  # (B, N, T, 3)
+
+
+class GaussianWaypointPolicy(nn.Module):
+    """The RL stage's stochastic refiner: a Gaussian over waypoint offsets around a refined candidate.
+
+    The std is state-independent, one value per pose and coordinate (T, 3), learned (``rl_learn_std``) and
+    bounded: log_std = lo + (hi - lo) * (tanh(raw) + 1) / 2 with lo, hi = ``rl_log_std_min / max``.
+    Log-probabilities, ratios and the entropy are exact (diagonal Gaussian).
+    """
+
+    def __init__(self, cfg: CoPhyConfig):
+        super().__init__()
+        self.lo, self.hi = cfg.rl_log_std_min, cfg.rl_log_std_max
+        init = torch.tensor([math.log(v) for v in cfg.rl_init_std]).clamp(self.lo + 1e-3, self.hi - 1e-3)
+        raw = torch.atanh(2 * (init - self.lo) / (self.hi - self.lo) - 1)  # inverse of the squash
+        self.raw_log_std = nn.Parameter(raw[None].repeat(cfg.num_poses, 1))  # (T, 3)
+
+    def log_std(self) -> torch.Tensor:
+        return self.lo + (self.hi - self.lo) * (torch.tanh(self.raw_log_std) + 1) / 2  # (T, 3)
+
+    def distribution(self, mean: torch.Tensor) -> Normal:
+        """mean (..., T, 3) -> a diagonal Gaussian of the same shape."""
+        return Normal(mean, self.log_std().exp().expand_as(mean))
+
+    def sample(self, mean: torch.Tensor, num: int, generator=None) -> torch.Tensor:
+        """``num`` samples around mean (B, T, 3) -> (B, num, T, 3)."""
+        std = self.log_std().exp()
+        noise = torch.randn((mean.shape[0], num) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
+        return mean[:, None] + noise * std
+
+    def log_prob(self, mean: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
+        """log pi(samples | mean): mean (B, T, 3), samples (B, G, T, 3) -> (B, G) (summed over T and xyh)."""
+        return self.distribution(mean[:, None].expand_as(samples)).log_prob(samples).sum(dim=(-1, -2))
+
+    def entropy(self) -> torch.Tensor:
+        """Entropy of one trajectory sample (scalar; the std does not depend on the state)."""
+        return (0.5 + 0.5 * math.log(2 * math.pi) + self.log_std()).sum()

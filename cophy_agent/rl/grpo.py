@@ -1,0 +1,153 @@
+"""GRPO for the refiner: groups of G trajectories per scene, rewards from the frozen world model's imagined maps.
+
+One training step (``GRPOTrainer.loss``), with everything but the refiner frozen and in eval mode:
+
+1. rollout with the current (= old) policy, no gradients: refine the prototypes, pick the candidate that
+   hierarchical selection chooses, sample G trajectories around it from the Gaussian policy, roll each out
+   with the frozen WM, decode the imagined maps, score R = R_phy + R_co, normalise per group into advantages;
+2. push the group into a FIFO of the last E groups: each batch's samples enter E consecutive updates with
+   their old log-probabilities frozen at sampling time (PPO's E epochs per batch, expressed so that every
+   optimiser step is one Lightning step and NAVSIM's own ``AgentLightningModule`` can run the stage);
+3. loss = -(PPO-clip surrogate, averaged over the groups) - entropy_coef * H + il_coef * L_IL (expert anchor).
+"""
+
+from __future__ import annotations
+
+import collections
+from typing import Dict, Optional
+
+import torch
+import torch.nn.functional as F
+
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.model.selection import hierarchical_select
+from cophy_agent.rl.rewards import COMPONENTS, cognitive_reward, physical_rewards, total_reward
+
+
+def group_advantages(rewards: torch.Tensor, eps: float) -> torch.Tensor:
+    """A_i = (R_i - mean_group) / (std_group + eps): rewards (B, G) -> (B, G); equal rewards give 0."""
+    mean = rewards.mean(dim=1, keepdim=True)
+    std = rewards.std(dim=1, keepdim=True, unbiased=False)
+    return (rewards - mean) / (std + eps)
+
+
+def clipped_surrogate(logp_new: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor, clip: float):
+    """PPO-clip objective mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A)) and its statistics; inputs (B, G)."""
+    log_ratio = logp_new - logp_old
+    ratio = log_ratio.exp()
+    objective = torch.minimum(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
+    with torch.no_grad():
+        stats = {
+            "ratio": ratio.mean(),
+            "clip_fraction": ((ratio - 1).abs() > clip).float().mean(),
+            "approx_kl": ((ratio - 1) - log_ratio).mean(),  # the non-negative k3 estimator
+        }
+    return objective, stats
+
+
+def imagined_probabilities(model, wm_states, chunk: int = 256) -> torch.Tensor:
+    """Decode every imagined step of every trajectory: K x (B, S, T, d) -> probabilities (B, S, K, C, H, W)."""
+    stacked = torch.stack(list(wm_states), dim=2)  # (B, S, K, T, d)
+    flat = stacked.flatten(0, 2)
+    probs = torch.cat([F.softmax(model.decoder(flat[i : i + chunk]), dim=1) for i in range(0, len(flat), chunk)])
+    return probs.unflatten(0, stacked.shape[:3])
+
+
+@torch.no_grad()
+def imagined_rewards(model, encoded: Dict, cond: torch.Tensor, co_cond: torch.Tensor, traj: torch.Tensor, cfg):
+    """Roll trajectories (B, S, T, 3) out with the frozen WM and score them on the imagined maps.
+
+    ``cond`` is the C the WM sees, ``co_cond`` the C of the cognitive reward.  Returns the reward
+    components (B, S), ``co`` and the total ``reward``."""
+    wm_states, _ = model.world_model(encoded["bev_tokens"], model.traj_encoder(traj), cond)
+    future = imagined_probabilities(model, wm_states)
+    current = F.softmax(encoded["bev_semantic_map"], dim=1)
+    velocity = encoded["velocity"]
+    out = physical_rewards(traj, current, future, velocity, cfg)
+    out["co"] = cognitive_reward(model.cognitive_scorer, traj, co_cond)
+    out["reward"] = total_reward(out, out["co"], cfg)
+    return out
+
+
+class GRPOTrainer:
+    """The RL stage's loss for a ``CoPhyAgent`` whose trainable parameters are the refiner's only."""
+
+    def __init__(self, cfg: CoPhyConfig, seed: Optional[int] = None):
+        self.cfg = cfg
+        self.buffer = collections.deque(maxlen=cfg.rl_epochs_per_batch)
+        self.generator = None
+        if seed is not None:
+            self.generator = torch.Generator().manual_seed(seed)
+
+    @torch.no_grad()
+    def rollout(self, model, encoded: Dict, cond: torch.Tensor, co_cond: torch.Tensor) -> Dict:
+        """Sample a group of G trajectories per scene from the current policy and score them."""
+        cfg = self.cfg
+        plan = model.plan(encoded, cond)
+        index = hierarchical_select(plan["s_phy"], plan["s_co"], cfg.selection_threshold)  # (B,)
+        rows = torch.arange(index.shape[0], device=index.device)
+        mean = plan["candidates"][rows, index]  # (B, T, 3)
+        policy = model.refiner.policy
+        samples = policy.sample(mean, cfg.rl_group_size, generator=self._generator_for(mean.device))
+        rewards = imagined_rewards(model, encoded, cond, co_cond, samples, cfg)
+        return {
+            "memory": {k: encoded[k].detach() for k in ("bev_tokens", "status_token")},
+            "cond": cond.detach(),
+            "index": index,
+            "samples": samples,
+            "logp_old": policy.log_prob(mean, samples),
+            "advantages": group_advantages(rewards["reward"], cfg.rl_adv_eps),
+            "rewards": rewards,
+            "mean_reward": imagined_rewards(model, encoded, cond, co_cond, mean[:, None], cfg)["reward"][:, 0],
+        }
+
+    def _generator_for(self, device):
+        return self.generator if self.generator is not None and device.type == "cpu" else None
+
+    def selected_mean(self, model, group: Dict, candidates: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """The current policy's mean (B, T, 3) for a stored group (the refiner re-run on its inputs)."""
+        if candidates is None:
+            memory = group["memory"]
+            b = memory["bev_tokens"].shape[0]
+            protos = model.prototypes[None].expand(b, -1, -1, -1)
+            mem = torch.cat([memory["bev_tokens"], memory["status_token"][:, None]], dim=1)
+            candidates = model.refiner(protos, model.traj_encoder(protos), mem, group["cond"])
+        rows = torch.arange(group["index"].shape[0], device=group["index"].device)
+        return candidates[rows, group["index"]]
+
+    def loss(self, model, encoded: Dict, plan: Dict, il_loss: torch.Tensor, cond, co_cond, training: bool = True):
+        """The GRPO loss on a batch; ``plan`` is the current batch's plan with gradients (also used by L_IL)."""
+        cfg = self.cfg
+        group = self.rollout(model, encoded, cond, co_cond)
+        groups = list(self.buffer)[-(cfg.rl_epochs_per_batch - 1) :] if cfg.rl_epochs_per_batch > 1 else []
+        if training:
+            self.buffer.append(group)
+        policy = model.refiner.policy
+        objectives, stats = [], collections.defaultdict(list)
+        for g in groups + [group]:
+            mean = self.selected_mean(model, g, plan["candidates"] if g is group else None)
+            objective, s = clipped_surrogate(
+                policy.log_prob(mean, g["samples"]), g["logp_old"], g["advantages"], cfg.rl_clip
+            )
+            objectives.append(objective)
+            for k, v in s.items():
+                stats[k].append(v)
+        surrogate = torch.stack(objectives).mean()
+        entropy = policy.entropy()
+        loss = -surrogate - cfg.rl_entropy_coef * entropy + cfg.rl_il_coef * il_loss
+        r = group["rewards"]
+        terms = {f"rl_reward_{k}": r[k].mean() for k in COMPONENTS + ("co", "reward")}
+        terms.update(
+            {
+                "rl_selected_reward": group["mean_reward"].mean(),
+                "rl_surrogate": surrogate.detach(),
+                "rl_entropy": entropy.detach(),
+                "rl_std_xy": policy.log_std()[:, :2].exp().mean().detach(),
+                "rl_adv_mean": group["advantages"].mean(),
+                "rl_adv_std": group["advantages"].std(dim=1, unbiased=False).mean(),
+                "rl_il": il_loss.detach(),
+                "rl_groups": torch.tensor(float(len(groups) + 1)),
+            }
+        )
+        terms.update({f"rl_{k}": torch.stack(v).mean() for k, v in stats.items()})
+        return loss, {k: float(v) for k, v in terms.items()}
