@@ -1,0 +1,351 @@
+"""NAVSIM's own scripts on the OpenScene-format export of the synthetic world (``cophy synth --navsim-out``).
+
+Without NAVSIM: the lane graph, routes and PCD encoding of the export, and the packaged configs as plain YAML.
+With NAVSIM (v1.1 or main; skipped with a reason otherwise): NAVSIM's ``SceneLoader`` reads the export and our
+builders give the same features / targets as on the in-memory scenes; the Hydra search-path plugin resolves
+``agent=cophy``; ``run_training.py`` trains the tiny CoPhy for one epoch on a CPU; NAVSIM's PDM scorer gives a
+score for every test token (and the logged human trajectory scores high, which checks the exported map); the
+submission script writes a pickle with a trajectory per token.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from cophy_agent import navsim_api as nav
+from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
+from cophy_agent.synthetic import openscene_export as ox
+from cophy_agent.synthetic.world import SCENARIO_FAMILIES, generate_record
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "cophy_agent" / "navsim_configs"
+needs_navsim = pytest.mark.skipif(
+    not nav.NAVSIM_AVAILABLE,
+    reason=f"NAVSIM / nuplan-devkit not importable ({nav.NAVSIM_IMPORT_ERROR}); see docs/navsim.md to install them",
+)
+COUNTS = {"train": 3, "val": 1, "test": 2}
+WORLD = SyntheticWorldConfig(camera_hw=(270, 480), lidar_azimuth_steps=512)
+
+
+# ----------------------------------------------------------------------------- without NAVSIM
+def test_pcd_round_trip():
+    pc = np.random.default_rng(0).normal(size=(6, 50)).astype(np.float32)
+    data = ox.encode_pcd(pc)
+    assert data.startswith(b"# .PCD v0.7") and b"DATA binary\n" in data
+    np.testing.assert_array_equal(ox.decode_pcd(data), pc)
+
+
+@pytest.mark.parametrize("family", SCENARIO_FAMILIES)
+def test_lane_graph_joins_every_connector_and_routes_are_found(family):
+    record = generate_record(WORLD, 0, "train", 0, family=family)
+    placed, next_fids = ox.place_records([record])
+    lanes = ox.build_lane_graph(placed[0], ox._FidCounter(next_fids[record.map_name]))
+    fids = {lane.fid for lane in lanes if not lane.is_connector}
+    for lane in lanes:
+        if lane.is_connector:
+            assert lane.exit_lane in fids and lane.entry_lane in fids
+    # consecutive lane pieces are merged: no lane ends where another lane starts
+    plain = [lane for lane in lanes if not lane.is_connector]
+    for a in plain:
+        for b in plain:
+            assert a is b or np.linalg.norm(a.centerline[-1] - b.centerline[0]) > 1e-3
+    route = ox.route_roadblocks(placed[0], lanes)
+    assert route, f"{family}: no roadblock on the expert's route"
+    groups = {str(lane.group) for lane in lanes}
+    assert set(route) <= groups
+
+
+def test_placement_moves_scenes_apart_and_renumbers_ids():
+    records = [generate_record(WORLD, 0, "test", i) for i in range(6)]
+    records = [dataclasses.replace(r, map_name="us-ma-boston") for r in records]
+    placed, _ = ox.place_records(records)
+    ids = [e.id for r in placed for e in r.map_elements]
+    assert len(ids) == len(set(ids))  # unique within the shared map
+    currents = np.array([r.ego_poses[r.current_index, :2] for r in placed])
+    assert np.min(np.diff(currents[:, 0])) >= ox.SLOT_SPACING - 1e-6
+    for before, after in zip(records, placed):  # a pure translation: local geometry unchanged
+        d0 = before.ego_poses[:, :2] - before.ego_poses[before.current_index, :2]
+        d1 = after.ego_poses[:, :2] - after.ego_poses[after.current_index, :2]
+        np.testing.assert_allclose(d0, d1, atol=1e-6)
+        assert set(after.light_states.values()) == set(before.light_states.values())
+
+
+def test_packaged_agent_config_lists_every_config_field():
+    data = yaml.safe_load((CONFIGS / "agent" / "cophy.yaml").read_text())
+    assert data["_target_"] == "cophy_agent.agent.CoPhyAgent"
+    listed = set(data["config"]) - {"_target_", "_convert_"}
+    fields = {f.name for f in dataclasses.fields(CoPhyConfig)}
+    assert listed == fields, f"missing {sorted(fields - listed)}, unknown {sorted(listed - fields)}"
+    tiny = yaml.safe_load((CONFIGS / "agent" / "cophy_tiny.yaml").read_text())["config"]
+    reference = CoPhyConfig.tiny()
+    for key, value in tiny.items():
+        expected = getattr(reference, key)
+        assert (list(expected) if isinstance(expected, tuple) else expected) == pytest.approx(value), key
+    for path in CONFIGS.rglob("*.yaml"):
+        assert "/work/" not in path.read_text() and "/home/" not in path.read_text(), path
+
+
+def test_export_names_the_extra_when_geopandas_is_missing(monkeypatch, tmp_path):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def fake_import(name, *args, **kwargs):
+        if name == "geopandas":
+            raise ImportError("No module named 'geopandas'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+    with pytest.raises(ImportError, match=r"cophy-agent\[navsim-export\]"):
+        ox.export_openscene(str(tmp_path), WORLD, 0, {"test": 1})
+
+
+# ----------------------------------------------------------------------------- with NAVSIM
+def _navsim_root() -> Path:
+    import navsim
+
+    return Path(navsim.__file__).resolve().parents[1]
+
+
+def _is_v1() -> bool:
+    return not (_navsim_root() / "navsim" / "planning" / "script" / "run_pdm_score_one_stage.py").is_file()
+
+
+@pytest.fixture(scope="module")
+def export(tmp_path_factory):
+    """A tiny export (3 train, 1 val, 2 test scenes) with a random vocabulary and prior store."""
+    from cophy_agent.cognition.prior_store import write_prior_store
+    from cophy_agent.data.features import CoPhyFeatureBuilder
+
+    root = tmp_path_factory.mktemp("navsim_export")
+    data = root / "data"
+    sensor_config = CoPhyFeatureBuilder(CoPhyConfig()).sensor_config()
+    summary = ox.export_openscene(str(data), WORLD, 0, COUNTS, sensor_config, progress=False)
+    tokens = [t for split in ("train", "val") for t in summary["tokens"][split]]
+    rng = np.random.default_rng(0)
+    cfg = CoPhyConfig.tiny()
+    embeddings = rng.normal(size=(len(tokens), cfg.cognitive_dim)).astype(np.float32)
+    write_prior_store(str(root / "priors"), tokens, ["synthetic"] * len(tokens), embeddings, "random-test")
+    np.save(root / "vocab.npy", rng.normal(size=(cfg.num_prototypes, cfg.num_poses, 3)).astype(np.float32))
+    env = dict(
+        os.environ,
+        HF_HUB_OFFLINE="1",
+        OPENSCENE_DATA_ROOT=str(data),
+        NUPLAN_MAPS_ROOT=str(data / "maps"),
+        NAVSIM_EXP_ROOT=str(root / "exp"),
+        NAVSIM_DEVKIT_ROOT=str(_navsim_root()),
+        COPHY_VOCAB_PATH=str(root / "vocab.npy"),
+        COPHY_PRIOR_STORE=str(root / "priors"),
+        COPHY_CPU="1",
+        PYTHON=sys.executable,
+        AGENT="cophy_tiny",
+    )
+    env.pop("COPHY_FORCE_STANDINS", None)
+    return {"root": root, "data": data, "summary": summary, "env": env}
+
+
+def _scene_loader(data: Path, split: str, sensor_config, frame_interval):
+    import inspect
+
+    from navsim.common.dataclasses import SceneFilter
+    from navsim.common.dataloader import SceneLoader
+
+    kwargs = dict(
+        data_path=data / "navsim_logs" / split,
+        scene_filter=SceneFilter(frame_interval=frame_interval),
+        sensor_config=sensor_config,
+    )
+    blobs = data / "sensor_blobs" / split
+    if "original_sensor_path" in inspect.signature(SceneLoader.__init__).parameters:  # main
+        kwargs["original_sensor_path"] = blobs
+    else:  # v1.1
+        kwargs["sensor_blobs_path"] = blobs
+    return SceneLoader(**kwargs)
+
+
+@needs_navsim
+def test_navsim_scene_loader_reads_the_export_and_builders_agree(export, monkeypatch):
+    from navsim.common import dataclasses as navsim_dataclasses
+
+    from cophy_agent.data.features import CoPhyFeatureBuilder
+    from cophy_agent.data.targets import CoPhyTargetBuilder
+    from cophy_agent.synthetic.world import record_to_scene
+
+    # NAVSIM reads NUPLAN_MAPS_ROOT when navsim.common.dataclasses is imported
+    monkeypatch.setattr(navsim_dataclasses, "NUPLAN_MAPS_ROOT", str(export["data"] / "maps"))
+    cfg = CoPhyConfig()
+    fb, tb = CoPhyFeatureBuilder(cfg), CoPhyTargetBuilder(cfg)
+    records = {r.token: r for r in ox.exported_records(WORLD, 0, COUNTS)}
+    summary = export["summary"]
+    checked = 0
+    for split, frame_interval, names in (
+        (ox.TRAINVAL_SPLIT, None, ("train", "val")),
+        (ox.TEST_SPLIT, 1, ("test",)),
+    ):
+        loader = _scene_loader(export["data"], split, fb.sensor_config(), frame_interval)
+        assert sorted(loader.tokens) == sorted(t for n in names for t in summary["tokens"][n])
+        for token in loader.tokens:
+            if token not in records:  # the second scene of a test log (0.5 s later) has no in-memory twin
+                continue
+            theirs = loader.get_scene_from_token(token)
+            assert type(theirs) is nav.Scene and theirs.map_api.map_name == records[token].map_name
+            ours = record_to_scene(records[token], WORLD, fb.sensor_config())
+            f_nav, f_mem = fb.compute_features(theirs.get_agent_input()), fb.compute_features(ours.get_agent_input())
+            t_nav, t_mem = tb.compute_targets(theirs), tb.compute_targets(ours)
+            # LiDAR (PCD float32) and ego status are lossless
+            assert torch.equal(f_nav["lidar_feature"], f_mem["lidar_feature"])
+            assert torch.equal(f_nav["status_feature"].float(), f_mem["status_feature"].float())
+            # JPEG (quality 95) perturbs pixels: small on average, bounded per pixel
+            diff = (f_nav["camera_feature"] - f_mem["camera_feature"]).abs()
+            assert float(diff.mean()) < 0.01 and float(diff.max()) < 0.6, (float(diff.mean()), float(diff.max()))
+            # quaternion round trip of the ego heading: ~1e-15
+            torch.testing.assert_close(t_nav["trajectory"], t_mem["trajectory"], atol=1e-5, rtol=0)
+            for key, value in t_mem.items():
+                if key == "trajectory" or not torch.is_tensor(value):
+                    continue
+                if "semantic_map" in key:  # nuPlan's map (GPKG, merged lanes) rasterises like SyntheticMap
+                    agree = float((t_nav[key] == value).float().mean())
+                    assert agree > 0.999, f"{key}: {agree:.5f} of pixels agree"
+                else:
+                    torch.testing.assert_close(t_nav[key].float(), value.float(), atol=1e-5, rtol=0), key
+            checked += 1
+    assert checked == sum(COUNTS.values())
+
+
+@needs_navsim
+def test_hydra_plugin_finds_our_configs(export, monkeypatch):
+    from hydra import compose, initialize_config_module
+    from hydra.utils import instantiate
+
+    from cophy_agent.agent import CoPhyAgent
+
+    for key, value in export["env"].items():
+        monkeypatch.setenv(key, value)
+    with initialize_config_module("navsim.planning.script.config.training", version_base=None):
+        paper = compose("default_training", ["agent=cophy", "train_test_split=synthetic_trainval", "experiment_name=x"])
+        tiny = compose("default_training", ["agent=cophy_tiny", "train_test_split=synthetic_test", "experiment_name=x"])
+    assert paper.agent.config.d_model == CoPhyConfig().d_model and tiny.agent.config.d_model == 64
+    assert tiny.train_test_split.data_split == ox.TEST_SPLIT and tiny.train_test_split.scene_filter.frame_interval == 1
+    agent = instantiate(tiny.agent)
+    assert isinstance(agent, CoPhyAgent)
+    assert agent.config == CoPhyConfig.tiny(vocab_path=export["env"]["COPHY_VOCAB_PATH"])
+    assert agent._trajectory_sampling.num_poses == 8 and agent._prior_store == export["env"]["COPHY_PRIOR_STORE"]
+
+
+def _run(args, env, timeout=600):
+    res = subprocess.run(args, env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert res.returncode == 0, f"{' '.join(args)} failed:\n{res.stdout[-3000:]}\n{res.stderr[-6000:]}"
+    return res
+
+
+@pytest.fixture(scope="module")
+def checkpoint(export):
+    """scripts/train_il.sh: NAVSIM's run_training.py, agent=cophy_tiny, one epoch of 2 batches on the CPU."""
+    _run(
+        ["bash", "scripts/train_il.sh", "trainer.params.max_epochs=1", "dataloader.params.batch_size=2"],
+        dict(export["env"], SPLIT="synthetic_trainval", EXPERIMENT="il"),
+    )
+    found = glob.glob(str(export["root"] / "exp" / "il" / "**" / "*.ckpt"), recursive=True)
+    assert len(found) == 1, found
+    return found[0]
+
+
+@needs_navsim
+def test_run_training_writes_a_checkpoint_of_our_agent(checkpoint):
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)["state_dict"]
+    assert state and all(k.startswith("agent.") for k in state)
+    # the tiny preset's vocabulary (N=64 prototypes) travels in the checkpoint
+    assert [tuple(v.shape) for k, v in state.items() if k.endswith("prototypes")] == [(64, 8, 3)]
+
+
+def _scores(export, experiment: str) -> dict:
+    import pandas as pd
+
+    found = glob.glob(str(export["root"] / "exp" / experiment / "*" / "*.csv"))
+    assert len(found) == 1, found
+    frame = pd.read_csv(found[0])
+    return {row["token"]: row for _, row in frame.iterrows()}
+
+
+@needs_navsim
+def test_pdm_score_of_our_agent_and_of_the_logged_human(export, checkpoint):
+    test_tokens = export["summary"]["tokens"]["test"]
+    assert len(test_tokens) == 2 * COUNTS["test"]  # two adjacent scenes per test log
+    script = "scripts/eval_pdms_v1.sh" if _is_v1() else "scripts/eval_epdms_v2.sh"
+    env = dict(export["env"], SPLIT="synthetic_test", CHECKPOINT=checkpoint, EXPERIMENT="cophy_score")
+    _run(["bash", script], env)
+    rows = _scores(export, "cophy_score")
+    assert set(test_tokens) <= set(rows)
+    for token in test_tokens:
+        assert bool(rows[token]["valid"]) and 0.0 <= float(rows[token]["score"]) <= 1.0
+    # NAVSIM's scorer on the logged human trajectory: checks the exported map, lane graph and routes
+    scorer = "run_pdm_score.py" if _is_v1() else "run_pdm_score_one_stage.py"
+    cache = "metric_cache_v1_synthetic_test" if _is_v1() else "metric_cache_v2_synthetic_test"
+    _run(
+        [
+            sys.executable,
+            str(_navsim_root() / "navsim" / "planning" / "script" / scorer),
+            "agent=human_agent",
+            "train_test_split=synthetic_test",
+            f"metric_cache_path={export['root'] / 'exp' / cache}",
+            "experiment_name=human_score",
+            "worker=sequential",
+        ],
+        export["env"],
+    )
+    human = _scores(export, "human_score")
+    mean = np.mean([float(human[t]["score"]) for t in test_tokens])
+    assert mean > 0.85, f"the logged human scores only {mean:.3f} on the exported split"
+    for token in test_tokens:
+        assert float(human[token]["drivable_area_compliance"]) == 1.0
+        assert float(human[token]["no_at_fault_collisions"]) == 1.0
+
+
+@needs_navsim
+def test_submission_pickle_has_a_trajectory_per_token(export, checkpoint):
+    env = dict(export["env"], SPLIT="synthetic_test", CHECKPOINT=checkpoint, EXPERIMENT="submission")
+    _run(["bash", "scripts/submission.sh"], env)
+    found = glob.glob(str(export["root"] / "exp" / "submission" / "*" / "submission.pkl"))
+    assert len(found) == 1, found
+    submission = pickle.load(open(found[0], "rb"))
+    key = "predictions" if _is_v1() else "first_stage_predictions"
+    predictions = submission[key][0]
+    assert set(predictions) == set(export["summary"]["tokens"]["test"])
+    for trajectory in predictions.values():
+        assert trajectory.poses.shape == (8, 3) and np.all(np.isfinite(trajectory.poses))
+    assert submission["team_name"] == "cophy"
+
+
+@needs_navsim
+def test_cophy_synth_navsim_out_cli(tmp_path):
+    out = tmp_path / "cli_export"
+    res = subprocess.run(
+        [sys.executable, "-m", "cophy_agent.cli", "synth", "--navsim-out", str(out), "--scenes", "2"]
+        + ["--split-fractions", "1,0,1", "--camera-hw", "90x160", "--quiet"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, HF_HUB_OFFLINE="1"),
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    splits = json.loads((out / ox.SPLITS_FILE).read_text())
+    assert len(splits["train_logs"]) == 1 and len(splits["test_logs"]) == 1
+    for location in ox.LOCATION_CRS:
+        assert (out / "maps" / location / ox.LOCATION_MAP_VERSION / "map.gpkg").is_file()
+    assert json.loads((out / "maps" / f"{ox.MAP_VERSION}.json").read_text()).keys() == set(ox.LOCATION_CRS)
+    frames = pickle.load(open(out / "navsim_logs" / ox.TEST_SPLIT / f"{splits['test_logs'][0]}.pkl", "rb"))
+    assert len(frames) == WORLD.num_frames + ox.EXTRA_FRAMES
+    assert {"token", "ego2global_rotation", "cams", "anns", "lidar_path", "roadblock_ids"} <= set(frames[0])
+    assert ox.log_overrides(str(out)).startswith("train_logs=[")
