@@ -87,12 +87,22 @@ def test_packaged_agent_config_lists_every_config_field():
     assert data["_target_"] == "cophy_agent.agent.CoPhyAgent"
     listed = set(data["config"]) - {"_target_", "_convert_"}
     fields = {f.name for f in dataclasses.fields(CoPhyConfig)}
-    assert listed == fields, f"missing {sorted(fields - listed)}, unknown {sorted(listed - fields)}"
+    assert listed == fields, (
+        f"agent/cophy.yaml misses {sorted(fields - listed)} and has unknown {sorted(listed - fields)}: "
+        "run python scripts/sync_navsim_agent_yaml.py"
+    )
     tiny = yaml.safe_load((CONFIGS / "agent" / "cophy_tiny.yaml").read_text())["config"]
-    reference = CoPhyConfig.tiny()
-    for key, value in tiny.items():
-        expected = getattr(reference, key)
-        assert (list(expected) if isinstance(expected, tuple) else expected) == pytest.approx(value), key
+    assert set(tiny) <= fields
+    # agent=cophy gives CoPhyConfig() and agent=cophy_tiny (cophy.yaml + its overrides) CoPhyConfig.tiny()
+    for values, reference in ((data["config"], CoPhyConfig()), ({**data["config"], **tiny}, CoPhyConfig.tiny())):
+        for name in fields:
+            value, expected = values[name], getattr(reference, name)
+            if isinstance(value, str) and value.startswith("${oc.env:"):  # path fields: empty unless the env is set
+                assert expected == "", name
+                continue
+            expected = list(expected) if isinstance(expected, tuple) else expected
+            value = float(value) if isinstance(expected, float) else value  # PyYAML reads 5e-05 as a string
+            assert value == pytest.approx(expected), name
     for path in CONFIGS.rglob("*.yaml"):
         assert "/work/" not in path.read_text() and "/home/" not in path.read_text(), path
 

@@ -82,13 +82,13 @@ config:
   # ---- trajectory vocabulary
   num_prototypes: 256  # N
   vocab_seed: 0
-  vocab_path: ${oc.env:COPHY_VOCAB_PATH,""}  # (N, num_poses, 3) .npy from `cophy vocab` or `cophy synth --navsim-out`; env COPHY_VOCAB_PATH
+  vocab_path: ${oc.env:COPHY_VOCAB_PATH,""}  # env COPHY_VOCAB_PATH; .npy (N, num_poses, 3) from `cophy vocab`; empty: taken from the checkpoint
 
   # ---- encoder E_theta (TransFuser-style camera + LiDAR fusion)
   image_backbone: "resnet34"  # a timm model name, or "tiny_resnet"
   lidar_backbone: "resnet34"
   backbone_pretrained: false  # timm weights: from backbone_weights_dir, else the timm cache/hub
-  backbone_weights_dir: ${oc.env:COPHY_BACKBONE_WEIGHTS_DIR,""}  # folder with <backbone>.safetensors / .pth; env COPHY_BACKBONE_WEIGHTS_DIR
+  backbone_weights_dir: ${oc.env:COPHY_BACKBONE_WEIGHTS_DIR,""}  # env COPHY_BACKBONE_WEIGHTS_DIR; folder with <backbone name>.safetensors / .pth files
   image_downsample: 1  # average-pool the stitched camera by this factor before the backbone
   image_token_grid: [8, 32]  # image tokens after pooling the backbone output
   bev_grid: 8  # B0 is a bev_grid x bev_grid token map over the LiDAR range (+-32 m)
@@ -100,7 +100,7 @@ config:
 
   # ---- cognition (C, BE, cognitive score)
   text_encoder: "minilm"  # minilm (offline default, 384-d) | clip (paper: CLIP ViT-L/14 text, 768-d)
-  text_encoder_path: ${oc.env:COPHY_TEXT_ENCODER_PATH,""}  # local text-encoder weights; env COPHY_TEXT_ENCODER_PATH
+  text_encoder_path: ${oc.env:COPHY_TEXT_ENCODER_PATH,""}  # env COPHY_TEXT_ENCODER_PATH; local weights; empty: the packaged / cached default
   clip_model: "ViT-L-14"
   cognitive_dim: 384  # = the text encoder's dimension
   cognitive_proj_dim: 256  # MLP_t / MLP_c output size of the cognitive scorer
@@ -133,6 +133,51 @@ config:
   w_phy: 1.0
   w_co: 1.0
   w_map: 1.0  # current-map auxiliary loss on the decoded B0
+
+  # ---- rewards from BEV maps (RL stage; on ground-truth maps: the raster driving score)
+  # DAC reads the current map (the static layout does not move in the current ego frame); NC and TTC read
+  # the map nearest in time to each pose among (now, t_1 .. t_K).  See docs/rl.md.
+  reward_obstacle_classes: ["static_object", "vehicle", "pedestrian"]  # NC
+  reward_agent_classes: ["vehicle", "pedestrian"]  # TTC's "other agents"
+  # DAC: agents stand on the road now, so their pixels (and the ego box) count as drivable in the current map
+  reward_drivable_classes: ["road", "centerline", "static_object", "vehicle", "pedestrian", "ego"]
+  reward_prob_threshold: 0.5  # a pixel is obstacle / drivable when its probability >= this
+  reward_dac_margin: 0.3  # metres the footprint may stick out of the drivable area
+  reward_ttc_cell: 2  # agent pixels are max-pooled into cells of this many pixels for d_min
+  reward_ttc_max_cells: 512  # agent boundary cells kept per map (nearest to the ego first)
+  ep_horizon: 4.0  # R_EP: mu_v = v_ego * ep_horizon
+  ep_sigma_frac: 0.3  # sigma_v = max(ep_sigma_frac * mu_v, ep_sigma_min)
+  ep_sigma_min: 2.0
+  ttc_d0: 5.0  # R_TTC = sigmoid((d_min - ttc_d0) / ttc_scale)
+  ttc_scale: 2.0
+  comf_acc_scale: 2.0  # R_comf = exp(-a_mean / comf_acc_scale) * exp(-j_mean / comf_jerk_scale)
+  comf_jerk_scale: 5.0
+  r_w_nc: 1.0  # R_phy weights (paper: 1, 1, 0.4, 0.4, 0.2)
+  r_w_dac: 1.0
+  r_w_ep: 0.4
+  r_w_ttc: 0.4
+  r_w_comf: 0.2
+  r_w_co: 1.0  # R = R_phy + r_w_co * R_co
+
+  # ---- GRPO stage (stage="rl": only the refiner and its Gaussian policy train)
+  stage: "il"  # il: imitation learning | rl: GRPO from an IL checkpoint (rl_init_checkpoint)
+  rl_init_checkpoint: ${oc.env:COPHY_RL_INIT_CHECKPOINT,""}  # env COPHY_RL_INIT_CHECKPOINT; the IL checkpoint the RL stage starts from (loaded at construction)
+  rl_group_size: 8  # G samples per scene
+  rl_clip: 0.2  # PPO-clip range
+  rl_epochs_per_batch: 2  # E: each batch's samples enter E consecutive updates
+  rl_entropy_coef: 0.001
+  rl_il_coef: 0.2  # objective = surrogate + entropy bonus - rl_il_coef * L_IL
+  rl_adv_eps: 0.0001  # phi in A = (R - mean) / (std + phi)
+  # policy noise: "acceleration" (offsets = double integral of white noise: smooth samples) | "white"
+  rl_noise: "acceleration"
+  # std of the noise per coordinate x, y (m), heading (rad); with "acceleration" the offset at the last pose
+  # has about 14x this std (0.7 m, 0.3 m, 0.04 rad)
+  rl_init_std: [0.05, 0.02, 0.003]
+  rl_log_std_min: -8.0  # log-std bounds (applied with a smooth tanh squash)
+  rl_log_std_max: 0.5
+  rl_learn_std: true  # False: the std stays at rl_init_std
+  rl_lr: 1e-05  # paper
+  rl_max_epochs: 10  # paper
 
   # ---- optimisation
   lr: 5e-05
