@@ -359,3 +359,24 @@ def test_cophy_synth_navsim_out_cli(tmp_path):
     assert len(frames) == WORLD.num_frames + ox.EXTRA_FRAMES
     assert {"token", "ego2global_rotation", "cams", "anns", "lidar_path", "roadblock_ids"} <= set(frames[0])
     assert ox.log_overrides(str(out)).startswith("train_logs=[")
+
+
+def test_caption_priors_and_vocabulary_cover_the_exported_tokens(tmp_path):
+    from cophy_agent.cognition.prior_store import PriorStore
+
+    class CountingEncoder:  # stands in for MiniLM: a text's length, repeated
+        encoder_id = "length-test"
+
+        def encode(self, texts):
+            return np.array([[float(len(t))] * 4 for t in texts], dtype=np.float32)
+
+    counts = {"train": 4, "val": 1, "test": 1}
+    ox.write_caption_priors(str(tmp_path / "priors"), WORLD, 0, counts, CountingEncoder())
+    store = PriorStore(str(tmp_path / "priors"), expected_encoder="length-test")
+    records = ox.exported_records(WORLD, 0, counts)
+    expected = [t for r in records for t in (ox.scene_tokens(r) if r.split == "test" else [r.token])]
+    assert store.tokens == expected and len(expected) == 4 + 1 + 2
+    assert store.text(records[0].token) == records[0].description
+    assert float(store.embedding(records[0].token)[0]) == len(records[0].description)
+    vocab = ox.expert_vocabulary(WORLD, 0, counts, 3)
+    assert vocab.shape == (3, 8, 3) and np.all(np.isfinite(vocab))

@@ -663,6 +663,32 @@ def export_openscene(
     return summary
 
 
+def write_caption_priors(folder: str, cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int], encoder) -> str:
+    """A prior store (token -> encoded scene description, the embedded teacher's C) for every exported scene.
+
+    ``encoder`` is a ``cophy_agent.cognition.text_encoder.TextEncoder`` (MiniLM needs the ``text`` extra).
+    The second scene of a test log gets its log's description.
+    """
+    from cophy_agent.cognition.prior_store import write_prior_store
+
+    tokens, texts = [], []
+    for record in exported_records(cfg, seed, counts):
+        for token in scene_tokens(record) if record.split == "test" else [record.token]:
+            tokens.append(token)
+            texts.append(record.description)
+    return write_prior_store(folder, tokens, texts, encoder.encode(texts), encoder.encoder_id)
+
+
+def expert_vocabulary(cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int], num: int) -> np.ndarray:
+    """k-means vocabulary (num, 8, 3) of the train split's expert trajectories (needs >= num train scenes)."""
+    from cophy_agent.data.vocabulary import build_vocabulary
+    from cophy_agent.synthetic.world import record_to_scene
+
+    train = [r for r in exported_records(cfg, seed, counts) if r.split == "train"]
+    trajectories = np.stack([record_to_scene(r, cfg).get_future_trajectory(8).poses for r in train])
+    return build_vocabulary(trajectories.astype(np.float32), num, seed=seed)
+
+
 def read_splits(root: str) -> Dict:
     path = os.path.join(root, SPLITS_FILE)
     if not os.path.isfile(path):
