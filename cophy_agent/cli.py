@@ -280,12 +280,23 @@ def cmd_eval(args) -> int:
         results[agent.name()] = evaluate_agent(agent, data, args.split, prepared["cache_dir"])
     if args.expert:
         results["expert"] = expert_metrics(data, args.split, cfg)
+    if args.proxy:  # local PDMS / EPDMS proxy from ground-truth geometry, not the official NAVSIM score
+        from cophy_agent.eval.proxy_score import dataset_proxy_scores
+
+        for agent in agents:
+            results[agent.name()]["proxy"] = dataset_proxy_scores(data, args.split, cfg, agent, prepared["cache_dir"])
+        if args.expert:
+            results["expert"]["proxy"] = dataset_proxy_scores(data, args.split, cfg)
     if args.json:
         print(json.dumps(results, indent=2))
     else:
         from cophy_agent.eval.report import metrics_table
 
         print(metrics_table(results))
+        if args.proxy:
+            from cophy_agent.eval.proxy_score import proxy_table
+
+            print("\n" + proxy_table(results))
     return 0
 
 
@@ -384,6 +395,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", action="append", help="checkpoint written by `cophy train` (repeatable)")
     p.add_argument("--agent", action="append", choices=["constant_velocity"], help="an untrained planner")
     p.add_argument("--expert", action="store_true", help="also score the logged expert")
+    p.add_argument(
+        "--proxy",
+        action="store_true",
+        help="add a local PDMS / EPDMS proxy (ground-truth geometry, not the official NAVSIM score) under 'proxy'",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_eval)
