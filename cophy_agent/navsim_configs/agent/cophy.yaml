@@ -105,6 +105,11 @@ config:
   cognitive_dim: 384  # = the text encoder's dimension
   cognitive_proj_dim: 256  # MLP_t / MLP_c output size of the cognitive scorer
   command: ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
+  command_top_k: 8  # with a command: the k candidates of highest s_co are eligible, argmax s_phy wins
+  # intent compliance checks (synthetic world), relative to the logged expert at the last pose
+  intent_speed_delta: 0.5  # m/s faster ("speed up") or slower ("slow down", "pull over")
+  intent_lateral_offset: 1.75  # m to the left / right (half a lane) for lane changes and pulling over
+  intent_stop_speed: 0.5  # m/s: "stop" means the last interval is slower than this
   # C seen by refiner / WM / scorer in training: "prior" (the teacher's C, the paper's teacher forcing),
   # "distilled" (BE(B0), what inference sees; our default, see docs/model.md) or "mixed" (per sample, the
   # prior with probability cognition_prior_prob)
@@ -121,7 +126,9 @@ config:
   decode_imagined: true  # decode the selected candidate's imagined maps at inference
 
   # ---- losses (L_IL = sum of weighted terms)
-  traj_loss_candidates: "nearest"  # nearest: the candidate whose prototype is nearest the expert | all
+  # nearest: the candidate whose prototype is nearest the expert | all | nearest+selected: the mean of the
+  # nearest and the one s_phy currently picks (trains the candidate inference uses)
+  traj_loss_candidates: "nearest"
   phy_sigma: 1.0  # s_phy target = softmax(-d / sigma), d = mean L2 to the expert (m)
   co_temperature: 0.1  # epsilon of the InfoNCE cognitive loss
   co_num_negatives: 5  # farthest candidates used as negatives
