@@ -380,3 +380,12 @@ def test_caption_priors_and_vocabulary_cover_the_exported_tokens(tmp_path):
     assert float(store.embedding(records[0].token)[0]) == len(records[0].description)
     vocab = ox.expert_vocabulary(WORLD, 0, counts, 3)
     assert vocab.shape == (3, 8, 3) and np.all(np.isfinite(vocab))
+
+
+def test_export_refuses_a_folder_with_other_logs(tmp_path):
+    folder = tmp_path / "navsim_logs" / ox.TEST_SPLIT
+    folder.mkdir(parents=True)
+    (folder / "some-other-log.pkl").write_bytes(pickle.dumps([]))
+    pytest.importorskip("geopandas", reason="the export needs geopandas (the navsim-export extra)")
+    with pytest.raises(ValueError, match="some-other-log.pkl"):
+        ox.export_openscene(str(tmp_path), WORLD, 0, {"test": 1}, progress=False)

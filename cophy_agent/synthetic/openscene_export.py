@@ -620,6 +620,7 @@ def export_openscene(
     if unknown:
         raise ValueError(f"unknown splits {sorted(unknown)}; use train, val and test")
     records = exported_records(cfg, seed, counts)
+    _refuse_foreign_logs(out, records)
     next_fids = _next_fids(records)
     maps_root = os.path.join(out, "maps")
     write_map_version_file(maps_root)
@@ -661,6 +662,21 @@ def export_openscene(
     }
     atomic_write_text(os.path.join(out, SPLITS_FILE), json.dumps(summary, indent=2))
     return summary
+
+
+def _refuse_foreign_logs(out: str, records: Sequence[SceneRecord]) -> None:
+    """NAVSIM loads every log of a data split: refuse a folder holding logs this export would not write."""
+    planned = {(DATA_SPLIT_OF[r.split], f"{r.log_name}.pkl") for r in records}
+    for split in set(DATA_SPLIT_OF.values()):
+        folder = os.path.join(out, "navsim_logs", split)
+        if not os.path.isdir(folder):
+            continue
+        foreign = sorted(n for n in os.listdir(folder) if n.endswith(".pkl") and (split, n) not in planned)
+        if foreign:
+            raise ValueError(
+                f"{folder} already holds {len(foreign)} logs that this export does not write (e.g. {foreign[0]}); "
+                "NAVSIM would load them too: use an empty --navsim-out folder or the same settings"
+            )
 
 
 def write_caption_priors(folder: str, cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int], encoder) -> str:
