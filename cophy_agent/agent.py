@@ -140,6 +140,7 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
                     "`cophy train` or NAVSIM's run_training.py with agent=cophy)"
                 )
         self._set_trainable()
+        self.train()  # puts the frozen modules of the RL stage in eval mode (Lightning 2.x never calls train())
 
     # ------------------------------------------------------------------ stages
     def trainable_prefixes(self) -> tuple:

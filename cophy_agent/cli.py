@@ -304,7 +304,13 @@ def cmd_demo(args) -> int:
     from cophy_agent.demo import run_demo
 
     summary = run_demo(
-        args.out, scenes=args.scenes, seed=args.seed, camera_hw=args.camera_hw, minutes=args.minutes, quiet=args.quiet
+        args.out,
+        scenes=args.scenes,
+        seed=args.seed,
+        camera_hw=args.camera_hw,
+        minutes=args.minutes,
+        rl_minutes=args.rl_minutes,
+        quiet=args.quiet,
     )
     print(json.dumps(summary, indent=2))
     return 0
@@ -407,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
     p.add_argument("--out", default=DEFAULT_OUT)
     p.add_argument("--scenes", type=int, default=1000)
-    p.add_argument("--minutes", type=float, default=25.0, help="training budget for all planners together")
+    p.add_argument("--minutes", type=float, default=25.0, help="IL training budget for all planners together")
+    p.add_argument("--rl-minutes", type=float, default=6.0, help="budget of the GRPO stage after CoPhy's IL")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--camera-hw", type=_hw, default=(270, 480), help="camera size HxW for the demo world")
     p.add_argument("--quiet", action="store_true")

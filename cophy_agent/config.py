@@ -118,6 +118,11 @@ class CoPhyConfig:
     cognitive_dim: int = 384  # = the text encoder's dimension
     cognitive_proj_dim: int = 256  # MLP_t / MLP_c output size of the cognitive scorer
     command: str = ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
+    command_top_k: int = 8  # with a command: the k candidates of highest s_co are eligible, argmax s_phy wins
+    # intent compliance checks (synthetic world), relative to the logged expert at the last pose
+    intent_speed_delta: float = 0.5  # m/s faster ("speed up") or slower ("slow down", "pull over")
+    intent_lateral_offset: float = 1.75  # m to the left / right (half a lane) for lane changes and pulling over
+    intent_stop_speed: float = 0.5  # m/s: "stop" means the last interval is slower than this
     # C seen by refiner / WM / scorer in training: "prior" (the teacher's C, the paper's teacher forcing),
     # "distilled" (BE(B0), what inference sees; our default, see docs/model.md) or "mixed" (per sample, the
     # prior with probability cognition_prior_prob)
@@ -134,7 +139,9 @@ class CoPhyConfig:
     decode_imagined: bool = True  # decode the selected candidate's imagined maps at inference
 
     # ---- losses (L_IL = sum of weighted terms) -----------------------------------
-    traj_loss_candidates: str = "nearest"  # nearest: the candidate whose prototype is nearest the expert | all
+    # nearest: the candidate whose prototype is nearest the expert | all | nearest+selected: the mean of the
+    # nearest and the one s_phy currently picks (trains the candidate inference uses)
+    traj_loss_candidates: str = "nearest"
     phy_sigma: float = 1.0  # s_phy target = softmax(-d / sigma), d = mean L2 to the expert (m)
     co_temperature: float = 0.1  # epsilon of the InfoNCE cognitive loss
     co_num_negatives: int = 5  # farthest candidates used as negatives
@@ -181,8 +188,12 @@ class CoPhyConfig:
     rl_entropy_coef: float = 1e-3
     rl_il_coef: float = 0.2  # objective = surrogate + entropy bonus - rl_il_coef * L_IL
     rl_adv_eps: float = 1e-4  # phi in A = (R - mean) / (std + phi)
-    rl_init_std: Tuple[float, float, float] = (0.5, 0.25, 0.02)  # policy std of x, y (m), heading (rad)
-    rl_log_std_min: float = -5.0  # log-std bounds (applied with a smooth tanh squash)
+    # policy noise: "acceleration" (offsets = double integral of white noise: smooth samples) | "white"
+    rl_noise: str = "acceleration"
+    # std of the noise per coordinate x, y (m), heading (rad); with "acceleration" the offset at the last pose
+    # has about 14x this std (0.7 m, 0.3 m, 0.04 rad)
+    rl_init_std: Tuple[float, float, float] = (0.05, 0.02, 0.003)
+    rl_log_std_min: float = -8.0  # log-std bounds (applied with a smooth tanh squash)
     rl_log_std_max: float = 0.5
     rl_learn_std: bool = True  # False: the std stays at rl_init_std
     rl_lr: float = 1e-5  # paper
@@ -292,8 +303,10 @@ class CoPhyConfig:
             value = getattr(self, name)
             if isinstance(value, list):  # Hydra / JSON give lists
                 setattr(self, name, tuple(value))
-        if self.traj_loss_candidates not in ("nearest", "all"):
-            raise ValueError(f"traj_loss_candidates must be 'nearest' or 'all', got {self.traj_loss_candidates!r}")
+        if self.traj_loss_candidates not in ("nearest", "all", "nearest+selected"):
+            raise ValueError(
+                f"traj_loss_candidates must be nearest, all or nearest+selected, got {self.traj_loss_candidates!r}"
+            )
         if self.cognition_input not in ("prior", "distilled", "mixed"):
             raise ValueError(f"cognition_input must be prior, distilled or mixed, got {self.cognition_input!r}")
         if self.wm_loss_steps not in ("all", "last"):
@@ -306,6 +319,8 @@ class CoPhyConfig:
                 raise ValueError(f"{name} names unknown BEV classes {sorted(unknown)}; known: {self.bev_class_names}")
         if not 0.0 < self.reward_prob_threshold <= 1.0:
             raise ValueError(f"reward_prob_threshold must be in (0, 1], got {self.reward_prob_threshold}")
+        if self.rl_noise not in ("acceleration", "white"):
+            raise ValueError(f"rl_noise must be 'acceleration' or 'white', got {self.rl_noise!r}")
         if self.rl_group_size < 2:
             raise ValueError(
                 f"rl_group_size must be >= 2 (advantages are normalised per group), got {self.rl_group_size}"
@@ -316,6 +331,12 @@ class CoPhyConfig:
             raise ValueError(f"rl_init_std must be three positive values (x, y, heading), got {self.rl_init_std}")
         if self.rl_log_std_min >= self.rl_log_std_max:
             raise ValueError("rl_log_std_min must be below rl_log_std_max")
+        outside = [v for v in self.rl_init_std if not self.rl_log_std_min < math.log(v) < self.rl_log_std_max]
+        if outside:
+            raise ValueError(
+                f"rl_init_std {outside} lies outside exp(rl_log_std_min)..exp(rl_log_std_max) = "
+                f"{math.exp(self.rl_log_std_min):.2g}..{math.exp(self.rl_log_std_max):.2g}; widen the bounds"
+            )
         if self.d_model % self.num_heads:
             raise ValueError(f"d_model={self.d_model} must be divisible by num_heads={self.num_heads}")
         if self.bev_grid % 2:

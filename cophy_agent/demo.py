@@ -1,8 +1,10 @@
 """``cophy demo``: the main job on the embedded synthetic world.
 
 World -> embedded-teacher priors, NAVSIM-layout cache, vocabulary -> train the tiny CoPhy and the baselines
-(same data, same epochs) -> evaluate everything on the test split -> ``results.json``, ``report.md`` and
-pictures in ``figures/``.
+(same data, same epochs) -> a short GRPO stage from the CoPhy IL checkpoint (``cophy_rl``) -> evaluate
+everything on the test split (open-loop metrics, the raster driving score on ground-truth maps, the local
+PDMS / EPDMS proxy), the imagined-vs-ground-truth reward agreement and the intent-command compliance report
+-> ``results.json``, ``report.md`` and pictures in ``figures/``.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from cophy_agent.io_utils import atomic_write_text
 
 # share of the training budget per planner (all train the same number of epochs; the budget is a safety stop)
 BUDGET_SHARES = {"cophy": 0.65, "transfuser_style": 0.3, "ego_status_mlp": 0.05}
+# the demo's GRPO stage on the tiny preset (the paper's lr 1e-5 over 10 epochs is for the full model)
+DEMO_RL = {"rl_lr": 3e-4, "rl_max_epochs": 2}
 
 
 def run_demo(
@@ -29,16 +33,20 @@ def run_demo(
     seed: int = 0,
     camera_hw: Tuple[int, int] = (270, 480),
     minutes: float = 25.0,
+    rl_minutes: float = 6.0,
     quiet: bool = False,
 ) -> Dict:
     from cophy_agent import viz
     from cophy_agent.cli import one_per_family, scene_items, split_counts
+    from cophy_agent.cognition.intent import INTENT_COMMANDS
     from cophy_agent.data.features import CoPhyFeatureBuilder
     from cophy_agent.data.vocabulary import load_vocabulary
-    from cophy_agent.eval.report import family_table, metrics_table
+    from cophy_agent.eval.intent_eval import intent_report, plan_with_commands
+    from cophy_agent.eval.rewards_eval import reward_agreement
     from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
     from cophy_agent.synthetic.world import generate_record
     from cophy_agent.training.pipeline import evaluate_agent, expert_metrics, prepare, train_planner
+    from cophy_agent.training.train import cached_dataset
 
     progress = not quiet
     counts = split_counts(scenes, (0.8, 0.1, 0.1))
@@ -80,20 +88,40 @@ def run_demo(
     runs["constant_velocity"] = train_planner(
         "constant_velocity", data, cfg, os.path.join(out, "runs", "cv"), prepared, seed=seed, progress=progress
     )
+    # 3b. GRPO of the refiner from the IL checkpoint (frozen encoder, world model, decoder and scorers)
+    rl_cfg = cfg.replace(stage="rl", rl_init_checkpoint=runs["cophy"]["last_checkpoint"], **DEMO_RL)
+    runs["cophy_rl"] = train_planner(
+        "cophy",
+        data,
+        rl_cfg,
+        os.path.join(out, "runs", "cophy_rl"),
+        prepared,
+        max_time_s=rl_minutes * 60,
+        seed=seed,
+        progress=progress,
+    )
 
     # 4. evaluate on the test split
     results = {"expert": expert_metrics(data, "test", cfg)}
-    for kind in ("constant_velocity", "ego_status_mlp", "transfuser_style", "cophy"):
-        metrics = evaluate_agent(runs[kind]["agent"], data, "test", prepared["cache_dir"])
+    predictions = {}
+    for kind in ("constant_velocity", "ego_status_mlp", "transfuser_style", "cophy", "cophy_rl"):
+        predictions[kind] = {}
+        agent = runs[kind]["agent"]
+        metrics = evaluate_agent(agent, data, "test", prepared["cache_dir"], predictions_out=predictions[kind])
         info = runs[kind]
         metrics["training"] = {
             "trained": info["trained"],
             "epochs": info.get("epochs", 0),
-            "max_epochs": cfg.max_epochs,
+            "max_epochs": agent.config.rl_max_epochs if agent.config.stage == "rl" else cfg.max_epochs,
             "seconds": round(info.get("train_seconds", 0.0), 1),
             "parameters": info.get("parameters", 0),
         }
         results[kind] = metrics
+    test_set = cached_dataset(runs["cophy"]["agent"], prepared["cache_dir"], data.tokens("test"), in_memory=True)
+    results["cophy"]["reward_agreement"] = reward_agreement(runs["cophy"]["agent"], test_set)
+    results["cophy_rl"]["reward_agreement"] = reward_agreement(runs["cophy_rl"]["agent"], test_set)
+    plans = plan_with_commands(runs["cophy"]["agent"], test_set, INTENT_COMMANDS, progress=progress)
+    results["intent"] = intent_report(plans, data.loader("test"), cfg)
     atomic_write_text(os.path.join(out, "results.json"), json.dumps(results, indent=2))
 
     # 5. pictures
@@ -113,6 +141,27 @@ def run_demo(
             fig, os.path.join(fig_dir, f"cophy_{item['record'].family}.png")
         )
 
+    changed = sorted(
+        predictions["cophy"],
+        key=lambda t: -float(abs(predictions["cophy"][t][-1, :2] - predictions["cophy_rl"][t][-1, :2]).sum()),
+    )[:3]
+    by_token = {r.token: r for r in test_records}
+    for item in scene_items(data, [by_token[t] for t in changed], cfg):
+        token = item["record"].token
+        fig = viz.comparison_figure(
+            item["targets"]["bev_semantic_map"].numpy(),
+            {
+                "expert": item["targets"]["trajectory"].numpy(),
+                "CoPhy IL": predictions["cophy"][token],
+                "CoPhy IL+RL": predictions["cophy_rl"][token],
+            },
+            cfg,
+            title=f"{item['record'].family}: IL vs IL+RL",
+        )
+        pictures[f"rl_changed_{len([k for k in pictures if k.startswith('rl_changed')])}"] = viz.save(
+            fig, os.path.join(fig_dir, f"rl_changed_{token[:8]}.png")
+        )
+
     families = collections.Counter(r.family for split in data.splits for r in data.records(split))
     summary = {
         "navsim_backend": nav.backend(),
@@ -127,14 +176,18 @@ def run_demo(
         "pictures": {k: os.path.relpath(v, out) for k, v in pictures.items()},
     }
     atomic_write_text(os.path.join(out, "summary.json"), json.dumps(summary, indent=2))
-    atomic_write_text(os.path.join(out, "report.md"), _report(summary, results, metrics_table, family_table))
+    atomic_write_text(os.path.join(out, "report.md"), _report(summary, results))
     return {
         "results": {k: {m: v for m, v in r.items() if m != "per_family"} for k, r in results.items()},
         "summary": summary,
     }
 
 
-def _report(s: Dict, results: Dict, metrics_table, family_table) -> str:
+def _report(s: Dict, results: Dict) -> str:
+    from cophy_agent.eval.proxy_score import proxy_table
+    from cophy_agent.eval.report import agreement_table, family_table, intent_table, metrics_table, reward_table
+
+    planners = {k: v for k, v in results.items() if k != "intent"}
     lines = [
         "# cophy-agent demo report",
         "",
@@ -149,12 +202,38 @@ def _report(s: Dict, results: Dict, metrics_table, family_table) -> str:
         "expert at 1, 2 and 3 s; collision and off-road rates are the fractions of planned trajectories whose ego",
         "footprint touches an annotated agent at the matching future frame, or leaves the drivable polygons.",
         "",
-        metrics_table(results),
+        metrics_table(planners),
+        "",
+        "## Raster driving score: the RL rewards on ground-truth maps",
+        "",
+        "R_NC, R_DAC, R_EP, R_TTC, R_comf of the planned trajectory on the ground-truth current and future BEV",
+        "maps (the same functions the GRPO stage applies to imagined maps; docs/rl.md); raster PDMS =",
+        "NC x DAC x (5 EP + 5 TTC + 2 C) / 12. `cophy_rl` is the IL checkpoint after the short GRPO stage.",
+        "",
+        reward_table(planners),
+        "",
+        "## Local PDMS / EPDMS proxy",
+        "",
+        proxy_table(planners),
+        "",
+        "## Do the imagined rewards agree with ground truth?",
+        "",
+        "Per test scene, the selected candidate and 15 random others: rewards on the world model's imagined maps",
+        "against the same rewards on ground-truth maps.",
+        "",
+        agreement_table(planners),
+        "",
+        "## Intent commands (CoPhy IL, C = text encoder(command))",
+        "",
+        "Compliance is judged against the logged expert at the last pose (docs/rl.md#intent); *without* is the",
+        "same check applied to the plan made without any command. Collisions count against ground-truth boxes.",
+        "",
+        intent_table(results.get("intent", {})),
         "",
         "| planner | epochs | parameters | training seconds |",
         "|---|---|---|---|",
     ]
-    for name, r in results.items():
+    for name, r in planners.items():
         t = r.get("training")
         if t:
             lines.append(f"| {name} | {t['epochs']} / {t['max_epochs']} | {t['parameters']} | {t['seconds']} |")
@@ -162,11 +241,11 @@ def _report(s: Dict, results: Dict, metrics_table, family_table) -> str:
         "",
         "### L2 at 3 s per scenario family",
         "",
-        family_table(results, "l2_3s"),
+        family_table(planners, "l2_3s"),
         "",
         "### Collision rate per scenario family",
         "",
-        family_table(results, "collision"),
+        family_table(planners, "collision"),
         "",
         "## Pictures",
         "",

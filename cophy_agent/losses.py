@@ -56,11 +56,14 @@ def il_losses(
     rows = torch.arange(b, device=candidates.device)
 
     # L_traj: nearest-prototype candidate (default) or all candidates
-    if cfg.traj_loss_candidates == "nearest":
+    if cfg.traj_loss_candidates == "all":
+        l_traj = F.l1_loss(candidates, expert[:, None].expand_as(candidates))
+    else:
         nearest = trajectory_distance(model.prototypes[None].expand(b, -1, -1, -1), expert).argmin(dim=1)
         l_traj = F.l1_loss(candidates[rows, nearest], expert)
-    else:
-        l_traj = F.l1_loss(candidates, expert[:, None].expand_as(candidates))
+        if cfg.traj_loss_candidates == "nearest+selected":  # also the candidate s_phy would pick now
+            selected = plan["s_phy_logits"].detach().argmax(dim=1)
+            l_traj = 0.5 * (l_traj + F.l1_loss(candidates[rows, selected], expert))
 
     # L_distill = 1 - cos(BE(B0), C)
     l_distill = (1.0 - F.cosine_similarity(encoded["cognitive_vector"], prior, dim=-1)).mean()

@@ -212,3 +212,15 @@ def prediction_figure(out: Dict, targets: Dict, cfg: CoPhyConfig, index: int = 0
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     return fig
+
+
+def comparison_figure(sem: np.ndarray, trajectories: Dict[str, np.ndarray], cfg: CoPhyConfig, title: str = ""):
+    """One BEV map (H, W) with several labelled trajectories (each (T, 3)), e.g. expert vs IL vs IL+RL."""
+    fig, ax = plt.subplots(figsize=(4.2, 3.4))
+    draw_bev(ax, sem, cfg, title=title)
+    colors = ("k", "tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange")
+    for (label, poses), color in zip(trajectories.items(), colors):
+        draw_trajectory(ax, poses, "-o", color=color, label=label)
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    fig.tight_layout()
+    return fig

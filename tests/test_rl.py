@@ -149,8 +149,15 @@ def test_gaussian_policy_log_prob_entropy_and_bounds(batch):
     mean = torch.randn(2, cfg.num_poses, 3)
     samples = policy.sample(mean, 5)
     std = policy.log_std().exp()
-    manual = (-((samples - mean[:, None]) ** 2) / (2 * std**2) - std.log() - 0.5 * math.log(2 * math.pi)).sum((-1, -2))
-    assert torch.allclose(policy.log_prob(mean, samples), manual, atol=1e-4)
+    # samples are smooth: the offsets are the double integral of the noise, eta = second differences
+    offsets = samples - mean[:, None]
+    padded = torch.nn.functional.pad(offsets, (0, 0, 2, 0))  # two zero poses before the first
+    eta = padded[..., 2:, :] - 2 * padded[..., 1:-1, :] + padded[..., :-2, :]
+    manual = (-(eta**2) / (2 * std**2) - std.log() - 0.5 * math.log(2 * math.pi)).sum((-1, -2))
+    assert torch.allclose(policy.log_prob(mean, samples), manual, atol=1e-3)
+    white = CoPhyAgent(cfg.replace(rl_noise="white")).model.refiner.policy
+    manual = (-(offsets**2) / (2 * std**2) - std.log() - 0.5 * math.log(2 * math.pi)).sum((-1, -2))
+    assert torch.allclose(white.log_prob(mean, samples), manual, atol=1e-3)
     assert policy.entropy().item() == pytest.approx(float((0.5 + 0.5 * math.log(2 * math.pi) + std.log()).sum()))
     with torch.no_grad():
         policy.raw_log_std.fill_(100.0)
@@ -163,10 +170,11 @@ def test_rl_step_trains_only_the_refiner(batch, tmp_path):
     ckpt = str(tmp_path / "il.ckpt")
     torch.save({"state_dict": {f"agent.{k}": v for k, v in il.state_dict().items()}}, ckpt)
     cfg = il_cfg.replace(stage="rl", rl_init_checkpoint=ckpt, vocab_path="", rl_lr=1e-2, rl_group_size=4)
-    agent = CoPhyAgent(cfg)
-    agent.train()
-    frozen = [m for m in agent.frozen_modules()]
+    agent = CoPhyAgent(cfg)  # constructed in RL mode: frozen modules already in eval mode (Lightning never
+    frozen = agent.frozen_modules()  # calls train() at fit start)
     assert frozen and not any(m.training for f in frozen for m in f.modules()) and agent.model.refiner.training
+    agent.eval().train()  # ... and train() keeps them there
+    assert not any(m.training for f in frozen for m in f.modules()) and agent.model.refiner.training
     before = {n: p.detach().clone() for n, p in agent.named_parameters()}
     optimizer = agent.get_optimizers()["optimizer"]
     for _ in range(2):  # the second step also replays the first batch's group (E = 2)

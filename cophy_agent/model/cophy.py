@@ -13,7 +13,7 @@ from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
 from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
 from cophy_agent.model.scoring import PhysicalScoreHead
-from cophy_agent.model.selection import hierarchical_select
+from cophy_agent.model.selection import command_select, hierarchical_select
 from cophy_agent.model.trajectory import Refiner, TrajectoryEncoder
 from cophy_agent.model.world_model import WorldModel
 
@@ -81,14 +81,17 @@ class CoPhyModel(nn.Module):
         c: Optional[torch.Tensor] = None,
         decode_imagined: Optional[bool] = None,
     ) -> Dict[str, torch.Tensor]:
-        """Inference: C = ``c`` (e.g. an encoded command) or BE(B0); returns the selected trajectory (B, T, 3)
+        """Inference: C = ``c`` (an encoded command) or BE(B0); returns the selected trajectory (B, T, 3)
         plus candidates, scores and (optionally) the selected candidate's imagined maps."""
         encoded = self.encode(features)
         cond = encoded["cognitive_vector"] if c is None else c.to(encoded["cognitive_vector"])
         if cond.shape[0] == 1 and encoded["bev_tokens"].shape[0] > 1:
             cond = cond.expand(encoded["bev_tokens"].shape[0], -1)
         out = self.plan(encoded, cond)
-        index = hierarchical_select(out["s_phy"], out["s_co"], self.cfg.selection_threshold)
+        if c is None:  # VLM-free: C = BE(B0), hierarchical selection with the calibrated psi
+            index = hierarchical_select(out["s_phy"], out["s_co"], self.cfg.selection_threshold)
+        else:  # a command: the best-matching candidates are eligible, s_phy decides among them
+            index = command_select(out["s_phy"], out["s_co"], self.cfg.command_top_k)
         rows = torch.arange(index.shape[0], device=index.device)
         result = {**encoded, **out, "selected_index": index, "trajectory": out["candidates"][rows, index]}
         if self.cfg.decode_imagined if decode_imagined is None else decode_imagined:

@@ -58,35 +58,43 @@ class Refiner(nn.Module):
 class GaussianWaypointPolicy(nn.Module):
     """The RL stage's stochastic refiner: a Gaussian over waypoint offsets around a refined candidate.
 
+    Offsets are ``A @ eta`` per coordinate (x, y, heading) with ``eta ~ N(0, diag(std^2))`` and ``A`` (T, T)
+    the lower-triangular double-integration matrix (``rl_noise="acceleration"``: noise on the acceleration,
+    so samples stay smooth) or the identity (``"white"``: independent per-waypoint noise).  ``A`` is
+    invertible with unit diagonal, so the density of a trajectory is exact, log det A = 0, and the
+    log-probabilities, ratios and entropy are those of the diagonal Gaussian over eta.
     The std is state-independent, one value per pose and coordinate (T, 3), learned (``rl_learn_std``) and
     bounded: log_std = lo + (hi - lo) * (tanh(raw) + 1) / 2 with lo, hi = ``rl_log_std_min / max``.
-    Log-probabilities, ratios and the entropy are exact (diagonal Gaussian).
     """
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
         self.lo, self.hi = cfg.rl_log_std_min, cfg.rl_log_std_max
-        init = torch.tensor([math.log(v) for v in cfg.rl_init_std]).clamp(self.lo + 1e-3, self.hi - 1e-3)
+        init = torch.tensor([math.log(v) for v in cfg.rl_init_std])  # inside (lo, hi): checked by the config
         raw = torch.atanh(2 * (init - self.lo) / (self.hi - self.lo) - 1)  # inverse of the squash
         self.raw_log_std = nn.Parameter(raw[None].repeat(cfg.num_poses, 1))  # (T, 3)
+        t = torch.arange(cfg.num_poses, dtype=torch.float32)
+        if cfg.rl_noise == "acceleration":
+            mix = (t[:, None] - t[None] + 1).clamp(min=0)  # A[t, s] = t - s + 1 for s <= t
+        else:
+            mix = torch.eye(cfg.num_poses)
+        self.register_buffer("mix", mix, persistent=False)  # (T, T)
+        self.register_buffer("unmix", torch.linalg.inv(mix), persistent=False)
 
     def log_std(self) -> torch.Tensor:
         return self.lo + (self.hi - self.lo) * (torch.tanh(self.raw_log_std) + 1) / 2  # (T, 3)
 
-    def distribution(self, mean: torch.Tensor) -> Normal:
-        """mean (..., T, 3) -> a diagonal Gaussian of the same shape."""
-        return Normal(mean, self.log_std().exp().expand_as(mean))
-
     def sample(self, mean: torch.Tensor, num: int, generator=None) -> torch.Tensor:
         """``num`` samples around mean (B, T, 3) -> (B, num, T, 3)."""
         std = self.log_std().exp()
-        noise = torch.randn((mean.shape[0], num) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
-        return mean[:, None] + noise * std
+        eta = torch.randn((mean.shape[0], num) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
+        return mean[:, None] + torch.einsum("ts,bgsc->bgtc", self.mix, eta * std)
 
     def log_prob(self, mean: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
         """log pi(samples | mean): mean (B, T, 3), samples (B, G, T, 3) -> (B, G) (summed over T and xyh)."""
-        return self.distribution(mean[:, None].expand_as(samples)).log_prob(samples).sum(dim=(-1, -2))
+        eta = torch.einsum("ts,bgsc->bgtc", self.unmix, samples - mean[:, None])
+        return Normal(torch.zeros_like(eta), self.log_std().exp().expand_as(eta)).log_prob(eta).sum(dim=(-1, -2))
 
     def entropy(self) -> torch.Tensor:
-        """Entropy of one trajectory sample (scalar; the std does not depend on the state)."""
+        """Entropy of one trajectory sample (scalar; the std does not depend on the state; log det A = 0)."""
         return (0.5 + 0.5 * math.log(2 * math.pi) + self.log_std()).sum()

@@ -80,16 +80,19 @@ class GRPOTrainer:
             self.generator = torch.Generator().manual_seed(seed)
 
     @torch.no_grad()
-    def rollout(self, model, encoded: Dict, cond: torch.Tensor, co_cond: torch.Tensor) -> Dict:
-        """Sample a group of G trajectories per scene from the current policy and score them."""
+    def rollout(self, model, encoded: Dict, plan: Dict, cond: torch.Tensor, co_cond: torch.Tensor) -> Dict:
+        """Sample a group of G trajectories per scene from the current policy and score them.
+
+        ``plan`` is this step's plan (computed with the current parameters, so its values are the old
+        policy's); the selected candidate's own imagined reward is scored beside the samples for logging."""
         cfg = self.cfg
-        plan = model.plan(encoded, cond)
-        index = hierarchical_select(plan["s_phy"], plan["s_co"], cfg.selection_threshold)  # (B,)
+        index = hierarchical_select(plan["s_phy"].detach(), plan["s_co"].detach(), cfg.selection_threshold)  # (B,)
         rows = torch.arange(index.shape[0], device=index.device)
-        mean = plan["candidates"][rows, index]  # (B, T, 3)
+        mean = plan["candidates"].detach()[rows, index]  # (B, T, 3)
         policy = model.refiner.policy
         samples = policy.sample(mean, cfg.rl_group_size, generator=self._generator_for(mean.device))
-        rewards = imagined_rewards(model, encoded, cond, co_cond, samples, cfg)
+        scored = imagined_rewards(model, encoded, cond, co_cond, torch.cat([samples, mean[:, None]], dim=1), cfg)
+        rewards = {k: v[:, :-1] for k, v in scored.items()}
         return {
             "memory": {k: encoded[k].detach() for k in ("bev_tokens", "status_token")},
             "cond": cond.detach(),
@@ -98,7 +101,7 @@ class GRPOTrainer:
             "logp_old": policy.log_prob(mean, samples),
             "advantages": group_advantages(rewards["reward"], cfg.rl_adv_eps),
             "rewards": rewards,
-            "mean_reward": imagined_rewards(model, encoded, cond, co_cond, mean[:, None], cfg)["reward"][:, 0],
+            "mean_reward": scored["reward"][:, -1],
         }
 
     def _generator_for(self, device):
@@ -118,7 +121,7 @@ class GRPOTrainer:
     def loss(self, model, encoded: Dict, plan: Dict, il_loss: torch.Tensor, cond, co_cond, training: bool = True):
         """The GRPO loss on a batch; ``plan`` is the current batch's plan with gradients (also used by L_IL)."""
         cfg = self.cfg
-        group = self.rollout(model, encoded, cond, co_cond)
+        group = self.rollout(model, encoded, plan, cond, co_cond)
         groups = list(self.buffer)[-(cfg.rl_epochs_per_batch - 1) :] if cfg.rl_epochs_per_batch > 1 else []
         if training:
             self.buffer.append(group)

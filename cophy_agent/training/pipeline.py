@@ -25,6 +25,8 @@ from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
 from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
 from cophy_agent.eval.metrics import evaluate, predict
+from cophy_agent.eval.proxy_score import proxy_scores
+from cophy_agent.eval.rewards_eval import gt_reward_metrics
 from cophy_agent.io_utils import atomic_write_text
 from cophy_agent.synthetic.storage import SyntheticDataset
 from cophy_agent.training.calibrate import apply_threshold, calibrate_threshold, save_selection
@@ -102,6 +104,10 @@ def train_planner(
     """Train one planner on the train split (validated on val); writes ``out_dir/config.json``."""
     os.makedirs(out_dir, exist_ok=True)
     cfg = cfg.replace(vocab_path=prepared["vocab_path"])
+    if cfg.stage == "rl":  # rollouts select like the IL agent: its calibrated psi
+        psi_file = run_selection_file(cfg.rl_init_checkpoint)
+        if os.path.isfile(psi_file):
+            cfg = cfg.replace(selection_threshold=json.load(open(psi_file))["selection_threshold"])
     atomic_write_text(
         os.path.join(out_dir, "config.json"), json.dumps({"agent": kind, "config": dataclasses.asdict(cfg)}, indent=2)
     )
@@ -118,7 +124,7 @@ def train_planner(
         train_set,
         val_set,
         out_dir,
-        cfg.max_epochs,
+        cfg.rl_max_epochs if cfg.stage == "rl" else cfg.max_epochs,
         cfg.batch_size,
         max_time_s=max_time_s,
         resume=resume,
@@ -137,6 +143,11 @@ def train_planner(
     return info
 
 
+def run_selection_file(checkpoint_path: str) -> str:
+    """``<run>/selection.json`` (psi calibrated on validation) for ``<run>/checkpoints/<name>.ckpt``."""
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(checkpoint_path))), "selection.json")
+
+
 def load_trained_agent(checkpoint_path: str, kind: Optional[str] = None):
     """Rebuild an agent from a checkpoint written by ``cophy train`` (config and kind stored inside)."""
     ckpt = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
@@ -150,25 +161,47 @@ def load_trained_agent(checkpoint_path: str, kind: Optional[str] = None):
     values["vocab_path"] = ""  # the prototypes come from the checkpoint
     agent = build_agent(kind, config_from_dict(values), checkpoint_path=checkpoint_path)
     agent.initialize()
-    selection = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(checkpoint_path))), "selection.json")
+    selection = run_selection_file(checkpoint_path)
     if kind == "cophy" and os.path.isfile(selection):  # psi calibrated on validation by train_planner
         apply_threshold(agent, json.load(open(selection))["selection_threshold"])
     return agent
 
 
-def evaluate_agent(agent, data: SyntheticDataset, split: str, cache_dir: str, progress: bool = False) -> Dict:
-    """Open-loop metrics of ``agent`` on a split (features from the cache, geometry from the scenes)."""
-    dataset = cached_dataset(agent, cache_dir, data.tokens(split))
+def evaluate_agent(
+    agent,
+    data: SyntheticDataset,
+    split: str,
+    cache_dir: str,
+    progress: bool = False,
+    rewards: bool = True,
+    proxy: bool = True,
+    predictions_out: Optional[Dict] = None,
+) -> Dict:
+    """Open-loop metrics of ``agent`` on a split (features from the cache, geometry from the scenes), the raster
+    driving score (``gt_reward``: the RL rewards on ground-truth maps) and the local PDMS / EPDMS proxy
+    (``proxy``).  ``predictions_out``, when given, receives token -> planned trajectory."""
+    dataset = cached_dataset(agent, cache_dir, data.tokens(split), in_memory=True)
     predictions = predict(agent, dataset, progress=progress)
+    if predictions_out is not None:
+        predictions_out.update(predictions)
     loader = data.loader(split)
     families = {r.token: r.family for r in loader.records.values()}
-    return evaluate(predictions, loader, agent.config, families)
+    result = evaluate(predictions, loader, agent.config, families)
+    if rewards:
+        result["gt_reward"] = gt_reward_metrics(agent, dataset, progress=progress)
+    if proxy:
+        scores = proxy_scores(predictions, loader, agent.config, progress=progress)
+        result["proxy"] = {k: v for k, v in scores.items() if k != "per_family"}
+    return result
 
 
 def expert_metrics(data: SyntheticDataset, split: str, cfg: CoPhyConfig) -> Dict:
-    """The same metrics for the logged expert (a sanity reference: 0 L2, and its own collision / off-road rate)."""
+    """The same metrics for the logged expert (a sanity reference: 0 L2, its own collision / off-road rate and
+    proxy score)."""
     loader = data.loader(split)
     predictions = {
         t: np.asarray(loader.get_scene_from_token(t).get_future_trajectory(cfg.num_poses).poses) for t in loader.tokens
     }
-    return evaluate(predictions, loader, cfg, {r.token: r.family for r in loader.records.values()})
+    result = evaluate(predictions, loader, cfg, {r.token: r.family for r in loader.records.values()})
+    result["proxy"] = {k: v for k, v in proxy_scores(predictions, loader, cfg).items() if k != "per_family"}
+    return result

@@ -1,0 +1,103 @@
+"""The raster driving score: the RL rewards applied to ground-truth BEV maps, and how well imagined maps agree.
+
+``gt_reward_metrics`` scores the trajectory any planner outputs on the ground-truth current and future maps
+of its targets (R_NC, R_DAC, R_EP, R_TTC, R_comf, their weighted sum R_phy and the PDMS-shaped aggregate).
+``reward_agreement`` asks, for CoPhy, whether the rewards the GRPO stage optimises (computed on the world
+model's imagined maps) track the same rewards on ground truth, over a sample of candidates per scene.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, List
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from cophy_agent.data.features import status_velocity
+from cophy_agent.rl.grpo import imagined_rewards
+from cophy_agent.rl.rewards import COMPONENTS, ground_truth_rewards
+
+REWARD_KEYS = COMPONENTS + ("phy", "pdms")
+
+
+def _to(batch: Dict, device) -> Dict:
+    return {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+
+
+@torch.no_grad()
+def gt_reward_metrics(agent, dataset, batch_size: int = 16, progress: bool = False) -> Dict[str, float]:
+    """Mean ground-truth-map rewards of the planned trajectory over a (features, targets) dataset."""
+    agent.eval()
+    device = next(iter(agent.parameters()), torch.zeros(0)).device
+    cfg = agent.config
+    sums: Dict[str, List[np.ndarray]] = {k: [] for k in REWARD_KEYS}
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    for features, targets in tqdm(loader, desc=f"gt rewards ({agent.name()})", unit="batch", disable=not progress):
+        features, targets = _to(features, device), _to(targets, device)
+        traj = agent.forward(features)["trajectory"][:, None]  # (B, 1, T, 3)
+        r = ground_truth_rewards(traj, targets, status_velocity(features["status_feature"]), cfg)
+        for k in REWARD_KEYS:
+            sums[k].append(r[k][:, 0].float().cpu().numpy())
+    out = {k: float(np.concatenate(v).mean()) for k, v in sums.items()}
+    out["scenes"] = int(sum(len(v) for v in sums["phy"]))
+    return out
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(len(x))
+    ranks[order] = np.arange(len(x))
+    return ranks
+
+
+def _pearson(a: np.ndarray, b: np.ndarray) -> float:
+    if a.std() == 0 or b.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+@torch.no_grad()
+def reward_agreement(
+    agent, dataset, candidates_per_scene: int = 16, batch_size: int = 8, seed: int = 0, progress: bool = False
+) -> Dict[str, float]:
+    """Imagined-map vs ground-truth-map rewards of CoPhy's candidates on a dataset.
+
+    Per scene: the selected candidate plus ``candidates_per_scene - 1`` random others.  Reports the Pearson
+    and Spearman correlation of R_phy, the accuracy of the binary NC and DAC, and the ground-truth rates."""
+    agent.eval()
+    cfg, model = agent.config, agent.model
+    device = next(agent.parameters()).device
+    gen = torch.Generator().manual_seed(seed)
+    imagined: Dict[str, list] = {k: [] for k in ("phy", "nc", "dac")}
+    truth: Dict[str, list] = {k: [] for k in ("phy", "nc", "dac")}
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    for features, targets in tqdm(loader, desc="reward agreement", unit="batch", disable=not progress):
+        features, targets = _to(features, device), _to(targets, device)
+        out = model(features, decode_imagined=False)
+        b, n = out["candidates"].shape[:2]
+        k = min(candidates_per_scene, n)
+        others = torch.stack([torch.randperm(n, generator=gen)[: k - 1] for _ in range(b)]).to(device)
+        index = torch.cat([out["selected_index"][:, None], others], dim=1)  # (B, k)
+        traj = out["candidates"].gather(1, index[..., None, None].expand(-1, -1, *out["candidates"].shape[2:]))
+        c = out["cognitive_vector"]
+        encoded = {**out, "velocity": status_velocity(features["status_feature"])}
+        im = imagined_rewards(model, encoded, c, c, traj, cfg)
+        gt = ground_truth_rewards(traj, targets, encoded["velocity"], cfg)
+        for key in imagined:
+            imagined[key].append(im[key].flatten().cpu().numpy())
+            truth[key].append(gt[key].flatten().cpu().numpy())
+    im = {k: np.concatenate(v) for k, v in imagined.items()}
+    gt = {k: np.concatenate(v) for k, v in truth.items()}
+    return {
+        "pearson_phy": _pearson(im["phy"], gt["phy"]),
+        "spearman_phy": _pearson(_ranks(im["phy"]), _ranks(gt["phy"])),
+        "nc_accuracy": float((im["nc"] == gt["nc"]).mean()),
+        "dac_accuracy": float((im["dac"] == gt["dac"]).mean()),
+        "gt_nc_rate": float(gt["nc"].mean()),
+        "gt_dac_rate": float(gt["dac"].mean()),
+        "imagined_nc_rate": float(im["nc"].mean()),
+        "imagined_dac_rate": float(im["dac"].mean()),
+        "trajectories": int(len(gt["phy"])),
+    }

@@ -1,0 +1,29 @@
+"""`cophy demo` end to end on a very small world: IL, GRPO, evaluation, agreement, intent, report, pictures."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from cophy_agent.cognition.intent import INTENT_COMMANDS
+from cophy_agent.demo import run_demo
+
+
+def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
+    out = str(tmp_path / "demo")
+    run_demo(out, scenes=30, seed=3, camera_hw=(135, 240), minutes=0.6, rl_minutes=0.3, quiet=True)
+    results = json.load(open(os.path.join(out, "results.json")))
+    planners = ("expert", "constant_velocity", "ego_status_mlp", "transfuser_style", "cophy", "cophy_rl")
+    assert set(planners) | {"intent"} == set(results)
+    for name in planners[1:]:
+        r = results[name]
+        assert r["scenes"] == 3 and 0.0 <= r["gt_reward"]["pdms"] <= 1.0 and 0.0 <= r["proxy"]["pdms"] <= 1.0
+    assert results["cophy_rl"]["training"]["trained"] and results["cophy_rl"]["training"]["epochs"] >= 1
+    assert set(results["cophy"]["reward_agreement"]) >= {"pearson_phy", "nc_accuracy", "dac_accuracy"}
+    assert set(results["intent"]) == set(INTENT_COMMANDS)
+    assert all(0.0 <= v["compliance_with"] <= 1.0 for v in results["intent"].values())
+    report = open(os.path.join(out, "report.md")).read()
+    assert "Raster driving score" in report and "IL vs IL+RL" not in report or "rl_changed" in report
+    summary = json.load(open(os.path.join(out, "summary.json")))
+    pictures = [os.path.join(out, p) for p in summary["pictures"].values()]
+    assert any("rl_changed" in p for p in pictures) and all(os.path.isfile(p) for p in pictures)
