@@ -463,3 +463,34 @@ SCENARIO_FAMILIES: Tuple[str, ...] = (
     "static_obstacle",
     "turn",
 )
+
+
+@dataclass
+class ProxyScoreConfig:
+    """Constants of the local PDMS / EPDMS proxy (``cophy_agent.eval.proxy_score``; docs/proxy_score.md)."""
+
+    map_radius: float = 80.0  # m, half-size of the map patch read around the current ego pose
+    # hitting only these gives NC 0.5 instead of 0
+    static_object_names: Tuple[str, ...] = ("traffic_cone", "barrier", "czone_sign", "generic_object")
+    ep_min_progress: float = 5.0  # m: below this for both the expert and the plan, EP = 1 (nothing to make progress on)
+    ep_route_extension: float = 60.0  # m the route is extended straight beyond the expert's last pose
+    ttc_horizon: float = 1.0  # s of constant-velocity look-ahead at each pose
+    ttc_step: float = 0.1  # s between look-ahead samples
+    ttc_min_speed: float = 0.5  # m/s: a slower ego is not judged for TTC
+    # comfort bounds (nuPlan's published comfort thresholds)
+    comfort_max_lon_acc: float = 2.40  # m/s^2
+    comfort_min_lon_acc: float = -4.05  # m/s^2
+    comfort_max_abs_lat_acc: float = 4.89  # m/s^2
+    comfort_max_abs_yaw_rate: float = 0.95  # rad/s
+    comfort_max_abs_yaw_acc: float = 1.93  # rad/s^2
+    comfort_max_abs_lon_jerk: float = 4.13  # m/s^3
+    comfort_max_abs_jerk: float = 8.37  # m/s^3
+    ddc_warn_distance: float = 2.0  # m driven against the lane direction: up to here DDC = 1
+    ddc_fail_distance: float = 6.0  # m: up to here DDC = 0.5, beyond DDC = 0
+    ddc_heading_tolerance: float = math.pi / 2  # rad: a lane agrees with the ego when their directions differ by less
+    tl_heading_tolerance: float = math.pi / 4  # rad: crossing a connector's entry counts only when moving along it
+    lk_max_deviation: float = 0.5  # m from the nearest lane centreline
+    lk_max_time: float = 2.0  # s of continuous deviation allowed
+    ec_window: float = 0.5  # s of the plan (its first pose) compared with the current ego state
+    ec_max_acc_delta: float = 1.5  # m/s^2 longitudinal acceleration difference allowed
+    ec_max_yaw_rate_delta: float = 0.3  # rad/s yaw-rate difference allowed

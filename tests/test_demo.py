@@ -23,7 +23,7 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
     assert set(results["intent"]) == set(INTENT_COMMANDS)
     assert all(0.0 <= v["compliance_with"] <= 1.0 for v in results["intent"].values())
     report = open(os.path.join(out, "report.md")).read()
-    assert "Raster driving score" in report and "IL vs IL+RL" not in report or "rl_changed" in report
+    assert "Raster driving score" in report and "Intent commands" in report and "rl_changed" in report
     summary = json.load(open(os.path.join(out, "summary.json")))
     pictures = [os.path.join(out, p) for p in summary["pictures"].values()]
     assert any("rl_changed" in p for p in pictures) and all(os.path.isfile(p) for p in pictures)

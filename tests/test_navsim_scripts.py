@@ -280,6 +280,24 @@ def test_run_training_writes_a_checkpoint_of_our_agent(checkpoint):
     assert [tuple(v.shape) for k, v in state.items() if k.endswith("prototypes")] == [(64, 8, 3)]
 
 
+@needs_navsim
+def test_train_rl_runs_grpo_on_the_refiner_only(export, checkpoint):
+    """scripts/train_rl.sh: NAVSIM's run_training.py, agent=cophy_tiny_rl from the IL checkpoint, 2 batches."""
+    _run(
+        ["bash", "scripts/train_rl.sh", "trainer.params.max_epochs=1", "dataloader.params.batch_size=2"],
+        dict(
+            export["env"], SPLIT="synthetic_trainval", EXPERIMENT="rl", AGENT="cophy_tiny_rl", IL_CHECKPOINT=checkpoint
+        ),
+    )
+    found = glob.glob(str(export["root"] / "exp" / "rl" / "**" / "*.ckpt"), recursive=True)
+    assert len(found) == 1, found
+    il = torch.load(checkpoint, map_location="cpu", weights_only=False)["state_dict"]
+    rl = torch.load(found[0], map_location="cpu", weights_only=False)["state_dict"]
+    assert set(il) == set(rl)
+    changed = {k for k in il if not torch.equal(il[k], rl[k])}
+    assert changed and all(k.startswith("agent.model.refiner.") for k in changed), sorted(changed)[:5]
+
+
 def _scores(export, experiment: str) -> dict:
     import pandas as pd
 

@@ -16,20 +16,20 @@ Sub-scores per trajectory (docs/proxy_score.md explains each one and how it diff
   is a static object: cones, barriers, generic objects); at-fault-agnostic (any overlap counts);
 * ``dac`` 1 when every footprint lies inside lanes, connectors and intersections (``DRIVABLE_TOLERANCE``);
 * ``ep``  progress along the route (the expert's path, extended straight beyond its last pose) normalised
-  by ``max(expert progress, planned progress)``; 1 when both are below ``EP_MIN_PROGRESS``;
+  by ``max(expert progress, planned progress)``; 1 when both are below ``PROXY.ep_min_progress``;
 * ``ttc`` binary: 0 when, at some pose with the ego moving, the ego box and an agent box ahead of the ego
-  would overlap within ``TTC_HORIZON`` under constant-velocity extrapolation of both;
+  would overlap within ``PROXY.ttc_horizon`` under constant-velocity extrapolation of both;
 * ``c``   binary comfort: nuPlan-style bounds on longitudinal / lateral acceleration, jerk, yaw rate and yaw
   acceleration, from finite differences of the plan anchored at the current ego state;
 * ``ddc`` driving direction: distance driven with the rear axle only on lanes of the opposite direction;
-  1 below ``DDC_WARN_DISTANCE``, 0.5 below ``DDC_FAIL_DISTANCE``, else 0;
+  1 below ``PROXY.ddc_warn_distance``, 0.5 below ``PROXY.ddc_fail_distance``, else 0;
 * ``tl``  0 when the front bumper crosses the entry of a lane connector whose light is red at that frame;
-* ``lk``  0 when the rear axle stays more than ``LK_MAX_DEVIATION`` from the nearest lane (or connector) centreline for
-  more than ``LK_MAX_TIME`` in a row (poses inside intersections reset the count);
+* ``lk``  0 when the rear axle stays more than ``PROXY.lk_max_deviation`` from the nearest lane (or connector)
+  centreline for more than ``PROXY.lk_max_time`` in a row (poses inside intersections reset the count);
 * ``hc``  history comfort, here equal to ``c``;
 * ``ec``  extended comfort stand-in (one plan per scene, no previous plan to compare with): 1 when the
-  plan's longitudinal acceleration and yaw rate over the first ``EC_WINDOW`` agree with the current ego
-  state within ``EC_MAX_ACC_DELTA`` and ``EC_MAX_YAW_RATE_DELTA``.
+  plan's longitudinal acceleration and yaw rate over the first ``PROXY.ec_window`` agree with the current ego
+  state within ``PROXY.ec_max_acc_delta`` and ``PROXY.ec_max_yaw_rate_delta``.
 
 ``pdms = nc * dac * (5 ep + 5 ttc + 2 c) / 12`` and
 ``epdms = nc * dac * ddc * tl * (5 ttc + 5 ep + 2 lk + 2 hc + 2 ec) / 16``.  Diagnostics beside them:
@@ -50,38 +50,14 @@ from shapely.geometry import LineString, Point, Polygon
 from tqdm import tqdm
 
 from cophy_agent import navsim_api as nav
-from cophy_agent.config import CoPhyConfig
+from cophy_agent.config import CoPhyConfig, ProxyScoreConfig
 from cophy_agent.eval.metrics import SceneGeometry, footprints
 from cophy_agent.geometry import global_to_local, local_to_global, points_global_to_local, wrap_angle
 from cophy_agent.rl.rewards import comfort_reward, progress_reward
 
 PROXY_NOTE = "local proxy from ground-truth geometry, not the official NAVSIM score"
 
-# ---------------------------------------------------------------- constants of the proxy (candidates for CoPhyConfig)
-MAP_RADIUS = 80.0  # m, half-size of the map patch read around the current ego pose
-STATIC_OBJECT_NAMES = ("traffic_cone", "barrier", "czone_sign", "generic_object")  # NC 0.5 instead of 0
-EP_MIN_PROGRESS = 5.0  # m: below this for both the expert and the plan, EP = 1 (nothing to make progress on)
-EP_ROUTE_EXTENSION = 60.0  # m the route is extended straight beyond the expert's last pose
-TTC_HORIZON = 1.0  # s of constant-velocity look-ahead at each pose
-TTC_STEP = 0.1  # s between look-ahead samples
-TTC_MIN_SPEED = 0.5  # m/s: a slower ego is not judged for TTC
-# comfort bounds (nuPlan's published comfort thresholds)
-COMFORT_MAX_LON_ACC = 2.40  # m/s^2
-COMFORT_MIN_LON_ACC = -4.05  # m/s^2
-COMFORT_MAX_ABS_LAT_ACC = 4.89  # m/s^2
-COMFORT_MAX_ABS_YAW_RATE = 0.95  # rad/s
-COMFORT_MAX_ABS_YAW_ACC = 1.93  # rad/s^2
-COMFORT_MAX_ABS_LON_JERK = 4.13  # m/s^3
-COMFORT_MAX_ABS_JERK = 8.37  # m/s^3
-DDC_WARN_DISTANCE = 2.0  # m driven against the lane direction: up to here DDC = 1
-DDC_FAIL_DISTANCE = 6.0  # m: up to here DDC = 0.5, beyond DDC = 0
-DDC_HEADING_TOLERANCE = np.pi / 2  # rad: a lane agrees with the ego when their directions differ by less
-TL_HEADING_TOLERANCE = np.pi / 4  # rad: crossing a connector's entry counts only when moving along it
-LK_MAX_DEVIATION = 0.5  # m from the nearest lane centreline
-LK_MAX_TIME = 2.0  # s of continuous deviation allowed
-EC_WINDOW = 0.5  # s of the plan (its first pose) compared with the current ego state
-EC_MAX_ACC_DELTA = 1.5  # m/s^2 longitudinal acceleration difference allowed
-EC_MAX_YAW_RATE_DELTA = 0.3  # rad/s yaw-rate difference allowed
+PROXY = ProxyScoreConfig()  # every constant of the proxy: cophy_agent.config.ProxyScoreConfig
 
 SUB_SCORES = ("nc", "dac", "ep", "ttc", "c", "ddc", "tl", "lk", "hc", "ec")
 
@@ -172,7 +148,9 @@ class ProxyGeometry(SceneGeometry):
         # map
         L = nav.SemanticMapLayer
         objects = scene.map_api.get_proximal_map_objects(
-            nav.Point2D(float(ego_now[0]), float(ego_now[1])), MAP_RADIUS, [L.LANE, L.LANE_CONNECTOR, L.INTERSECTION]
+            nav.Point2D(float(ego_now[0]), float(ego_now[1])),
+            PROXY.map_radius,
+            [L.LANE, L.LANE_CONNECTOR, L.INTERSECTION],
         )
 
         def lanes(layer) -> List[_MapLane]:
@@ -193,7 +171,7 @@ class ProxyGeometry(SceneGeometry):
         pts = _dedupe(np.vstack([np.zeros((1, 2)), self.expert[:, :2]]))
         end = pts[-1]
         heading = float(self.expert[-1, 2]) if len(pts) < 2 else float(np.arctan2(*(pts[-1] - pts[-2])[::-1]))
-        ext = end + EP_ROUTE_EXTENSION * np.array([np.cos(heading), np.sin(heading)])
+        ext = end + PROXY.ep_route_extension * np.array([np.cos(heading), np.sin(heading)])
         self.route = _Path(np.vstack([pts, ext[None]]))
         self.expert_progress = self.route.project(self.expert[-1, :2])
 
@@ -233,24 +211,24 @@ def kinematics(traj: np.ndarray, geo: ProxyGeometry, cfg: CoPhyConfig) -> Dict[s
 def comfort(kin: Dict[str, np.ndarray]) -> float:
     """Binary comfort: every sample within the nuPlan-style bounds."""
     ok = (
-        np.all(kin["lon_acc"] <= COMFORT_MAX_LON_ACC)
-        and np.all(kin["lon_acc"] >= COMFORT_MIN_LON_ACC)
-        and np.all(np.abs(kin["lat_acc"]) <= COMFORT_MAX_ABS_LAT_ACC)
-        and np.all(np.abs(kin["yaw_rate"]) <= COMFORT_MAX_ABS_YAW_RATE)
-        and np.all(np.abs(kin["yaw_acc"]) <= COMFORT_MAX_ABS_YAW_ACC)
-        and np.all(np.abs(kin["lon_jerk"]) <= COMFORT_MAX_ABS_LON_JERK)
-        and np.all(np.abs(kin["jerk"]) <= COMFORT_MAX_ABS_JERK)
+        np.all(kin["lon_acc"] <= PROXY.comfort_max_lon_acc)
+        and np.all(kin["lon_acc"] >= PROXY.comfort_min_lon_acc)
+        and np.all(np.abs(kin["lat_acc"]) <= PROXY.comfort_max_abs_lat_acc)
+        and np.all(np.abs(kin["yaw_rate"]) <= PROXY.comfort_max_abs_yaw_rate)
+        and np.all(np.abs(kin["yaw_acc"]) <= PROXY.comfort_max_abs_yaw_acc)
+        and np.all(np.abs(kin["lon_jerk"]) <= PROXY.comfort_max_abs_lon_jerk)
+        and np.all(np.abs(kin["jerk"]) <= PROXY.comfort_max_abs_jerk)
     )
     return float(ok)
 
 
 def extended_comfort(kin: Dict[str, np.ndarray], geo: ProxyGeometry, cfg: CoPhyConfig) -> float:
-    """EC stand-in: the plan's first ``EC_WINDOW`` agrees with the current ego state (acceleration, yaw rate)."""
-    n = max(1, int(round(EC_WINDOW / cfg.interval_length)))
+    """EC stand-in: the plan's first ``PROXY.ec_window`` agrees with the current ego state (acceleration, yaw rate)."""
+    n = max(1, int(round(PROXY.ec_window / cfg.interval_length)))
     a_now = float(geo.acceleration[0])
     d_acc = np.abs(kin["lon_acc"][1 : n + 1] - a_now)
     d_yaw = np.abs(kin["yaw_rate"][1 : n + 1] - geo.yaw_rate)
-    return float(np.all(d_acc <= EC_MAX_ACC_DELTA) and np.all(d_yaw <= EC_MAX_YAW_RATE_DELTA))
+    return float(np.all(d_acc <= PROXY.ec_max_acc_delta) and np.all(d_yaw <= PROXY.ec_max_yaw_rate_delta))
 
 
 # ----------------------------------------------------------------------------- sub-scores
@@ -260,7 +238,7 @@ def no_collision(traj: np.ndarray, geo: ProxyGeometry, cfg: CoPhyConfig) -> floa
     for fp, boxes, names in zip(footprints(traj, cfg), geo.boxes, geo.names):
         for box, name in zip(boxes, names):
             if fp.intersects(box):
-                if name not in STATIC_OBJECT_NAMES:
+                if name not in PROXY.static_object_names:
                     return 0.0
                 score = 0.5
     return score
@@ -270,17 +248,17 @@ def ego_progress(traj: np.ndarray, geo: ProxyGeometry) -> Tuple[float, float]:
     """(EP, progress in m) of the final pose along the route, normalised by max(expert, plan)."""
     progress = geo.route.project(traj[-1, :2])
     best = max(geo.expert_progress, progress)
-    if best < EP_MIN_PROGRESS:
+    if best < PROXY.ep_min_progress:
         return 1.0, progress
     return float(np.clip(progress / best, 0.0, 1.0)), progress
 
 
 def time_to_collision(traj: np.ndarray, kin: Dict[str, np.ndarray], geo: ProxyGeometry, cfg: CoPhyConfig) -> float:
-    """0 when constant-velocity extrapolation (ego and agents) overlaps an agent ahead within ``TTC_HORIZON``."""
-    steps = np.arange(1, int(round(TTC_HORIZON / TTC_STEP)) + 1) * TTC_STEP
+    """0 when constant-velocity extrapolation (ego and agents) overlaps an agent ahead within ``PROXY.ttc_horizon``."""
+    steps = np.arange(1, int(round(PROXY.ttc_horizon / PROXY.ttc_step)) + 1) * PROXY.ttc_step
     for k, fp in enumerate(footprints(traj, cfg)):
         v_ego = kin["velocity"][k + 1]
-        if np.linalg.norm(v_ego) < TTC_MIN_SPEED:
+        if np.linalg.norm(v_ego) < PROXY.ttc_min_speed:
             continue
         x, y, h = traj[k]
         for box, pose, v_agent in zip(geo.boxes[k], geo.agent_poses[k], geo.agent_velocities[k]):
@@ -317,11 +295,11 @@ def driving_direction(traj: np.ndarray, geo: ProxyGeometry) -> float:
         containing = [lane for lane in geo.lanes + geo.connectors if lane.polygon.contains(point)]
         if not containing:
             continue
-        if all(_angle_diff(lane.path.direction(p), h) > DDC_HEADING_TOLERANCE for lane in containing):
+        if all(_angle_diff(lane.path.direction(p), h) > PROXY.ddc_heading_tolerance for lane in containing):
             against += float(np.linalg.norm(xy[k + 1] - xy[k]))
-    if against <= DDC_WARN_DISTANCE:
+    if against <= PROXY.ddc_warn_distance:
         return 1.0
-    return 0.5 if against <= DDC_FAIL_DISTANCE else 0.0
+    return 0.5 if against <= PROXY.ddc_fail_distance else 0.0
 
 
 def traffic_light_compliance(traj: np.ndarray, geo: ProxyGeometry, cfg: CoPhyConfig) -> float:
@@ -344,14 +322,15 @@ def traffic_light_compliance(traj: np.ndarray, geo: ProxyGeometry, cfg: CoPhyCon
                 continue
             u = a / (a - b)
             lateral = ((1 - u) * bumper[k] + u * bumper[k + 1] - start) @ n
-            if abs(lateral) <= conn.half_width and _angle_diff(float(poses[k + 1, 2]), h0) < TL_HEADING_TOLERANCE:
+            if abs(lateral) <= conn.half_width and _angle_diff(float(poses[k + 1, 2]), h0) < PROXY.tl_heading_tolerance:
                 return 0.0
     return 1.0
 
 
 def lane_keeping(traj: np.ndarray, geo: ProxyGeometry, cfg: CoPhyConfig) -> float:
-    """0 when the rear axle is > ``LK_MAX_DEVIATION`` from every lane / connector centreline for > ``LK_MAX_TIME``
-    in a row (outside intersections; a pose in an intersection resets the count); 1 without lanes."""
+    """0 when the rear axle is > ``PROXY.lk_max_deviation`` from every lane / connector centreline for
+    > ``PROXY.lk_max_time`` in a row (outside intersections; a pose in an intersection resets the count);
+    1 without lanes."""
     if not geo.lanes and not geo.connectors:
         return 1.0
     run = 0
@@ -360,8 +339,8 @@ def lane_keeping(traj: np.ndarray, geo: ProxyGeometry, cfg: CoPhyConfig) -> floa
             run = 0
             continue
         deviation = min(lane.path.distance(p) for lane in geo.lanes + geo.connectors)
-        run = run + 1 if deviation > LK_MAX_DEVIATION else 0
-        if run * cfg.interval_length > LK_MAX_TIME + 1e-9:
+        run = run + 1 if deviation > PROXY.lk_max_deviation else 0
+        if run * cfg.interval_length > PROXY.lk_max_time + 1e-9:
             return 0.0
     return 1.0
 
