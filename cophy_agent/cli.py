@@ -316,6 +316,25 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from cophy_agent.bench.ablation import run_ablation
+
+    if args.what != "ablation":
+        raise ValueError(f"unknown benchmark {args.what!r}; use ablation")
+    result = run_ablation(
+        args.out,
+        scenes=args.scenes,
+        seeds=args.seeds,
+        epochs=args.epochs,
+        rl_epochs=args.rl_epochs,
+        rows=args.rows,
+        progress=not args.quiet,
+    )
+    print(json.dumps(result["meta"], indent=2))
+    print(open(os.path.join(args.out, "results.md")).read())
+    return 0
+
+
 def cmd_info(args) -> int:
     from cophy_agent import __version__
     from cophy_agent import navsim_api as nav
@@ -424,6 +443,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_vlm_train_parser(sub)  # cophy vlm-train
     add_priors_parser(sub)  # cophy priors
+
+    p = sub.add_parser("bench", help="experiments on the synthetic world: the paper's ablation table")
+    p.add_argument("what", choices=["ablation"])
+    p.add_argument("--out", default=os.path.join("outputs", "ablation"))
+    p.add_argument("--scenes", type=int, default=200)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--epochs", type=int, default=3, help="IL epochs per run")
+    p.add_argument("--rl-epochs", type=int, default=1, help="GRPO epochs of the B rows")
+    p.add_argument("--rows", nargs="+", default=None, help="a subset of A0 A1 A2 B1 B2 B3 K1 K4")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("info", help="versions and which NAVSIM backend is active")
     p.set_defaults(func=cmd_info)

@@ -45,6 +45,13 @@ def prior_dir(data_dir: str, cfg: CoPhyConfig) -> str:
     return os.path.join(data_dir, "priors", cfg.text_encoder)
 
 
+def cache_dir_for(data_dir: str, cfg: CoPhyConfig) -> str:
+    """``<data>/cache``, or ``<data>/cache_K<K>`` when the world model has another number of steps than the
+    default (the targets hold one future map per step)."""
+    default = CoPhyConfig.__dataclass_fields__["wm_steps"].default
+    return os.path.join(data_dir, "cache" if cfg.wm_steps == default else f"cache_K{cfg.wm_steps}")
+
+
 def prepare(data: SyntheticDataset, cfg: CoPhyConfig, splits: Sequence[str], progress: bool = True) -> Dict:
     """Priors (embedded teacher), feature/target cache and the vocabulary; returns paths and timings."""
     timings = {}
@@ -52,7 +59,7 @@ def prepare(data: SyntheticDataset, cfg: CoPhyConfig, splits: Sequence[str], pro
     priors = prior_dir(data.root, cfg)
     build_caption_priors(data, data.splits, encoder_for_config(cfg), priors)
     timings["priors_s"] = time.perf_counter() - t0
-    cache_dir = os.path.join(data.root, "cache")
+    cache_dir = cache_dir_for(data.root, cfg)
     feature, target = CoPhyFeatureBuilder(cfg), CoPhyTargetBuilder(cfg)
     prior_builder = CognitivePriorTargetBuilder(priors)
     t0 = time.perf_counter()
@@ -100,8 +107,10 @@ def train_planner(
     seed: int = 0,
     progress: bool = True,
     in_memory: bool = True,
+    calibrate: bool = True,
 ) -> Dict:
-    """Train one planner on the train split (validated on val); writes ``out_dir/config.json``."""
+    """Train one planner on the train split (validated on val); writes ``out_dir/config.json``.  For CoPhy,
+    psi is then calibrated on val (``calibrate``) and stored in ``out_dir/selection.json``."""
     os.makedirs(out_dir, exist_ok=True)
     cfg = cfg.replace(vocab_path=prepared["vocab_path"])
     if cfg.stage == "rl":  # rollouts select like the IL agent: its calibrated psi
@@ -133,7 +142,7 @@ def train_planner(
     )
     info["train_seconds"] = time.perf_counter() - t0
     info["parameters"] = int(sum(p.numel() for p in agent.parameters()))
-    if kind == "cophy" and val_set is not None:
+    if kind == "cophy" and val_set is not None and calibrate:
         selection = calibrate_threshold(agent, val_set)
         apply_threshold(agent, selection["selection_threshold"])
         save_selection(out_dir, selection)

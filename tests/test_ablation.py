@@ -1,0 +1,32 @@
+"""`cophy bench ablation` on a very small world: rows, RL rows on their IL row, seeds, resume, table, plot."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from cophy_agent.bench.ablation import run_ablation
+
+
+def test_ablation_trains_each_row_per_seed_resumes_and_writes_table_and_plot(tmp_path):
+    out = str(tmp_path / "ablation")
+    kwargs = dict(scenes=20, seeds=[0, 1], epochs=1, rl_epochs=1, rows=["A0", "B3"], baselines=("constant_velocity",))
+    result = run_ablation(out, progress=False, **kwargs)
+    rows = result["rows"]
+    assert set(rows) == {"constant_velocity", "A0", "A2", "B3"}  # B3 brought its IL row A2
+    for name, m in rows.items():
+        assert 0.0 <= m["pdms"]["mean"] <= 1.0 and m["pdms"]["std"] >= 0.0, name
+    assert rows["constant_velocity"]["pdms"]["std"] == 0.0  # nothing trained: identical over seeds
+    b3 = json.load(open(os.path.join(out, "runs", "B3", "seed1", "config.json")))["config"]
+    assert b3["stage"] == "rl" and b3["rl_init_checkpoint"].endswith(
+        os.path.join("A2", "seed1", "checkpoints", "last.ckpt")
+    )
+    a0 = json.load(open(os.path.join(out, "runs", "A0", "seed0", "config.json")))["config"]
+    assert a0["w_distill"] == 0.0 and a0["w_co"] == 0.0
+    table = open(os.path.join(out, "results.md")).read()
+    assert "A0 physical score only" in table and "B3 A2 + both RL" in table and "+-" in table
+    assert os.path.getsize(os.path.join(out, "ablation.png")) > 0
+    # a second call finds every (row, seed) done and only re-aggregates
+    stamp = os.path.getmtime(os.path.join(out, "runs", "A2", "seed0", "metrics.json"))
+    again = run_ablation(out, progress=False, **kwargs)
+    assert again["rows"] == rows and os.path.getmtime(os.path.join(out, "runs", "A2", "seed0", "metrics.json")) == stamp
