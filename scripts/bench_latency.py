@@ -1,23 +1,26 @@
 """Inference latency on the CPU: CoPhy vs the TransFuser-style baseline with the same encoder, side by side.
 
 For each preset (paper, tiny) and batch size, times the full VLM-free forward of CoPhy (with and without
-decoding the selected candidate's imagined maps) and of the TransFuser-style planner, and breaks CoPhy
-down by module (encoder, BE, refiner, world model, physical score, cognitive score, decoder).
+decoding the selected candidate's imagined maps) and of the TransFuser-style planner (the model of
+``cophy_agent.baseline_agents.TransFuserStyleAgent``: the same encoder, direct regression), and breaks CoPhy
+down by module (encoder, BE, refiner, world model, physical score, cognitive score, decoders).  The machine's
+load (``uptime``) is printed beside each table: on a shared machine only the side-by-side ratios carry over.
 
-    python scripts/bench_latency.py [--presets paper tiny] [--batches 1] [--repeats 5] [--threads 2]
+    python scripts/bench_latency.py [--presets paper tiny] [--batches 1 8] [--repeats 3] [--threads 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
 import time
 from functools import partial
 from typing import Callable, Dict
 
 import torch
 
+from cophy_agent.baseline_agents import TransFuserStyleAgent
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.model.baselines import TransFuserStyle
 from cophy_agent.model.cophy import CoPhyModel
 from cophy_agent.model.selection import hierarchical_select
 
@@ -31,6 +34,14 @@ def timed(fn: Callable, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return sorted(times)[len(times) // 2]
+
+
+def load_line() -> str:
+    """The load averages (``uptime``)."""
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
+    except OSError:
+        return "uptime unavailable"
 
 
 def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int) -> Dict[str, float]:
@@ -60,8 +71,8 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", nargs="+", default=["paper", "tiny"])
-    parser.add_argument("--batches", nargs="+", type=int, default=[1])
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--batches", nargs="+", type=int, default=[1, 8])
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -69,7 +80,7 @@ def main() -> None:
     for preset in args.presets:
         cfg = CoPhyConfig.preset(preset)
         cophy = CoPhyModel(cfg, torch.randn(cfg.num_prototypes, cfg.num_poses, 3)).eval()
-        baseline = TransFuserStyle(cfg).eval()
+        baseline = TransFuserStyleAgent(cfg).model.eval()  # the baseline agent's network
         for b in args.batches:
             features = {
                 "camera_feature": torch.rand(b, 3, cfg.camera_height, cfg.camera_width),
@@ -83,13 +94,15 @@ def main() -> None:
                 parts = breakdown(cophy, features, args.repeats)
             n_cophy = sum(p.numel() for p in cophy.parameters()) / 1e6
             n_tf = sum(p.numel() for p in baseline.parameters()) / 1e6
-            print(f"== preset {preset}, batch {b}, N={cfg.num_prototypes}, K={cfg.wm_steps}")
+            print(f"== preset {preset}, batch {b}, N={cfg.num_prototypes}, K={cfg.wm_steps}  [{load_line()}]")
             print(f"{'TransFuser-style baseline':40s} {tf * 1e3:9.1f} ms   ({n_tf:.2f} M params)")
             print(f"{'CoPhy (no imagined-map decoding)':40s} {bare * 1e3:9.1f} ms   ({n_cophy:.2f} M params)")
             print(f"{'CoPhy (with imagined maps)':40s} {full * 1e3:9.1f} ms")
             print(f"{'ratio CoPhy / TransFuser-style':40s} {full / tf:9.2f} x")
+            print(f"{'per scene (CoPhy with imagined maps)':40s} {full / b * 1e3:9.1f} ms")
             for name, sec in parts.items():
-                print(f"  {name:38s} {sec * 1e3:9.1f} ms")
+                print(f"  {name:38s} {sec * 1e3:9.1f} ms  {sec / full * 100:5.1f} %")
+            print(f"  {'sum of the modules':38s} {sum(parts.values()) * 1e3:9.1f} ms")
             print()
 
 

@@ -3,7 +3,8 @@
 Prints scenes per second for: simulating records only; rendering the agent's sensors
 (3 cameras + LiDAR, current frame) at a small and at the OpenScene camera size; the
 feature builder; the full target builder (current + K future maps) against a
-current-map-only variant (K future maps skipped).
+current-map-only variant (K future maps skipped).  Each row also gives milliseconds per scene; the machine's
+load (``uptime``) is printed beside the table.
 
     python scripts/bench_synthetic.py [--scenes 40] [--seed 0]
 """
@@ -11,6 +12,7 @@ current-map-only variant (K future maps skipped).
 from __future__ import annotations
 
 import argparse
+import subprocess
 import time
 
 from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
@@ -55,9 +57,11 @@ def main() -> None:
     now_rate = rate(current_only, scenes)
     rows.append((f"target builder (current + {cfg.wm_steps} future maps)", full_rate))
     rows.append(("current-map-only rasterisation", now_rate))
-    print(f"{'stage':48s} {'scenes/s':>10s}")
+    load = subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
+    print(f"{args.scenes} scenes, one process  [{load}]")
+    print(f"{'stage':48s} {'scenes/s':>10s} {'ms/scene':>10s}")
     for name, value in rows:
-        print(f"{name:48s} {value:10.1f}")
+        print(f"{name:48s} {value:10.1f} {1e3 / value:10.1f}")
     print(f"\nfull target / current-map-only time ratio: {now_rate / full_rate:.2f}x")
 
 

@@ -30,13 +30,16 @@ class WorldModel(nn.Module):
         -> K imagined states (B, N, T, d) and K ego features (B, N, d)."""
         b, n, d = e0.shape
         t = bev.shape[1]
-        state = bev[:, None].expand(b, n, t, d).reshape(b * n, t, d)
-        e = e0.reshape(b * n, 1, d)
-        c_tok = self.c_proj(c)[:, None, None].expand(b, n, 1, d).reshape(b * n, 1, d)
+        c_tok = self.c_proj(c)[:, None, None].expand(b, n, 1, d)  # a view
+        # [B_0, e_0, C] per candidate, written once into one (B*N, T+2, d) tensor (no separate expanded copies)
+        tokens = torch.cat([bev[:, None].expand(b, n, t, d), e0[:, :, None], c_tok], dim=2).reshape(b * n, t + 2, d)
+        c_rows = tokens[:, t + 1 :]  # (B*N, 1, d)
         maps, egos = [], []
         for k in range(self.cfg.wm_steps):
-            out = self.net(torch.cat([state, e, c_tok], dim=1) + self.pos + self.step[k])
+            out = self.net(tokens + self.pos + self.step[k])
             state, e = out[:, :t], out[:, t : t + 1]
             maps.append(state.reshape(b, n, t, d))
             egos.append(e.reshape(b, n, d))
+            if k + 1 < self.cfg.wm_steps:
+                tokens = torch.cat([out[:, : t + 1], c_rows], dim=1)  # [B_k, e_k, C]
         return maps, egos

@@ -35,12 +35,18 @@ COMPONENTS = ("nc", "dac", "ep", "ttc", "comf")
 def class_probability(probs: torch.Tensor, classes: Sequence[str], cfg: CoPhyConfig) -> torch.Tensor:
     """Summed probability of ``classes``: probs (..., C, H, W) -> (..., H, W)."""
     ids = [cfg.bev_class_ids[c] for c in classes]
-    return probs[..., ids, :, :].sum(dim=-3)
+    out = probs[..., ids[0], :, :]
+    for i in ids[1:]:  # channel by channel: no gathered (..., len(ids), H, W) copy; the same sum order
+        out = out + probs[..., i, :, :]
+    return out
 
 
 def one_hot_maps(sem: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
-    """Ground-truth class-id maps (..., H, W) -> probabilities (..., C, H, W) (one-hot, float)."""
-    return F.one_hot(sem.long(), cfg.num_bev_classes).movedim(-1, -3).float()
+    """Ground-truth class-id maps (..., H, W) -> probabilities (..., C, H, W) (one-hot, float).
+
+    Compared against the class ids directly: no int64 one-hot and no channel move (the same values)."""
+    ids = torch.arange(cfg.num_bev_classes, device=sem.device)[:, None, None]  # (C, 1, 1)
+    return (sem.long()[..., None, :, :] == ids).float()
 
 
 def pose_map_index(cfg: CoPhyConfig, device=None) -> torch.Tensor:
@@ -91,8 +97,31 @@ def sample_at_poses(
     flat, valid = _pixel_index(footprint_points(poses, cfg, margin), cfg)  # (B, S, T, P)
     hw = maps.shape[-1] * maps.shape[-2]
     flat = flat + (map_index * hw)[:, None]  # offset into the matched map
-    values = maps.flatten(2).gather(-1, flat.flatten(2)).view(flat.shape)
-    return values, valid
+    return _gather(maps.flatten(-3), flat), valid
+
+
+def _gather(maps: torch.Tensor, flat: torch.Tensor) -> torch.Tensor:
+    """Values of flattened maps (B, S or 1, X) at flat indices (B, S, T, P) -> (B, S, T, P).
+
+    Maps shared by all samples (S = 1 in ``maps``) are read without expanding (copying) them S times."""
+    b, s = flat.shape[:2]
+    if maps.shape[1] == 1 and s > 1:
+        return maps.gather(-1, flat.reshape(b, 1, -1)).view(flat.shape)
+    return maps.expand(b, s, -1).gather(-1, flat.flatten(2)).view(flat.shape)
+
+
+def sample_now_and_later(
+    now: torch.Tensor, later: torch.Tensor, map_index: torch.Tensor, poses: torch.Tensor, cfg: CoPhyConfig
+) -> torch.Tensor:
+    """``sample_at_poses`` on the maps [now, later_1 .. later_K] without concatenating them.
+
+    now (B, 1, H, W), later (B, S or 1, K, H, W), map_index (T,) into (now, t_1 .. t_K), poses (B, S, T, 3)
+    -> values (B, S, T, P) and valid (B, S, T, P)."""
+    flat, valid = _pixel_index(footprint_points(poses, cfg), cfg)  # (B, S, T, P)
+    hw = now.shape[-1] * now.shape[-2]
+    from_now = _gather(now.flatten(-2), flat)
+    from_later = _gather(later.flatten(-3), flat + ((map_index - 1).clamp(min=0) * hw)[:, None])
+    return torch.where((map_index == 0)[:, None], from_now, from_later), valid
 
 
 def box_to_points_distance(poses: torch.Tensor, points: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
@@ -185,29 +214,33 @@ def physical_rewards(
     tau = cfg.reward_prob_threshold
     index = pose_map_index(cfg, traj.device)  # (T,)
 
-    def per_map(classes):
-        """(B, S or 1, K + 1, H, W): class probability now and at t_1 .. t_K (S = 1 when shared)."""
-        now = class_probability(current_probs, classes, cfg)[:, None, None]  # (B, 1, 1, H, W)
+    def now_and_later(classes):
+        """Class probability now (B, 1, 1, H, W) and at t_1 .. t_K (B, S or 1, K, H, W) (S = 1 when shared).
+
+        The current map is kept once per scene (not repeated per sample); nothing is concatenated."""
+        now = class_probability(current_probs, classes, cfg)[:, None, None]
         later = class_probability(future_probs, classes, cfg)
-        later = later[:, None] if shared else later
-        now = now.expand(-1, later.shape[1], -1, -1, -1)
-        return torch.cat([now, later], dim=2)
+        return now, (later[:, None] if shared else later)
 
     # NC: any footprint pixel on an obstacle at the matched map
-    obstacle = per_map(cfg.reward_obstacle_classes).expand(-1, s, -1, -1, -1)  # a view when shared
-    values, valid = sample_at_poses(obstacle, index, traj, cfg)
+    now, later = now_and_later(cfg.reward_obstacle_classes)
+    values, valid = sample_now_and_later(now[:, 0], later, index, traj, cfg)
     nc = 1.0 - ((values >= tau) & valid).flatten(2).any(-1).float()
 
     # DAC: every (shrunk) footprint pixel drivable on the current map
     drivable = class_probability(current_probs, cfg.reward_drivable_classes, cfg)[:, None, None]  # (B, 1, 1, H, W)
     zeros = torch.zeros(t, dtype=torch.long, device=traj.device)
-    values, valid = sample_at_poses(drivable.expand(-1, s, -1, -1, -1), zeros, traj, cfg, cfg.reward_dac_margin)
+    values, valid = sample_at_poses(drivable, zeros, traj, cfg, cfg.reward_dac_margin)  # read once per scene
     dac = 1.0 - ((values < tau) & valid).flatten(2).any(-1).float()
 
     # TTC: least distance from the ego box to the boundary cells of agents at the matched map
-    centres, present = agent_cells(per_map(cfg.reward_agent_classes), cfg)  # (B, S|1, M, Q, 2), (B, S|1, M, Q)
-    centres, present = centres.expand(-1, s, -1, -1, -1), present.expand(-1, s, -1, -1)
-    dist = box_to_points_distance(traj, centres[:, :, index], cfg)  # (B, S, T, Q)
+    now, later = now_and_later(cfg.reward_agent_classes)
+    c_now, p_now = agent_cells(now, cfg)  # (B, 1, 1, Q, 2), (B, 1, 1, Q): once per scene
+    c_later, p_later = agent_cells(later, cfg)  # (B, S|1, K, Q, 2), (B, S|1, K, Q)
+    m = c_later.shape[1]
+    centres = torch.cat([c_now.expand(-1, m, -1, -1, -1), c_later], dim=2)  # (B, S|1, K + 1, Q, 2)
+    present = torch.cat([p_now.expand(-1, m, -1, -1), p_later], dim=2)  # (B, S|1, K + 1, Q)
+    dist = box_to_points_distance(traj, centres[:, :, index], cfg)  # (B, S, T, Q), S|1 broadcast
     dist = torch.where(present[:, :, index], dist, torch.full_like(dist, float("inf")))
     d_min = dist.flatten(2).amin(-1)
     ttc = torch.sigmoid((d_min - cfg.ttc_d0) / cfg.ttc_scale)
