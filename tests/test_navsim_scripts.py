@@ -282,9 +282,16 @@ def test_run_training_writes_a_checkpoint_of_our_agent(checkpoint):
 
 @needs_navsim
 def test_train_rl_runs_grpo_on_the_refiner_only(export, checkpoint):
-    """scripts/train_rl.sh: NAVSIM's run_training.py, agent=cophy_tiny_rl from the IL checkpoint, 2 batches."""
+    """scripts/train_rl.sh: NAVSIM's run_training.py, agent=cophy_tiny_rl from the IL checkpoint, 2 GRPO steps."""
     _run(
-        ["bash", "scripts/train_rl.sh", "trainer.params.max_epochs=1", "dataloader.params.batch_size=2"],
+        [
+            "bash",
+            "scripts/train_rl.sh",
+            "trainer.params.max_epochs=1",
+            "dataloader.params.batch_size=2",
+            "+trainer.params.limit_train_batches=2",
+            "+trainer.params.limit_val_batches=1",
+        ],
         dict(
             export["env"], SPLIT="synthetic_trainval", EXPERIMENT="rl", AGENT="cophy_tiny_rl", IL_CHECKPOINT=checkpoint
         ),
