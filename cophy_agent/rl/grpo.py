@@ -54,19 +54,25 @@ def imagined_probabilities(model, wm_states, chunk: int = 256) -> torch.Tensor:
 
 
 @torch.no_grad()
-def imagined_rewards(model, encoded: Dict, cond: torch.Tensor, co_cond: torch.Tensor, traj: torch.Tensor, cfg):
-    """Roll trajectories (B, S, T, 3) out with the frozen WM and score them on the imagined maps.
+def rewards_from_states(model, encoded: Dict, wm_states, traj: torch.Tensor, co_cond: torch.Tensor, cfg) -> Dict:
+    """Score trajectories (B, S, T, 3) on the decoded imagined maps of their WM states K x (B, S, T_tok, d).
 
-    ``cond`` is the C the WM sees, ``co_cond`` the C of the cognitive reward.  Returns the reward
-    components (B, S), ``co`` and the total ``reward``."""
-    wm_states, _ = model.world_model(encoded["bev_tokens"], model.traj_encoder(traj), cond)
+    ``co_cond`` is the C of the cognitive reward.  Returns the reward components (B, S), ``co`` and the total
+    ``reward``."""
     future = imagined_probabilities(model, wm_states)
     current = F.softmax(encoded["bev_semantic_map"], dim=1)
-    velocity = encoded["velocity"]
-    out = physical_rewards(traj, current, future, velocity, cfg)
+    out = physical_rewards(traj, current, future, encoded["velocity"], cfg)
     out["co"] = cognitive_reward(model.cognitive_scorer, traj, co_cond)
     out["reward"] = total_reward(out, out["co"], cfg)
     return out
+
+
+@torch.no_grad()
+def imagined_rewards(model, encoded: Dict, cond: torch.Tensor, co_cond: torch.Tensor, traj: torch.Tensor, cfg):
+    """Roll trajectories (B, S, T, 3) out with the frozen WM (seeing C = ``cond``) and score them on the
+    imagined maps (``rewards_from_states``)."""
+    wm_states, _ = model.world_model(encoded["bev_tokens"], model.traj_encoder(traj), cond)
+    return rewards_from_states(model, encoded, wm_states, traj, co_cond, cfg)
 
 
 class GRPOTrainer:
@@ -91,8 +97,10 @@ class GRPOTrainer:
         mean = plan["candidates"].detach()[rows, index]  # (B, T, 3)
         policy = model.refiner.policy
         samples = policy.sample(mean, cfg.rl_group_size, generator=self._generator_for(mean.device))
-        scored = imagined_rewards(model, encoded, cond, co_cond, torch.cat([samples, mean[:, None]], dim=1), cfg)
-        rewards = {k: v[:, :-1] for k, v in scored.items()}
+        rewards = imagined_rewards(model, encoded, cond, co_cond, samples, cfg)
+        # the selected candidate was already rolled out by the plan: decode its states instead of a second rollout
+        mean_states = [state.detach()[rows, index][:, None] for state in plan["wm_states"]]  # K x (B, 1, T_tok, d)
+        mean_reward = rewards_from_states(model, encoded, mean_states, mean[:, None], co_cond, cfg)["reward"][:, 0]
         return {
             "memory": {k: encoded[k].detach() for k in ("bev_tokens", "status_token")},
             "cond": cond.detach(),
@@ -101,7 +109,7 @@ class GRPOTrainer:
             "logp_old": policy.log_prob(mean, samples),
             "advantages": group_advantages(rewards["reward"], cfg.rl_adv_eps),
             "rewards": rewards,
-            "mean_reward": scored["reward"][:, -1],
+            "mean_reward": mean_reward,
         }
 
     def _generator_for(self, device):
