@@ -203,3 +203,12 @@ def test_grpo_group_with_equal_rewards_is_finite():
     adv = group_advantages(torch.ones(3, CFG.rl_group_size), CFG.rl_adv_eps)
     objective, _ = clipped_surrogate(torch.zeros(3, CFG.rl_group_size), torch.zeros(3, CFG.rl_group_size), adv, 0.2)
     assert objective.item() == 0.0 and trainer.buffer.maxlen == CFG.rl_epochs_per_batch
+
+
+def test_raster_score_uses_the_paper_weights_whatever_the_run_trained_on():
+    from cophy_agent.eval.rewards_eval import scoring_config
+
+    cognitive_only = CFG.replace(r_w_nc=0.0, r_w_dac=0.0, r_w_ep=0.0, r_w_ttc=0.0, r_w_comf=0.0)
+    scoring = scoring_config(cognitive_only)
+    assert (scoring.r_w_nc, scoring.r_w_dac, scoring.r_w_ep, scoring.r_w_ttc, scoring.r_w_comf) == (1, 1, 0.4, 0.4, 0.2)
+    assert scoring.lr == cognitive_only.lr and scoring.num_prototypes == cognitive_only.num_prototypes

@@ -8,6 +8,7 @@ model's imagined maps) track the same rewards on ground truth, over a sample of 
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Dict, List
 
 import numpy as np
@@ -15,11 +16,19 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.features import status_velocity
 from cophy_agent.rl.grpo import imagined_rewards
 from cophy_agent.rl.rewards import COMPONENTS, ground_truth_rewards
 
 REWARD_KEYS = COMPONENTS + ("phy", "pdms")
+
+
+def scoring_config(cfg: CoPhyConfig) -> CoPhyConfig:
+    """``cfg`` with the paper's reward weights: the raster driving score is the same for every planner, also
+    for RL runs that train on other weights (e.g. the ablation's cognitive-only or physical-only rows)."""
+    defaults = {f.name: f.default for f in dataclasses.fields(CoPhyConfig) if f.name.startswith("r_w_")}
+    return cfg.replace(**defaults)
 
 
 def _to(batch: Dict, device) -> Dict:
@@ -31,7 +40,7 @@ def gt_reward_metrics(agent, dataset, batch_size: int = 16, progress: bool = Fal
     """Mean ground-truth-map rewards of the planned trajectory over a (features, targets) dataset."""
     agent.eval()
     device = next(iter(agent.parameters()), torch.zeros(0)).device
-    cfg = agent.config
+    cfg = scoring_config(agent.config)
     sums: Dict[str, List[np.ndarray]] = {k: [] for k in REWARD_KEYS}
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     for features, targets in tqdm(loader, desc=f"gt rewards ({agent.name()})", unit="batch", disable=not progress):
@@ -67,7 +76,7 @@ def reward_agreement(
     Per scene: the selected candidate plus ``candidates_per_scene - 1`` random others.  Reports the Pearson
     and Spearman correlation of R_phy, the accuracy of the binary NC and DAC, and the ground-truth rates."""
     agent.eval()
-    cfg, model = agent.config, agent.model
+    cfg, model = scoring_config(agent.config), agent.model
     device = next(agent.parameters()).device
     gen = torch.Generator().manual_seed(seed)
     imagined: Dict[str, list] = {k: [] for k in ("phy", "nc", "dac")}
