@@ -289,8 +289,8 @@ def test_train_rl_runs_grpo_on_the_refiner_only(export, checkpoint):
             "scripts/train_rl.sh",
             "trainer.params.max_epochs=1",
             "dataloader.params.batch_size=2",
-            "+trainer.params.limit_train_batches=2",
-            "+trainer.params.limit_val_batches=1",
+            "trainer.params.limit_train_batches=2",
+            "trainer.params.limit_val_batches=1",
         ],
         dict(
             export["env"], SPLIT="synthetic_trainval", EXPERIMENT="rl", AGENT="cophy_tiny_rl", IL_CHECKPOINT=checkpoint
