@@ -3,7 +3,7 @@
 #       agent.config.rl_init_checkpoint=/path/to/il.ckpt trainer.params.max_epochs=10 ...
 # (scripts/train_rl.sh does this).  The IL checkpoint is loaded when the agent is built, because
 # run_training.py never calls initialize(); everything but model.refiner.* is frozen and kept in eval mode.
-# Paths: COPHY_IL_CHECKPOINT (or agent.config.rl_init_checkpoint=...) and, as for IL, COPHY_PRIOR_STORE
+# Paths: COPHY_RL_INIT_CHECKPOINT (or agent.config.rl_init_checkpoint=...) and, as for IL, COPHY_PRIOR_STORE
 # (the teacher's C: R_co and the L_IL anchor need it).  Tiny preset: agent=cophy_tiny_rl.
 defaults:
   - cophy
@@ -11,7 +11,7 @@ defaults:
 
 config:
   stage: rl
-  rl_init_checkpoint: ${oc.env:COPHY_IL_CHECKPOINT,""}
+  rl_init_checkpoint: ${oc.env:COPHY_RL_INIT_CHECKPOINT,""}
   # the paper's GRPO settings (also CoPhyConfig's defaults, repeated here to be read in one place)
   rl_group_size: 8
   rl_clip: 0.2

@@ -6,6 +6,6 @@ defaults:
 
 config:
   stage: rl
-  rl_init_checkpoint: ${oc.env:COPHY_IL_CHECKPOINT,""}
+  rl_init_checkpoint: ${oc.env:COPHY_RL_INIT_CHECKPOINT,""}
   rl_lr: 3e-4
   rl_max_epochs: 2
