@@ -143,21 +143,15 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         self.train()  # puts the frozen modules of the RL stage in eval mode (Lightning 2.x never calls train())
 
     # ------------------------------------------------------------------ stages
-    def trainable_prefixes(self) -> tuple:
-        """Parameter-name prefixes that train in this stage (IL: all but the RL policy std; RL: the refiner)."""
-        if self._config.stage == "rl":
-            return ("model.refiner.",)
-        return ("",)
-
     def _set_trainable(self) -> None:
+        """IL: everything but the RL policy's std trains; RL: only ``model.refiner.*`` (its std if learned)."""
         cfg = self._config
-        prefixes = self.trainable_prefixes()
         for name, param in self.named_parameters():
             is_std = name.startswith("model.refiner.policy.")
             if cfg.stage == "il":
                 param.requires_grad_(not is_std)  # the Gaussian policy only exists for the RL stage
             else:
-                param.requires_grad_(name.startswith(prefixes) and (cfg.rl_learn_std or not is_std))
+                param.requires_grad_(name.startswith("model.refiner.") and (cfg.rl_learn_std or not is_std))
 
     def frozen_modules(self) -> List[torch.nn.Module]:
         """Modules kept in eval mode during training (RL: everything but the refiner)."""

@@ -9,7 +9,7 @@ model's imagined maps) track the same rewards on ground truth, over a sample of 
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, List
+from typing import Dict, List, Mapping, Optional
 
 import numpy as np
 import torch
@@ -36,8 +36,13 @@ def _to(batch: Dict, device) -> Dict:
 
 
 @torch.no_grad()
-def gt_reward_metrics(agent, dataset, batch_size: int = 16, progress: bool = False) -> Dict[str, float]:
-    """Mean ground-truth-map rewards of the planned trajectory over a (features, targets) dataset."""
+def gt_reward_metrics(
+    agent, dataset, batch_size: int = 16, progress: bool = False, predictions: Optional[Mapping[str, np.ndarray]] = None
+) -> Dict[str, float]:
+    """Mean ground-truth-map rewards of the planned trajectory over a (features, targets) dataset.
+
+    ``predictions`` (token -> (T, 3)), when given, are the plans already made on ``dataset`` (e.g. by
+    ``eval.metrics.predict``): they are scored instead of planning again."""
     agent.eval()
     device = next(iter(agent.parameters()), torch.zeros(0)).device
     cfg = scoring_config(agent.config)
@@ -45,8 +50,11 @@ def gt_reward_metrics(agent, dataset, batch_size: int = 16, progress: bool = Fal
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     for features, targets in tqdm(loader, desc=f"gt rewards ({agent.name()})", unit="batch", disable=not progress):
         features, targets = _to(features, device), _to(targets, device)
-        traj = agent.forward(features)["trajectory"][:, None]  # (B, 1, T, 3)
-        r = ground_truth_rewards(traj, targets, status_velocity(features["status_feature"]), cfg)
+        if predictions is None:
+            traj = agent.forward(features)["trajectory"]
+        else:
+            traj = torch.as_tensor(np.stack([predictions[t] for t in targets["token"]]), dtype=torch.float32)
+        r = ground_truth_rewards(traj.to(device)[:, None], targets, status_velocity(features["status_feature"]), cfg)
         for k in REWARD_KEYS:
             sums[k].append(r[k][:, 0].float().cpu().numpy())
     out = {k: float(np.concatenate(v).mean()) for k, v in sums.items()}

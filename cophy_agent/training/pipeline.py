@@ -197,7 +197,7 @@ def evaluate_agent(
     families = {r.token: r.family for r in loader.records.values()}
     result = evaluate(predictions, loader, agent.config, families)
     if rewards:
-        result["gt_reward"] = gt_reward_metrics(agent, dataset, progress=progress)
+        result["gt_reward"] = gt_reward_metrics(agent, dataset, progress=progress, predictions=predictions)
     if proxy:
         scores = proxy_scores(predictions, loader, agent.config, progress=progress)
         result["proxy"] = {k: v for k, v in scores.items() if k != "per_family"}
