@@ -131,6 +131,9 @@ class CoPhyConfig:
 
     # ---- planner: refiner pi_theta, world model WM, decoder, scores ---------------
     refiner_layers: int = 2
+    # the raw ego status (status_feature) also feeds the refiner's offset head directly, beside the fused
+    # status token in its memory: the first second of a plan is mostly the current kinematics
+    refiner_ego_status: bool = True
     wm_layers: int = 2
     decoder_channels: Tuple[int, ...] = (128, 64, 64, 32, 32)  # one x2 upsampling stage each
     score_channels: int = 128

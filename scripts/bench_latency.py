@@ -48,10 +48,8 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
     """Seconds per module of one CoPhy forward (each stage timed on the previous stage's cached outputs)."""
     enc_bev, enc_status = model.encoder(features)
     c = model.tokenizer(enc_bev)
-    b = enc_bev.shape[0]
-    protos = model.prototypes[None].expand(b, -1, -1, -1)
-    memory = torch.cat([enc_bev, enc_status[:, None]], dim=1)
-    cands = model.refiner(protos, model.traj_encoder(protos), memory, c)
+    encoded = {"bev_tokens": enc_bev, "status_token": enc_status, "ego_status": features["status_feature"]}
+    cands = model.refine(encoded, c)
     maps, egos = model.world_model(enc_bev, model.traj_encoder(cands), c)
     s_phy = model.physical_head(maps, egos, enc_status)
     s_co = model.cognitive_scorer(cands, c)
@@ -59,7 +57,7 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
     return {
         "encoder": timed(lambda: model.encoder(features), repeats),
         "BE": timed(lambda: model.tokenizer(enc_bev), repeats),
-        "refiner (+TE)": timed(lambda: model.refiner(protos, model.traj_encoder(protos), memory, c), repeats),
+        "refiner (+TE)": timed(lambda: model.refine(encoded, c), repeats),
         "world model (+TE)": timed(lambda: model.world_model(enc_bev, model.traj_encoder(cands), c), repeats),
         "physical score": timed(lambda: model.physical_head(maps, egos, enc_status), repeats),
         "cognitive score": timed(lambda: model.cognitive_scorer(cands, c), repeats),

@@ -34,11 +34,9 @@ def labelled_forward(model: CoPhyModel, features):
         c = model.tokenizer(bev)
     with record_function("## current-map decoder"):
         model.decoder(bev)
-    b = bev.shape[0]
-    protos = model.prototypes[None].expand(b, -1, -1, -1)
-    memory = torch.cat([bev, status[:, None]], dim=1)
+    encoded = {"bev_tokens": bev, "status_token": status, "ego_status": features["status_feature"]}
     with record_function("## refiner (+TE)"):
-        cands = model.refiner(protos, model.traj_encoder(protos), memory, c)
+        cands = model.refine(encoded, c)
     with record_function("## world model (+TE)"):
         maps, egos = model.world_model(bev, model.traj_encoder(cands), c)
     with record_function("## physical score"):

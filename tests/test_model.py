@@ -40,26 +40,33 @@ def test_every_output_has_the_documented_shape(batch):
     torch.testing.assert_close(out["candidates"], agent.model.prototypes[None].expand(b, -1, -1, -1))
     agent.train()
     enc = agent(batch["features"])
-    assert set(enc) == {"bev_tokens", "status_token", "cognitive_vector", "bev_semantic_map"}
+    assert set(enc) == {"bev_tokens", "status_token", "ego_status", "cognitive_vector", "bev_semantic_map"}
+    assert enc["ego_status"].shape == (b, cfg.status_dim)
+
+
+def overfit(agent: CoPhyAgent, features, targets, steps: int = 60):
+    """``steps`` AdamW steps of L_IL on one batch; returns the loss terms of every step."""
+    opt = torch.optim.AdamW(agent.parameters(), lr=agent.config.lr)
+    agent.train()
+    history = []
+    for _ in range(steps):
+        loss = agent.compute_loss(features, targets, agent(features))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        history.append(dict(agent.last_loss_terms))
+    agent.eval()
+    return history
 
 
 @pytest.fixture(scope="module")
 def trained(batch):
     """A small CoPhy overfitted on the batch with teacher forcing (C = the caption prior); records the losses."""
     torch.manual_seed(0)
-    cfg = small_config(vocab_path=batch["vocab"], cognition_input="prior")
-    agent = CoPhyAgent(cfg)
+    agent = CoPhyAgent(small_config(vocab_path=batch["vocab"], cognition_input="prior"))
     protos = agent.model.prototypes.clone()
-    opt = torch.optim.AdamW(agent.parameters(), lr=cfg.lr)
-    agent.train()
-    history = []
-    for _ in range(60):
-        loss = agent.compute_loss(batch["features"], batch["targets"], agent(batch["features"]))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        history.append(dict(agent.last_loss_terms))
-    return {"agent": agent.eval(), "history": history, "prototypes": protos}
+    history = overfit(agent, batch["features"], batch["targets"])
+    return {"agent": agent, "history": history, "prototypes": protos}
 
 
 def test_overfitting_drives_every_loss_term_down(trained):
@@ -93,9 +100,8 @@ def test_inference_is_vlm_free_and_a_command_replaces_c(trained, batch):
         stop = agent(features, command=stop_text)
         go = agent(features, command=go_text)
     assert not torch.allclose(go["s_co"], stop["s_co"])
-    # the command also conditions the refiner (C enters pi_theta): the candidates change with it; whether
-    # the selected trajectory moves in the asked direction is measured by the intent report
-    # (cophy_agent/eval/intent_eval.py, `cophy demo`), not asserted on this 8-scene overfit
+    # the command also conditions the refiner (C enters pi_theta): the candidates change with it (whether
+    # the plan moves the asked way: test_a_command_moves_the_selected_trajectory_the_asked_way)
     assert not torch.allclose(go["candidates"], stop["candidates"])
     # C really is the encoded command: passing the encoding as c gives the same plan
     with torch.no_grad():
@@ -103,6 +109,30 @@ def test_inference_is_vlm_free_and_a_command_replaces_c(trained, batch):
     assert torch.equal(direct["s_co"], go["s_co"]) and torch.equal(direct["trajectory"], go["trajectory"])
     traj = agent.compute_trajectory(batch["inputs"][0], command=go_text)
     np.testing.assert_allclose(traj.poses, go["trajectory"][0].numpy(), atol=1e-5)
+
+
+STOP, GO = "stop", "keep driving"
+
+
+def test_a_command_moves_the_selected_trajectory_the_asked_way(batch):
+    """A teacher whose text states the intent (red light: "stop", turn on green: "keep driving") trains C.
+    At inference, on the same scenes, the command decides: "stop" plans stop short of "keep driving"
+    in every scene, and in the scenes where the expert drives on it cuts the expert's progress."""
+    from cophy_agent.cognition.text_encoder import build_text_encoder
+
+    torch.manual_seed(0)
+    drives_on = np.array([r.family == "turn" for r in batch["records"]])
+    intent = [GO if d else STOP for d in drives_on]
+    targets = {**batch["targets"], "cognitive_prior": torch.from_numpy(build_text_encoder("minilm").encode(intent))}
+    agent = CoPhyAgent(small_config(vocab_path=batch["vocab"], cognition_input="prior"))
+    overfit(agent, batch["features"], targets)
+    with torch.no_grad():
+        stop = agent(batch["features"], command=STOP)["trajectory"][:, -1, 0].numpy()  # (B,) progress at 4 s
+        go = agent(batch["features"], command=GO)["trajectory"][:, -1, 0].numpy()
+    expert = batch["targets"]["trajectory"][:, -1, 0].numpy()
+    assert drives_on.any() and (~drives_on).any()
+    assert np.all(stop < go - 3.0), f"stop {stop.round(1)} vs keep driving {go.round(1)}"
+    assert np.all(stop[drives_on] < expert[drives_on] - 3.0), f"stop {stop.round(1)} vs expert {expert.round(1)}"
 
 
 def test_checkpoint_round_trip_is_exact(trained, batch, tmp_path):

@@ -40,22 +40,28 @@ class CoPhyModel(nn.Module):
         self.register_buffer("prototypes", prototypes.detach().float().clone())
 
     def encode(self, features: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
-        """B0 (B, T, d), status token (B, d), c_hat = BE(B0) (B, c) and the decoded current map (B, classes, H, W)."""
+        """B0 (B, T, d), status token (B, d), the raw ego status (B, 8), c_hat = BE(B0) (B, c) and the decoded
+        current map (B, classes, H, W)."""
         bev, status = self.encoder(features)
         return {
             "bev_tokens": bev,
             "status_token": status,
+            "ego_status": features["status_feature"],
             "cognitive_vector": self.tokenizer(bev),
             "bev_semantic_map": self.decoder(bev),
         }
 
+    def refine(self, encoded: Dict[str, torch.Tensor], c: torch.Tensor) -> torch.Tensor:
+        """The N refined candidates (B, N, T, 3) from ``bev_tokens``, ``status_token`` and ``ego_status``."""
+        bev, status = encoded["bev_tokens"], encoded["status_token"]
+        protos = self.prototypes[None].expand(bev.shape[0], -1, -1, -1)  # (B, N, T, 3)
+        memory = torch.cat([bev, status[:, None]], dim=1)  # (B, G*G + 1, d)
+        return self.refiner(protos, self.traj_encoder(protos), memory, c, encoded["ego_status"])
+
     def plan(self, encoded: Dict[str, torch.Tensor], c: torch.Tensor) -> Dict:
         """Refine the N prototypes, imagine K steps for each, score them.  c: (B, cognitive_dim)."""
         bev, status = encoded["bev_tokens"], encoded["status_token"]
-        b = bev.shape[0]
-        protos = self.prototypes[None].expand(b, -1, -1, -1)  # (B, N, T, 3)
-        memory = torch.cat([bev, status[:, None]], dim=1)
-        candidates = self.refiner(protos, self.traj_encoder(protos), memory, c)  # (B, N, T, 3)
+        candidates = self.refine(encoded, c)  # (B, N, T, 3)
         maps, egos = self.world_model(bev, self.traj_encoder(candidates), c)
         s_phy_logits = self.physical_head(maps, egos, status)  # (B, N)
         return {

@@ -26,7 +26,8 @@ class TrajectoryEncoder(nn.Module):
 
 class Refiner(nn.Module):
     """pi_theta: candidate queries TE(T_p) + C attend to each other and to [B0, status]; an MLP predicts
-    offsets (N, T, 3) that are added to the prototypes.  The last layer starts at zero (T_hat = T_p)."""
+    offsets (N, T, 3) that are added to the prototypes.  With ``refiner_ego_status`` the MLP also reads an
+    embedding of the raw ego status (B, 8).  The last layer starts at zero (T_hat = T_p)."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
@@ -37,22 +38,34 @@ class Refiner(nn.Module):
             d, cfg.num_heads, cfg.ffn_dim, cfg.dropout, batch_first=True, norm_first=True
         )
         self.decoder = nn.TransformerDecoder(layer, cfg.refiner_layers)
-        self.head = mlp([d, d, 3 * cfg.num_poses])
+        self.ego_proj = mlp([cfg.status_dim, d, d]) if cfg.refiner_ego_status else None
+        self.head = mlp([2 * d if cfg.refiner_ego_status else d, d, 3 * cfg.num_poses])
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
         self.policy = GaussianWaypointPolicy(cfg)  # the stochastic refiner of the RL stage
 
-    def offsets(self, proto_emb: torch.Tensor, memory: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        """proto_emb (B, N, d), memory (B, M, d), c (B, cognitive_dim) -> offsets (B, N, T, 3) in metres / rad."""
+    def offsets(
+        self, proto_emb: torch.Tensor, memory: torch.Tensor, c: torch.Tensor, ego_status: torch.Tensor
+    ) -> torch.Tensor:
+        """proto_emb (B, N, d), memory (B, M, d), c (B, cognitive_dim), ego_status (B, status_dim) ->
+        offsets (B, N, T, 3) in metres / rad."""
         queries = proto_emb + self.c_proj(c)[:, None]
-        out = self.decoder(queries, memory)
+        out = self.decoder(queries, memory)  # (B, N, d)
+        if self.ego_proj is not None:
+            ego = self.ego_proj(ego_status)[:, None].expand_as(out)  # (B, N, d)
+            out = torch.cat([out, ego], dim=-1)
         scale = out.new_tensor(self.cfg.trajectory_norm)
         return self.head(out).unflatten(-1, (self.cfg.num_poses, 3)) * scale
 
     def forward(
-        self, prototypes: torch.Tensor, proto_emb: torch.Tensor, memory: torch.Tensor, c: torch.Tensor
+        self,
+        prototypes: torch.Tensor,
+        proto_emb: torch.Tensor,
+        memory: torch.Tensor,
+        c: torch.Tensor,
+        ego_status: torch.Tensor,
     ) -> torch.Tensor:
-        return prototypes + self.offsets(proto_emb, memory, c)  # (B, N, T, 3)
+        return prototypes + self.offsets(proto_emb, memory, c, ego_status)  # (B, N, T, 3)
 
 
 class GaussianWaypointPolicy(nn.Module):

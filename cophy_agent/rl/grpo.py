@@ -102,7 +102,7 @@ class GRPOTrainer:
         mean_states = [state.detach()[rows, index][:, None] for state in plan["wm_states"]]  # K x (B, 1, T_tok, d)
         mean_reward = rewards_from_states(model, encoded, mean_states, mean[:, None], co_cond, cfg)["reward"][:, 0]
         return {
-            "memory": {k: encoded[k].detach() for k in ("bev_tokens", "status_token")},
+            "memory": {k: encoded[k].detach() for k in ("bev_tokens", "status_token", "ego_status")},
             "cond": cond.detach(),
             "index": index,
             "samples": samples,
@@ -118,11 +118,7 @@ class GRPOTrainer:
     def selected_mean(self, model, group: Dict, candidates: Optional[torch.Tensor] = None) -> torch.Tensor:
         """The current policy's mean (B, T, 3) for a stored group (the refiner re-run on its inputs)."""
         if candidates is None:
-            memory = group["memory"]
-            b = memory["bev_tokens"].shape[0]
-            protos = model.prototypes[None].expand(b, -1, -1, -1)
-            mem = torch.cat([memory["bev_tokens"], memory["status_token"][:, None]], dim=1)
-            candidates = model.refiner(protos, model.traj_encoder(protos), mem, group["cond"])
+            candidates = model.refine(group["memory"], group["cond"])
         rows = torch.arange(group["index"].shape[0], device=group["index"].device)
         return candidates[rows, group["index"]]
 

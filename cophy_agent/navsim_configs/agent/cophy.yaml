@@ -118,6 +118,9 @@ config:
 
   # ---- planner: refiner pi_theta, world model WM, decoder, scores
   refiner_layers: 2
+  # the raw ego status (status_feature) also feeds the refiner's offset head directly, beside the fused
+  # status token in its memory: the first second of a plan is mostly the current kinematics
+  refiner_ego_status: true
   wm_layers: 2
   decoder_channels: [128, 64, 64, 32, 32]  # one x2 upsampling stage each
   score_channels: 128
