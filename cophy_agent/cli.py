@@ -327,6 +327,7 @@ def cmd_bench(args) -> int:
         seeds=args.seeds,
         epochs=args.epochs,
         rl_epochs=args.rl_epochs,
+        batch_size=args.batch_size,
         rows=args.rows,
         progress=not args.quiet,
     )
@@ -451,6 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--epochs", type=int, default=3, help="IL epochs per run")
     p.add_argument("--rl-epochs", type=int, default=1, help="GRPO epochs of the B rows")
+    p.add_argument("--batch-size", type=int, default=4, help="IL and RL batch size of every row")
     p.add_argument("--rows", nargs="+", default=None, help="a subset of A0 A1 A2 B1 B2 B3 K1 K4")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_bench)

@@ -77,7 +77,8 @@ def il_losses(
     scorer = model.cognitive_scorer
     anchor = scorer.embed_cognition(prior)  # (B, P)
     far = dist.topk(cfg.co_num_negatives, dim=1).indices  # (B, n_neg)
-    negatives = candidates[rows[:, None], far]  # (B, n_neg, T, 3)
+    scored = candidates if cfg.score_gradient_to_refiner else candidates.detach()
+    negatives = scored[rows[:, None], far]  # (B, n_neg, T, 3)
     embedded = scorer.embed_trajectories(torch.cat([expert[:, None], negatives], dim=1))  # (B, 1 + n_neg, P)
     logits = (embedded * anchor[:, None]).sum(-1) / cfg.co_temperature
     l_co = F.cross_entropy(logits, torch.zeros(b, dtype=torch.long, device=logits.device))

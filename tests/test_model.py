@@ -13,7 +13,7 @@ from cophy_agent.agent import CoPhyAgent, load_agent_state, warmup_cosine
 from cophy_agent.baseline_agents import ConstantVelocityAgent, EgoStatusMLPAgent, TransFuserStyleAgent
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
-from cophy_agent.losses import ego_box_mask, focal_loss, world_model_targets
+from cophy_agent.losses import ego_box_mask, focal_loss, trajectory_distance, world_model_targets
 from cophy_agent.model.selection import hierarchical_select
 
 from .conftest import N, small_config
@@ -75,6 +75,27 @@ def test_overfitting_drives_every_loss_term_down(trained):
         before = np.mean([h[term] for h in first])
         after = np.mean([h[term] for h in last])
         assert after < 0.8 * before, f"{term}: {before:.4f} -> {after:.4f}"
+
+
+def test_the_refiner_learns_offsets_beyond_its_prototypes(trained, batch):
+    """The nearest candidate ends closer to the expert than its prototype, and the offset head's hidden
+    units are alive (a dead ReLU layer once left T_hat = T_p with the loss still falling elsewhere)."""
+    agent = trained["agent"]
+    with torch.no_grad():
+        out = agent(batch["features"])
+    expert = batch["targets"]["trajectory"]  # (B, T, 3)
+    protos = agent.model.prototypes[None].expand(expert.shape[0], -1, -1, -1)  # (B, N, T, 3)
+    nearest = trajectory_distance(protos, expert).argmin(dim=1)
+    rows = torch.arange(expert.shape[0])
+    refined = trajectory_distance(out["candidates"][rows, nearest][:, None], expert)[:, 0]  # (B,)
+    raw = trajectory_distance(protos[rows, nearest][:, None], expert)[:, 0]
+    assert refined.mean() < 0.7 * raw.mean(), f"refined {refined.mean():.3f} m vs prototype {raw.mean():.3f} m"
+    hidden = []
+    handle = agent.model.refiner.head[1].register_forward_hook(lambda m, i, o: hidden.append(o))
+    with torch.no_grad():
+        agent(batch["features"])
+    handle.remove()
+    assert (hidden[0].flatten(0, -2).abs() > 1e-3).any(0).float().mean() > 0.9  # (units,) alive somewhere
 
 
 def test_prototypes_are_a_frozen_buffer(trained):

@@ -71,6 +71,7 @@ def run_ablation(
     seeds: Sequence[int] = (0, 1, 2),
     epochs: int = 3,
     rl_epochs: int = 1,
+    batch_size: int = 4,
     rows: Optional[Sequence[str]] = None,
     baselines: Sequence[str] = BASELINES,
     world_seed: int = 0,
@@ -95,6 +96,7 @@ def run_ablation(
     base_cfg = CoPhyConfig.tiny(
         num_prototypes=min(CoPhyConfig.tiny().num_prototypes, max(8, counts["train"] // 4)),
         max_epochs=epochs,
+        batch_size=batch_size,  # small batches: more updates for the same compute at this budget
         rl_max_epochs=rl_epochs,
         rl_lr=3e-4,
     )
@@ -151,6 +153,7 @@ def run_ablation(
         "seeds": list(seeds),
         "epochs": epochs,
         "rl_epochs": rl_epochs,
+        "batch_size": batch_size,
         "world_seed": world_seed,
         "seconds": round(time.perf_counter() - t_start, 1),
     }
@@ -165,7 +168,8 @@ def results_markdown(summary: Dict, meta: Dict) -> str:
     keys = TABLE_KEYS + ("raster_pdms", "l2_3s", "collision")
     lines = [
         f"Synthetic world (world seed {meta['world_seed']}, {meta['scenes']['train']} train / {meta['scenes']['test']}"
-        f" test scenes), tiny preset, {meta['epochs']} IL epochs (+{meta['rl_epochs']} RL), seeds {meta['seeds']};"
+        f" test scenes), tiny preset, {meta['epochs']} IL epochs (+{meta['rl_epochs']} RL) at batch"
+        f" {meta.get('batch_size', 16)}, seeds {meta['seeds']};"
         " mean +- std over seeds. PDMS / EPDMS and their sub-scores are the local proxy from ground-truth geometry,"
         " not the official NAVSIM score.",
         "",

@@ -9,7 +9,9 @@ from torch import nn
 from cophy_agent.config import CoPhyConfig
 
 
-def mlp(dims, act=nn.ReLU) -> nn.Sequential:
+def mlp(dims, act=nn.GELU) -> nn.Sequential:
+    """Linear layers with ``act`` between them.  GELU, not ReLU: with the tiny preset's learning rate ReLU
+    hidden layers died (the refiner's offset head had no active unit after 3 epochs, so T_hat = T_p)."""
     layers = []
     for i in range(len(dims) - 1):
         layers.append(nn.Linear(dims[i], dims[i + 1]))

@@ -62,7 +62,8 @@ class CoPhyModel(nn.Module):
         """Refine the N prototypes, imagine K steps for each, score them.  c: (B, cognitive_dim)."""
         bev, status = encoded["bev_tokens"], encoded["status_token"]
         candidates = self.refine(encoded, c)  # (B, N, T, 3)
-        maps, egos = self.world_model(bev, self.traj_encoder(candidates), c)
+        scored = candidates if self.cfg.score_gradient_to_refiner else candidates.detach()
+        maps, egos = self.world_model(bev, self.traj_encoder(scored), c)
         s_phy_logits = self.physical_head(maps, egos, status)  # (B, N)
         return {
             "candidates": candidates,
@@ -70,7 +71,7 @@ class CoPhyModel(nn.Module):
             "wm_egos": egos,  # K x (B, N, d)
             "s_phy_logits": s_phy_logits,
             "s_phy": F.softmax(s_phy_logits, dim=-1),
-            "s_co": self.cognitive_scorer(candidates, c),
+            "s_co": self.cognitive_scorer(scored, c),
         }
 
     def decode_candidates(self, wm_states, index: torch.Tensor) -> torch.Tensor:

@@ -10,6 +10,7 @@ from torch import nn
 
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.backbones import feature_channels, make_backbone
+from cophy_agent.model.cognition import mlp
 
 
 def transformer_encoder(cfg: CoPhyConfig, layers: int) -> nn.TransformerEncoder:
@@ -44,7 +45,7 @@ class BEVEncoder(nn.Module):
         else:
             self.bev_queries = nn.Parameter(torch.randn(1, g * g, d) * 0.02)
         self.bev_pos = nn.Parameter(torch.randn(1, g * g, d) * 0.02)
-        self.status_proj = nn.Sequential(nn.Linear(cfg.status_dim, d), nn.ReLU(), nn.Linear(d, d))
+        self.status_proj = mlp([cfg.status_dim, d, d])
         self.fusion = transformer_encoder(cfg, cfg.fusion_layers)
         self.norm = nn.LayerNorm(d)
 

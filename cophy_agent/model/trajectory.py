@@ -39,23 +39,31 @@ class Refiner(nn.Module):
         )
         self.decoder = nn.TransformerDecoder(layer, cfg.refiner_layers)
         self.ego_proj = mlp([cfg.status_dim, d, d]) if cfg.refiner_ego_status else None
-        self.head = mlp([2 * d if cfg.refiner_ego_status else d, d, 3 * cfg.num_poses])
+        head_in = d + 3 * cfg.num_poses + (d if cfg.refiner_ego_status else 0)
+        self.head_norm = nn.LayerNorm(head_in)  # the pre-norm decoder's residual stream is not normalised
+        self.head = mlp([head_in, d, 3 * cfg.num_poses])
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
         self.policy = GaussianWaypointPolicy(cfg)  # the stochastic refiner of the RL stage
 
     def offsets(
-        self, proto_emb: torch.Tensor, memory: torch.Tensor, c: torch.Tensor, ego_status: torch.Tensor
+        self,
+        prototypes: torch.Tensor,
+        proto_emb: torch.Tensor,
+        memory: torch.Tensor,
+        c: torch.Tensor,
+        ego_status: torch.Tensor,
     ) -> torch.Tensor:
-        """proto_emb (B, N, d), memory (B, M, d), c (B, cognitive_dim), ego_status (B, status_dim) ->
-        offsets (B, N, T, 3) in metres / rad."""
+        """prototypes (B, N, T, 3), proto_emb (B, N, d), memory (B, M, d), c (B, cognitive_dim), ego_status
+        (B, status_dim) -> offsets (B, N, T, 3) in metres / rad.  The head reads each query's output, the
+        normalised prototype itself (an offset is relative to it) and, optionally, the ego-status embedding."""
         queries = proto_emb + self.c_proj(c)[:, None]
         out = self.decoder(queries, memory)  # (B, N, d)
+        parts = [out, flatten_trajectory(prototypes, self.cfg)]  # (B, N, d), (B, N, 3T)
         if self.ego_proj is not None:
-            ego = self.ego_proj(ego_status)[:, None].expand_as(out)  # (B, N, d)
-            out = torch.cat([out, ego], dim=-1)
-        scale = out.new_tensor(self.cfg.trajectory_norm)
-        return self.head(out).unflatten(-1, (self.cfg.num_poses, 3)) * scale
+            parts.append(self.ego_proj(ego_status)[:, None].expand_as(out))  # (B, N, d)
+        scale = out.new_tensor(self.cfg.refiner_offset_norm)
+        return self.head(self.head_norm(torch.cat(parts, dim=-1))).unflatten(-1, (self.cfg.num_poses, 3)) * scale
 
     def forward(
         self,
@@ -65,7 +73,7 @@ class Refiner(nn.Module):
         c: torch.Tensor,
         ego_status: torch.Tensor,
     ) -> torch.Tensor:
-        return prototypes + self.offsets(proto_emb, memory, c, ego_status)  # (B, N, T, 3)
+        return prototypes + self.offsets(prototypes, proto_emb, memory, c, ego_status)  # (B, N, T, 3)
 
 
 class GaussianWaypointPolicy(nn.Module):

@@ -124,7 +124,10 @@ config:
   wm_layers: 2
   decoder_channels: [128, 64, 64, 32, 32]  # one x2 upsampling stage each
   score_channels: 128
-  trajectory_norm: [32.0, 16.0, 1.0]  # x, y, heading scales for TE / offsets
+  trajectory_norm: [32.0, 16.0, 1.0]  # x, y, heading scales of TE / regressors
+  # x, y, heading scales of the refiner's offsets: residuals to a prototype are ~1 m, and with the trajectory's
+  # 32 m scale one optimiser step moved every candidate by metres
+  refiner_offset_norm: [2.0, 1.0, 0.1]
   selection_threshold: 0.5  # psi: candidates with s_co >= psi are eligible
   decode_imagined: true  # decode the selected candidate's imagined maps at inference
 
@@ -132,6 +135,10 @@ config:
   # nearest: the candidate whose prototype is nearest the expert | all | nearest+selected: the mean of the
   # nearest and the one s_phy currently picks (trains the candidate inference uses)
   traj_loss_candidates: "nearest"
+  # False: the world model and both scorers see the candidates detached, so only L_traj (and, in the RL
+  # stage, the policy gradient) moves the refiner; True: L_phy, L_WM and L_co also push the candidates
+  # towards what is easy to score
+  score_gradient_to_refiner: false
   phy_sigma: 1.0  # s_phy target = softmax(-d / sigma), d = mean L2 to the expert (m)
   co_temperature: 0.1  # epsilon of the InfoNCE cognitive loss
   co_num_negatives: 5  # farthest candidates used as negatives
