@@ -26,7 +26,25 @@ def test_ablation_trains_each_row_per_seed_resumes_and_writes_table_and_plot(tmp
     table = open(os.path.join(out, "results.md")).read()
     assert "A0 physical score only" in table and "B3 A2 + both RL" in table and "+-" in table
     assert os.path.getsize(os.path.join(out, "ablation.png")) > 0
+    assert [s["step"] for s in result["steps"]] == ["+ both RL"]  # the one step whose two rows ran
     # a second call finds every (row, seed) done and only re-aggregates
     stamp = os.path.getmtime(os.path.join(out, "runs", "A2", "seed0", "metrics.json"))
     again = run_ablation(out, progress=False, **kwargs)
     assert again["rows"] == rows and os.path.getmtime(os.path.join(out, "runs", "A2", "seed0", "metrics.json")) == stamp
+
+
+def test_step_verdicts_pair_seeds_and_need_every_seed_to_agree():
+    from cophy_agent.bench.ablation import step_verdicts, verdicts_markdown
+
+    def runs(*pdms):
+        return [{"pdms": p, "epdms": p - 0.1} for p in pdms]
+
+    results = {"A0": runs(0.5, 0.6, 0.7), "A1": runs(0.55, 0.62, 0.71), "A2": runs(0.50, 0.65, 0.60)}
+    verdicts = {v["step"]: v for v in step_verdicts(results)}
+    assert set(verdicts) == {"+ distillation", "+ cognitive score"}  # only steps whose rows ran
+    helps = verdicts["+ distillation"]
+    assert helps["verdict"] == "helps"
+    assert [round(d, 3) for d in helps["pdms"]["deltas"]] == [0.05, 0.02, 0.01]  # paired by seed, not sorted
+    assert verdicts["+ cognitive score"]["verdict"] == "unclear"  # -0.05, +0.03, -0.11
+    worse = step_verdicts({"A0": runs(0.6, 0.6, 0.6), "A1": runs(0.5, 0.55, 0.59)})[0]
+    assert worse["verdict"] == "hurts" and "| + distillation | A0 -> A1 |" in verdicts_markdown([worse])

@@ -54,6 +54,16 @@ LABELS = {
     "transfuser_style": "TransFuser-style",
 }
 TABLE_KEYS = ("pdms", "epdms", "nc", "dac", "ep", "ttc", "c", "ddc", "tl", "lk", "ec")
+# (step, from row, to row): what each ablation step adds
+STEPS = (
+    ("+ distillation", "A0", "A1"),
+    ("+ cognitive score", "A1", "A2"),
+    ("+ cognitive RL", "A2", "B1"),
+    ("+ physical RL", "A2", "B2"),
+    ("+ both RL", "A2", "B3"),
+    ("K = 1 -> 2", "K1", "A2"),
+    ("K = 4 -> 2", "K4", "A2"),
+)
 
 
 def _flatten(metrics: Dict) -> Dict[str, float]:
@@ -157,13 +167,50 @@ def run_ablation(
         "world_seed": world_seed,
         "seconds": round(time.perf_counter() - t_start, 1),
     }
-    atomic_write_text(os.path.join(out, "results.json"), json.dumps({"meta": meta, "rows": summary}, indent=2))
-    atomic_write_text(os.path.join(out, "results.md"), results_markdown(summary, meta))
+    verdicts = step_verdicts(results)
+    atomic_write_text(
+        os.path.join(out, "results.json"),
+        json.dumps({"meta": meta, "rows": summary, "steps": verdicts, "per_seed": results}, indent=2),
+    )
+    atomic_write_text(os.path.join(out, "results.md"), results_markdown(summary, meta, verdicts))
     plot_ablation(summary, os.path.join(out, "ablation.png"))
-    return {"meta": meta, "rows": summary}
+    return {"meta": meta, "rows": summary, "steps": verdicts}
 
 
-def results_markdown(summary: Dict, meta: Dict) -> str:
+def step_verdicts(results: Dict[str, List[Dict]], keys: Sequence[str] = ("pdms", "epdms")) -> List[Dict]:
+    """Paired per-seed differences (to row - from row) of each ablation step whose rows ran.
+
+    The verdict is ``helps`` / ``hurts`` when every seed moves the same way on every key, ``unclear`` otherwise
+    (three seeds cannot separate smaller effects from the seed's own spread)."""
+    out = []
+    for step, a, b in STEPS:
+        if a not in results or b not in results:
+            continue
+        row = {"step": step, "from": a, "to": b}
+        signs = set()
+        for key in keys:
+            deltas = [rb[key] - ra[key] for ra, rb in zip(results[a], results[b])]  # one per seed
+            row[key] = {"deltas": deltas, "mean": float(np.mean(deltas))}
+            signs |= {1 if d > 0 else -1 if d < 0 else 0 for d in deltas}
+        row["verdict"] = "helps" if signs == {1} else "hurts" if signs == {-1} else "unclear"
+        out.append(row)
+    return out
+
+
+def verdicts_markdown(verdicts: List[Dict]) -> str:
+    lines = [
+        "| step | rows | PDMS delta per seed | EPDMS delta per seed | verdict |",
+        "|---|---|---|---|---|",
+    ]
+    for v in verdicts:
+        cells = [
+            ", ".join(f"{d:+.3f}" for d in v[k]["deltas"]) + f" (mean {v[k]['mean']:+.3f})" for k in ("pdms", "epdms")
+        ]
+        lines.append(f"| {v['step']} | {v['from']} -> {v['to']} | {cells[0]} | {cells[1]} | {v['verdict']} |")
+    return "\n".join(lines) + "\n"
+
+
+def results_markdown(summary: Dict, meta: Dict, verdicts: Optional[List[Dict]] = None) -> str:
     """The ablation table: mean +- std over seeds of every proxy sub-score, raster PDMS, L2 3 s, collisions."""
     keys = TABLE_KEYS + ("raster_pdms", "l2_3s", "collision")
     lines = [
@@ -179,6 +226,9 @@ def results_markdown(summary: Dict, meta: Dict) -> str:
     for name, m in summary.items():
         cells = [f"{m[k]['mean']:.3f} +- {m[k]['std']:.3f}" for k in keys]
         lines.append(f"| {LABELS.get(name, name)} | " + " | ".join(cells) + " |")
+    if verdicts:
+        lines += ["", "Each step, paired by seed (helps / hurts: every seed agrees on both scores):", ""]
+        lines.append(verdicts_markdown(verdicts))
     return "\n".join(lines) + "\n"
 
 
