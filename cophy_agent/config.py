@@ -134,6 +134,10 @@ class CoPhyConfig:
     # the raw ego status (status_feature) also feeds the refiner's offset head directly, beside the fused
     # status token in its memory: the first second of a plan is mostly the current kinematics
     refiner_ego_status: bool = True
+    # a kinematic prior inside pi_theta: an ego-status MLP regresses one trajectory T_kin (trained by L_kin) and
+    # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init
+    refiner_kinematic_prior: bool = True
+    kinematic_gate_init: float = 0.0  # gate logit: candidates start halfway between their prototype and T_kin
     wm_layers: int = 2
     decoder_channels: Tuple[int, ...] = (128, 64, 64, 32, 32)  # one x2 upsampling stage each
     score_channels: int = 128
@@ -158,6 +162,7 @@ class CoPhyConfig:
     focal_gamma: float = 2.0
     wm_loss_steps: str = "all"  # all: supervise every imagined step of candidate j | last: B_K only (paper)
     w_traj: float = 1.0
+    w_kin: float = 1.0  # L_kin = L1(T_kin, T_expert), with refiner_kinematic_prior
     w_distill: float = 1.0
     w_wm: float = 1.0
     w_phy: float = 1.0

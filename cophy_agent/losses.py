@@ -97,6 +97,8 @@ def il_losses(
     l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device), cfg.focal_gamma)
 
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
+    if "kinematic_trajectory" in plan:  # L_kin: the refiner's kinematic prior regresses the expert
+        terms["kin"] = F.l1_loss(plan["kinematic_trajectory"], expert)
     weights = {
         "traj": cfg.w_traj,
         "distill": cfg.w_distill,
@@ -104,6 +106,7 @@ def il_losses(
         "co": cfg.w_co,
         "wm": cfg.w_wm,
         "map": cfg.w_map,
+        "kin": cfg.w_kin,
     }
     out = {f"loss_{k}": v for k, v in terms.items()}
     out["loss"] = sum(weights[k] * v for k, v in terms.items())

@@ -51,7 +51,8 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
     encoded = {"bev_tokens": enc_bev, "status_token": enc_status, "ego_status": features["status_feature"]}
     cands = model.refine(encoded, c)
     maps, egos = model.world_model(enc_bev, model.traj_encoder(cands), c)
-    s_phy = model.physical_head(maps, egos, enc_status)
+    e0 = model.traj_encoder(cands)
+    s_phy = model.physical_head(maps, egos, enc_status, e0)
     s_co = model.cognitive_scorer(cands, c)
     index = hierarchical_select(s_phy.softmax(-1), s_co, model.cfg.selection_threshold)
     return {
@@ -59,7 +60,7 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
         "BE": timed(lambda: model.tokenizer(enc_bev), repeats),
         "refiner (+TE)": timed(lambda: model.refine(encoded, c), repeats),
         "world model (+TE)": timed(lambda: model.world_model(enc_bev, model.traj_encoder(cands), c), repeats),
-        "physical score": timed(lambda: model.physical_head(maps, egos, enc_status), repeats),
+        "physical score": timed(lambda: model.physical_head(maps, egos, enc_status, e0), repeats),
         "cognitive score": timed(lambda: model.cognitive_scorer(cands, c), repeats),
         "current-map decoder": timed(lambda: model.decoder(enc_bev), repeats),
         "imagined-map decoder (selected)": timed(lambda: model.decode_candidates(maps, index), repeats),

@@ -40,7 +40,7 @@ def labelled_forward(model: CoPhyModel, features):
     with record_function("## world model (+TE)"):
         maps, egos = model.world_model(bev, model.traj_encoder(cands), c)
     with record_function("## physical score"):
-        s_phy = model.physical_head(maps, egos, status)
+        s_phy = model.physical_head(maps, egos, status, model.traj_encoder(cands))
     with record_function("## cognitive score"):
         s_co = model.cognitive_scorer(cands, c)
     from cophy_agent.model.selection import hierarchical_select

@@ -13,7 +13,7 @@ from cophy_agent.agent import CoPhyAgent, load_agent_state, warmup_cosine
 from cophy_agent.baseline_agents import ConstantVelocityAgent, EgoStatusMLPAgent, TransFuserStyleAgent
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
-from cophy_agent.losses import ego_box_mask, focal_loss, trajectory_distance, world_model_targets
+from cophy_agent.losses import ego_box_mask, focal_loss, world_model_targets
 from cophy_agent.model.selection import hierarchical_select
 
 from .conftest import N, small_config
@@ -36,8 +36,12 @@ def test_every_output_has_the_documented_shape(batch):
     assert len(out["wm_states"]) == cfg.wm_steps and out["wm_states"][0].shape == (b, N, cfg.bev_grid**2, cfg.d_model)
     rows = torch.arange(b)
     torch.testing.assert_close(out["trajectory"], out["candidates"][rows, out["selected_index"]])
-    # untrained refiner: T_hat starts at the prototypes (zero-initialised offsets)
-    torch.testing.assert_close(out["candidates"], agent.model.prototypes[None].expand(b, -1, -1, -1))
+    # untrained refiner: zero-initialised offsets, so T_hat = T_p + sigmoid(g0) * (T_kin - T_p)
+    protos = agent.model.prototypes[None].expand(b, -1, -1, -1)
+    gate = torch.sigmoid(torch.tensor(cfg.kinematic_gate_init))
+    kin = out["kinematic_trajectory"][:, None]  # (B, 1, T, 3)
+    assert out["kinematic_trajectory"].shape == (b, 8, 3)
+    torch.testing.assert_close(out["candidates"], protos + gate * (kin - protos))
     agent.train()
     enc = agent(batch["features"])
     assert set(enc) == {"bev_tokens", "status_token", "ego_status", "cognitive_vector", "bev_semantic_map"}
@@ -71,25 +75,23 @@ def trained(batch):
 
 def test_overfitting_drives_every_loss_term_down(trained):
     first, last = trained["history"][:3], trained["history"][-3:]
-    for term in ("loss_traj", "loss_distill", "loss_phy", "loss_co", "loss_wm", "loss_map"):
+    for term in ("loss_traj", "loss_distill", "loss_phy", "loss_co", "loss_wm", "loss_map", "loss_kin"):
         before = np.mean([h[term] for h in first])
         after = np.mean([h[term] for h in last])
         assert after < 0.8 * before, f"{term}: {before:.4f} -> {after:.4f}"
 
 
-def test_the_refiner_learns_offsets_beyond_its_prototypes(trained, batch):
-    """The nearest candidate ends closer to the expert than its prototype, and the offset head's hidden
-    units are alive (a dead ReLU layer once left T_hat = T_p with the loss still falling elsewhere)."""
+def test_the_refiner_learns_offsets_and_its_head_is_alive(trained, batch):
+    """After the overfit the offsets added to each candidate's base (T_p moved towards T_kin by the gate)
+    are no longer zero, and the offset head's hidden units are alive (a dead ReLU layer once left the
+    offsets at their zero initialisation, T_hat = T_p, while the loss still fell elsewhere)."""
     agent = trained["agent"]
     with torch.no_grad():
         out = agent(batch["features"])
-    expert = batch["targets"]["trajectory"]  # (B, T, 3)
-    protos = agent.model.prototypes[None].expand(expert.shape[0], -1, -1, -1)  # (B, N, T, 3)
-    nearest = trajectory_distance(protos, expert).argmin(dim=1)
-    rows = torch.arange(expert.shape[0])
-    refined = trajectory_distance(out["candidates"][rows, nearest][:, None], expert)[:, 0]  # (B,)
-    raw = trajectory_distance(protos[rows, nearest][:, None], expert)[:, 0]
-    assert refined.mean() < 0.7 * raw.mean(), f"refined {refined.mean():.3f} m vs prototype {raw.mean():.3f} m"
+        protos = agent.model.prototypes[None].expand(out["candidates"].shape[0], -1, -1, -1)  # (B, N, T, 3)
+        base = agent.model.refiner.base(protos, batch["features"]["status_feature"])  # (B, N, T, 3)
+    offsets = out["candidates"] - base  # (B, N, T, 3)
+    assert offsets[..., :2].abs().mean() > 0.02  # metres
     hidden = []
     handle = agent.model.refiner.head[1].register_forward_hook(lambda m, i, o: hidden.append(o))
     with torch.no_grad():

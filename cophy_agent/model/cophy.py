@@ -63,9 +63,14 @@ class CoPhyModel(nn.Module):
         bev, status = encoded["bev_tokens"], encoded["status_token"]
         candidates = self.refine(encoded, c)  # (B, N, T, 3)
         scored = candidates if self.cfg.score_gradient_to_refiner else candidates.detach()
-        maps, egos = self.world_model(bev, self.traj_encoder(scored), c)
-        s_phy_logits = self.physical_head(maps, egos, status)  # (B, N)
+        e0 = self.traj_encoder(scored)  # (B, N, d)
+        maps, egos = self.world_model(bev, e0, c)
+        s_phy_logits = self.physical_head(maps, egos, status, e0)  # (B, N)
+        out = {}
+        if self.cfg.refiner_kinematic_prior:
+            out["kinematic_trajectory"] = self.refiner.kinematic_trajectory(encoded["ego_status"])  # (B, T, 3)
         return {
+            **out,
             "candidates": candidates,
             "wm_states": maps,  # K x (B, N, T, d)
             "wm_egos": egos,  # K x (B, N, d)

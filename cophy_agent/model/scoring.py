@@ -12,9 +12,9 @@ from cophy_agent.model.cognition import mlp
 
 
 class PhysicalScoreHead(nn.Module):
-    """Maps K imagined states (B, N, T, d), K ego features (B, N, d) and the ego-status token (B, d) to
-    logits (B, N) (softmax over N).  The status token lets the score check a candidate's kinematics
-    against the current speed and command."""
+    """Maps K imagined states (B, N, T, d), the ego features e_0 = TE(T_hat) and e_1..e_K (B, N, d) and the
+    ego-status token (B, d) to logits (B, N) (softmax over N).  e_0 and the status token let the score check
+    a candidate's own kinematics against the current speed and command."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
@@ -29,14 +29,16 @@ class PhysicalScoreHead(nn.Module):
             nn.ReLU(inplace=True),
             nn.AdaptiveAvgPool2d(1),
         )
-        self.head = mlp([c + (cfg.wm_steps + 1) * cfg.d_model, cfg.d_model, 1])
+        self.head = mlp([c + (cfg.wm_steps + 2) * cfg.d_model, cfg.d_model, 1])
 
-    def forward(self, maps: List[torch.Tensor], egos: List[torch.Tensor], status: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, maps: List[torch.Tensor], egos: List[torch.Tensor], status: torch.Tensor, e0: torch.Tensor
+    ) -> torch.Tensor:
         b, n, t, d = maps[0].shape
         g = self.cfg.bev_grid
         stacked = torch.cat(maps, dim=-1)  # (B, N, T, K*d): temporal concatenation
         grid = stacked.reshape(b * n, t, -1).transpose(1, 2).reshape(b * n, -1, g, g)
         vec = self.compress(grid).flatten(1)  # (B*N, c)
-        ego = torch.cat(egos, dim=-1).reshape(b * n, -1)  # (B*N, K*d)
+        ego = torch.cat([e0] + list(egos), dim=-1).reshape(b * n, -1)  # (B*N, (K+1)*d)
         state = status[:, None].expand(b, n, -1).reshape(b * n, -1)  # (B*N, d)
         return self.head(torch.cat([vec, ego, state], dim=-1)).reshape(b, n)

@@ -27,7 +27,8 @@ class TrajectoryEncoder(nn.Module):
 class Refiner(nn.Module):
     """pi_theta: candidate queries TE(T_p) + C attend to each other and to [B0, status]; an MLP predicts
     offsets (N, T, 3) that are added to the prototypes.  With ``refiner_ego_status`` the MLP also reads an
-    embedding of the raw ego status (B, 8).  The last layer starts at zero (T_hat = T_p)."""
+    embedding of the raw ego status (B, 8); with ``refiner_kinematic_prior`` the offsets are added to
+    T_p + sigmoid(g) * (T_kin - T_p) instead, T_kin an ego-status regression.  The last layer starts at zero."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
@@ -40,11 +41,26 @@ class Refiner(nn.Module):
         self.decoder = nn.TransformerDecoder(layer, cfg.refiner_layers)
         self.ego_proj = mlp([cfg.status_dim, d, d]) if cfg.refiner_ego_status else None
         head_in = d + 3 * cfg.num_poses + (d if cfg.refiner_ego_status else 0)
+        if cfg.refiner_kinematic_prior:
+            self.kinematic = mlp([cfg.status_dim, 4 * d, 4 * d, 3 * cfg.num_poses])  # ego status -> T_kin
+            self.kinematic_gate = nn.Parameter(torch.full((cfg.num_poses, 3), cfg.kinematic_gate_init))
         self.head_norm = nn.LayerNorm(head_in)  # the pre-norm decoder's residual stream is not normalised
         self.head = mlp([head_in, d, 3 * cfg.num_poses])
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
         self.policy = GaussianWaypointPolicy(cfg)  # the stochastic refiner of the RL stage
+
+    def kinematic_trajectory(self, ego_status: torch.Tensor) -> torch.Tensor:
+        """T_kin (B, T, 3): the kinematic prior's trajectory from the raw ego status (B, status_dim)."""
+        scale = ego_status.new_tensor(self.cfg.trajectory_norm)
+        return self.kinematic(ego_status).unflatten(-1, (self.cfg.num_poses, 3)) * scale
+
+    def base(self, prototypes: torch.Tensor, ego_status: torch.Tensor) -> torch.Tensor:
+        """What the offsets are added to (B, N, T, 3): T_p, or T_p + sigmoid(g) * (T_kin - T_p)."""
+        if not self.cfg.refiner_kinematic_prior:
+            return prototypes
+        gate = torch.sigmoid(self.kinematic_gate)  # (T, 3)
+        return prototypes + gate * (self.kinematic_trajectory(ego_status)[:, None] - prototypes)
 
     def offsets(
         self,
@@ -54,9 +70,10 @@ class Refiner(nn.Module):
         c: torch.Tensor,
         ego_status: torch.Tensor,
     ) -> torch.Tensor:
-        """prototypes (B, N, T, 3), proto_emb (B, N, d), memory (B, M, d), c (B, cognitive_dim), ego_status
-        (B, status_dim) -> offsets (B, N, T, 3) in metres / rad.  The head reads each query's output, the
-        normalised prototype itself (an offset is relative to it) and, optionally, the ego-status embedding."""
+        """prototypes (B, N, T, 3) (or the kinematic base), proto_emb (B, N, d), memory (B, M, d),
+        c (B, cognitive_dim), ego_status (B, status_dim) -> offsets (B, N, T, 3) in metres / rad.  The head reads
+        each query's output, the normalised base itself (an offset is relative to it) and, optionally, the
+        ego-status embedding."""
         queries = proto_emb + self.c_proj(c)[:, None]
         out = self.decoder(queries, memory)  # (B, N, d)
         parts = [out, flatten_trajectory(prototypes, self.cfg)]  # (B, N, d), (B, N, 3T)
@@ -73,7 +90,8 @@ class Refiner(nn.Module):
         c: torch.Tensor,
         ego_status: torch.Tensor,
     ) -> torch.Tensor:
-        return prototypes + self.offsets(prototypes, proto_emb, memory, c, ego_status)  # (B, N, T, 3)
+        base = self.base(prototypes, ego_status)  # (B, N, T, 3)
+        return base + self.offsets(base, proto_emb, memory, c, ego_status)  # (B, N, T, 3)
 
 
 class GaussianWaypointPolicy(nn.Module):

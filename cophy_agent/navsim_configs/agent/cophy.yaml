@@ -121,6 +121,10 @@ config:
   # the raw ego status (status_feature) also feeds the refiner's offset head directly, beside the fused
   # status token in its memory: the first second of a plan is mostly the current kinematics
   refiner_ego_status: true
+  # a kinematic prior inside pi_theta: an ego-status MLP regresses one trajectory T_kin (trained by L_kin) and
+  # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init
+  refiner_kinematic_prior: true
+  kinematic_gate_init: 0.0  # gate logit: candidates start halfway between their prototype and T_kin
   wm_layers: 2
   decoder_channels: [128, 64, 64, 32, 32]  # one x2 upsampling stage each
   score_channels: 128
@@ -145,6 +149,7 @@ config:
   focal_gamma: 2.0
   wm_loss_steps: "all"  # all: supervise every imagined step of candidate j | last: B_K only (paper)
   w_traj: 1.0
+  w_kin: 1.0  # L_kin = L1(T_kin, T_expert), with refiner_kinematic_prior
   w_distill: 1.0
   w_wm: 1.0
   w_phy: 1.0
