@@ -278,3 +278,31 @@ def test_config_and_agent_are_hydra_instantiable(batch):
     agent = instantiate(spec)
     assert isinstance(agent, CoPhyAgent) and agent.config.decoder_channels == (8, 8, 8, 8, 8, 8)
     assert agent.config.image_token_grid == (1, 4) and agent._trajectory_sampling.num_poses == 8
+
+
+def test_candidate_decomposition_separates_refiner_and_selection(trained, batch):
+    from cophy_agent.eval.candidates import candidate_decomposition, decomposition_markdown
+
+    agent = trained["agent"]
+    features, targets = batch["features"], batch["targets"]
+    pairs = [
+        ({k: v[i] for k, v in features.items()}, {k: v[i] for k, v in targets.items() if torch.is_tensor(v)})
+        for i in range(8)
+    ]
+    result = candidate_decomposition(agent, pairs, batch_size=3)  # batches of 3, 3, 2
+    assert result["scenes"] == 8
+    rows = {k: np.asarray(v) for k, v in result["l2_per_pose"].items()}  # (T,) each
+    with torch.no_grad():
+        out = agent(features)
+    expert = targets["trajectory"]
+    selected = (out["trajectory"][..., :2] - expert[..., :2]).norm(dim=-1).mean(0).numpy()
+    np.testing.assert_allclose(rows["selected"], selected, rtol=1e-5)
+    protos = agent.model.prototypes
+    raw = np.mean([(protos[..., :2] - e[:, :2]).norm(dim=-1).mean(-1).min().item() for e in expert])
+    np.testing.assert_allclose(rows["nearest_prototype"].mean(), raw, rtol=1e-5)
+    # the best candidate is the closest on average over poses: no other candidate row beats it
+    assert all(
+        rows["best_candidate"].mean() <= rows[k].mean() + 1e-6 for k in ("selected", "nearest_prototype_refined")
+    )
+    assert 0.0 <= result["selected_is_nearest"] <= 1.0
+    assert "| best candidate |" in decomposition_markdown(result, agent.config.interval_length)
