@@ -77,9 +77,9 @@ def _flatten(metrics: Dict) -> Dict[str, float]:
 
 def run_ablation(
     out: str,
-    scenes: int = 300,
+    scenes: int = 200,
     seeds: Sequence[int] = (0, 1, 2),
-    epochs: int = 4,
+    epochs: int = 3,
     rl_epochs: int = 1,
     batch_size: int = 4,
     rows: Optional[Sequence[str]] = None,
