@@ -135,8 +135,10 @@ class CoPhyConfig:
     # status token in its memory: the first second of a plan is mostly the current kinematics
     refiner_ego_status: bool = True
     # a kinematic prior inside pi_theta: an ego-status MLP regresses one trajectory T_kin (trained by L_kin) and
-    # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init
-    refiner_kinematic_prior: bool = True
+    # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init.
+    # Off by default: the gate hardly learns, so every candidate is pulled halfway to T_kin, which lowered L2
+    # but cost off-road rate, proxy PDMS and the commands' authority (docs/results.md)
+    refiner_kinematic_prior: bool = False
     kinematic_gate_init: float = 0.0  # gate logit: candidates start halfway between their prototype and T_kin
     wm_layers: int = 2
     decoder_channels: Tuple[int, ...] = (128, 64, 64, 32, 32)  # one x2 upsampling stage each

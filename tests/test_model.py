@@ -36,12 +36,23 @@ def test_every_output_has_the_documented_shape(batch):
     assert len(out["wm_states"]) == cfg.wm_steps and out["wm_states"][0].shape == (b, N, cfg.bev_grid**2, cfg.d_model)
     rows = torch.arange(b)
     torch.testing.assert_close(out["trajectory"], out["candidates"][rows, out["selected_index"]])
-    # untrained refiner: zero-initialised offsets, so T_hat = T_p + sigmoid(g0) * (T_kin - T_p)
-    protos = agent.model.prototypes[None].expand(b, -1, -1, -1)
+    # untrained refiner: zero-initialised offsets, so T_hat = T_p (no kinematic prior by default)
+    assert not cfg.refiner_kinematic_prior and "kinematic_trajectory" not in out
+    torch.testing.assert_close(out["candidates"], agent.model.prototypes[None].expand(b, -1, -1, -1))
+    # with the kinematic prior, T_hat starts at T_p + sigmoid(g0) * (T_kin - T_p)
+    kin_agent = CoPhyAgent(cfg.replace(refiner_kinematic_prior=True)).eval()
+    with torch.no_grad():
+        kin_out = kin_agent(batch["features"])
+    protos = kin_agent.model.prototypes[None].expand(b, -1, -1, -1)
     gate = torch.sigmoid(torch.tensor(cfg.kinematic_gate_init))
-    kin = out["kinematic_trajectory"][:, None]  # (B, 1, T, 3)
-    assert out["kinematic_trajectory"].shape == (b, 8, 3)
-    torch.testing.assert_close(out["candidates"], protos + gate * (kin - protos))
+    assert kin_out["kinematic_trajectory"].shape == (b, 8, 3)
+    kin = kin_out["kinematic_trajectory"][:, None]  # (B, 1, T, 3)
+    torch.testing.assert_close(kin_out["candidates"], protos + gate * (kin - protos))
+    kin_agent.train()  # L_kin = L1(T_kin, T_expert) joins the IL terms
+    with torch.no_grad():
+        kin_agent.compute_loss(batch["features"], batch["targets"], kin_agent(batch["features"]))
+    expected = torch.nn.functional.l1_loss(kin_out["kinematic_trajectory"], batch["targets"]["trajectory"])
+    assert abs(kin_agent.last_loss_terms["loss_kin"] - float(expected)) < 1e-5
     agent.train()
     enc = agent(batch["features"])
     assert set(enc) == {"bev_tokens", "status_token", "ego_status", "cognitive_vector", "bev_semantic_map"}
@@ -75,7 +86,7 @@ def trained(batch):
 
 def test_overfitting_drives_every_loss_term_down(trained):
     first, last = trained["history"][:3], trained["history"][-3:]
-    for term in ("loss_traj", "loss_distill", "loss_phy", "loss_co", "loss_wm", "loss_map", "loss_kin"):
+    for term in ("loss_traj", "loss_distill", "loss_phy", "loss_co", "loss_wm", "loss_map"):
         before = np.mean([h[term] for h in first])
         after = np.mean([h[term] for h in last])
         assert after < 0.8 * before, f"{term}: {before:.4f} -> {after:.4f}"
