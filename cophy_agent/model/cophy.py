@@ -51,24 +51,28 @@ class CoPhyModel(nn.Module):
             "bev_semantic_map": self.decoder(bev),
         }
 
-    def refine(self, encoded: Dict[str, torch.Tensor], c: torch.Tensor) -> torch.Tensor:
-        """The N refined candidates (B, N, T, 3) from ``bev_tokens``, ``status_token`` and ``ego_status``."""
+    def refine(
+        self, encoded: Dict[str, torch.Tensor], c: torch.Tensor, kinematic: Optional[torch.Tensor] = None
+    ) -> torch.Tensor:
+        """The N refined candidates (B, N, T, 3) from ``bev_tokens``, ``status_token`` and ``ego_status``
+        (``kinematic``: T_kin (B, T, 3) when already computed, with ``refiner_kinematic_prior``)."""
         bev, status = encoded["bev_tokens"], encoded["status_token"]
         protos = self.prototypes[None].expand(bev.shape[0], -1, -1, -1)  # (B, N, T, 3)
         memory = torch.cat([bev, status[:, None]], dim=1)  # (B, G*G + 1, d)
-        return self.refiner(protos, self.traj_encoder(protos), memory, c, encoded["ego_status"])
+        return self.refiner(protos, self.traj_encoder(protos), memory, c, encoded["ego_status"], kinematic)
 
     def plan(self, encoded: Dict[str, torch.Tensor], c: torch.Tensor) -> Dict:
         """Refine the N prototypes, imagine K steps for each, score them.  c: (B, cognitive_dim)."""
         bev, status = encoded["bev_tokens"], encoded["status_token"]
-        candidates = self.refine(encoded, c)  # (B, N, T, 3)
+        kinematic = None  # T_kin (B, T, 3): computed once, for the refiner and for L_kin
+        if self.cfg.refiner_kinematic_prior:
+            kinematic = self.refiner.kinematic_trajectory(encoded["ego_status"])
+        candidates = self.refine(encoded, c, kinematic)  # (B, N, T, 3)
         scored = candidates if self.cfg.score_gradient_to_refiner else candidates.detach()
         e0 = self.traj_encoder(scored)  # (B, N, d)
         maps, egos = self.world_model(bev, e0, c)
         s_phy_logits = self.physical_head(maps, egos, status, e0)  # (B, N)
-        out = {}
-        if self.cfg.refiner_kinematic_prior:
-            out["kinematic_trajectory"] = self.refiner.kinematic_trajectory(encoded["ego_status"])  # (B, T, 3)
+        out = {} if kinematic is None else {"kinematic_trajectory": kinematic}
         return {
             **out,
             "candidates": candidates,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import torch
 from torch import nn
@@ -55,32 +56,17 @@ class Refiner(nn.Module):
         scale = ego_status.new_tensor(self.cfg.trajectory_norm)
         return self.kinematic(ego_status).unflatten(-1, (self.cfg.num_poses, 3)) * scale
 
-    def base(self, prototypes: torch.Tensor, ego_status: torch.Tensor) -> torch.Tensor:
-        """What the offsets are added to (B, N, T, 3): T_p, or T_p + sigmoid(g) * (T_kin - T_p)."""
+    def base(
+        self, prototypes: torch.Tensor, ego_status: torch.Tensor, kinematic: Optional[torch.Tensor] = None
+    ) -> torch.Tensor:
+        """What the offsets are added to (B, N, T, 3): T_p, or T_p + sigmoid(g) * (T_kin - T_p).  ``kinematic``:
+        T_kin (B, T, 3) when the caller already has it, else computed from ``ego_status``."""
         if not self.cfg.refiner_kinematic_prior:
             return prototypes
+        if kinematic is None:
+            kinematic = self.kinematic_trajectory(ego_status)
         gate = torch.sigmoid(self.kinematic_gate)  # (T, 3)
-        return prototypes + gate * (self.kinematic_trajectory(ego_status)[:, None] - prototypes)
-
-    def offsets(
-        self,
-        prototypes: torch.Tensor,
-        proto_emb: torch.Tensor,
-        memory: torch.Tensor,
-        c: torch.Tensor,
-        ego_status: torch.Tensor,
-    ) -> torch.Tensor:
-        """prototypes (B, N, T, 3) (or the kinematic base), proto_emb (B, N, d), memory (B, M, d),
-        c (B, cognitive_dim), ego_status (B, status_dim) -> offsets (B, N, T, 3) in metres / rad.  The head reads
-        each query's output, the normalised base itself (an offset is relative to it) and, optionally, the
-        ego-status embedding."""
-        queries = proto_emb + self.c_proj(c)[:, None]
-        out = self.decoder(queries, memory)  # (B, N, d)
-        parts = [out, flatten_trajectory(prototypes, self.cfg)]  # (B, N, d), (B, N, 3T)
-        if self.ego_proj is not None:
-            parts.append(self.ego_proj(ego_status)[:, None].expand_as(out))  # (B, N, d)
-        scale = out.new_tensor(self.cfg.refiner_offset_norm)
-        return self.head(self.head_norm(torch.cat(parts, dim=-1))).unflatten(-1, (self.cfg.num_poses, 3)) * scale
+        return prototypes + gate * (kinematic[:, None] - prototypes)
 
     def forward(
         self,
@@ -89,9 +75,21 @@ class Refiner(nn.Module):
         memory: torch.Tensor,
         c: torch.Tensor,
         ego_status: torch.Tensor,
+        kinematic: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
-        base = self.base(prototypes, ego_status)  # (B, N, T, 3)
-        return base + self.offsets(base, proto_emb, memory, c, ego_status)  # (B, N, T, 3)
+        """prototypes (B, N, T, 3), proto_emb (B, N, d), memory (B, M, d), c (B, cognitive_dim), ego_status
+        (B, status_dim) [, T_kin (B, T, 3)] -> T_hat = base + offsets (B, N, T, 3).  The offset head reads each
+        query's output, the normalised base itself (an offset is relative to it) and, optionally, the
+        ego-status embedding; offsets are in metres / rad, scaled by ``refiner_offset_norm``."""
+        base = self.base(prototypes, ego_status, kinematic)  # (B, N, T, 3)
+        queries = proto_emb + self.c_proj(c)[:, None]
+        out = self.decoder(queries, memory)  # (B, N, d)
+        parts = [out, flatten_trajectory(base, self.cfg)]  # (B, N, d), (B, N, 3T)
+        if self.ego_proj is not None:
+            parts.append(self.ego_proj(ego_status)[:, None].expand_as(out))  # (B, N, d)
+        scale = out.new_tensor(self.cfg.refiner_offset_norm)
+        offsets = self.head(self.head_norm(torch.cat(parts, dim=-1))).unflatten(-1, (self.cfg.num_poses, 3)) * scale
+        return base + offsets  # (B, N, T, 3)
 
 
 class GaussianWaypointPolicy(nn.Module):
