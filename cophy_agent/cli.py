@@ -277,16 +277,17 @@ def cmd_eval(args) -> int:
     cfg = agents[0].config if agents else CoPhyConfig()
     prepared = prepare(data, cfg, [args.split], progress=not args.quiet)
     for agent in agents:
-        results[agent.name()] = evaluate_agent(agent, data, args.split, prepared["cache_dir"])
+        # one planning pass: the local PDMS / EPDMS proxy (ground-truth geometry, not the official NAVSIM score)
+        # is computed from the same predictions, with its per-family breakdown under --proxy
+        results[agent.name()] = evaluate_agent(
+            agent, data, args.split, prepared["cache_dir"], proxy_per_family=args.proxy
+        )
     if args.expert:
         results["expert"] = expert_metrics(data, args.split, cfg)
-    if args.proxy:  # local PDMS / EPDMS proxy from ground-truth geometry, not the official NAVSIM score
+    if args.proxy and args.expert:
         from cophy_agent.eval.proxy_score import dataset_proxy_scores
 
-        for agent in agents:
-            results[agent.name()]["proxy"] = dataset_proxy_scores(data, args.split, cfg, agent, prepared["cache_dir"])
-        if args.expert:
-            results["expert"]["proxy"] = dataset_proxy_scores(data, args.split, cfg)
+        results["expert"]["proxy"] = dataset_proxy_scores(data, args.split, cfg)
     if args.json:
         print(json.dumps(results, indent=2))
     else:

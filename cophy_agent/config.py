@@ -136,10 +136,12 @@ class CoPhyConfig:
     refiner_ego_status: bool = True
     # a kinematic prior inside pi_theta: an ego-status MLP regresses one trajectory T_kin (trained by L_kin) and
     # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init.
-    # Off by default: the gate hardly learns, so every candidate is pulled halfway to T_kin, which lowered L2
-    # but cost off-road rate, proxy PDMS and the commands' authority (docs/results.md)
+    # Off by default: it lowers L2 at 1-2 s and collisions but raises the off-road rate and lowers the
+    # PDMS / EPDMS proxies; the gate hardly learns, so its start below decides (docs/model.md, docs/results.md)
     refiner_kinematic_prior: bool = False
-    kinematic_gate_init: float = 0.0  # gate logit: candidates start halfway between their prototype and T_kin
+    # initial gate logits g at the first and the last pose, linear in between (the same for x, y, heading):
+    # the first second follows the current kinematics, the horizon's end the prototypes (their spread)
+    kinematic_gate_init: Tuple[float, float] = (3.0, -3.0)
     wm_layers: int = 2
     decoder_channels: Tuple[int, ...] = (128, 64, 64, 32, 32)  # one x2 upsampling stage each
     score_channels: int = 128
@@ -308,6 +310,7 @@ class CoPhyConfig:
             "decoder_channels",
             "trajectory_norm",
             "refiner_offset_norm",
+            "kinematic_gate_init",
             "stitched_cameras",
             "bev_class_names",
             "static_object_names",
@@ -321,6 +324,10 @@ class CoPhyConfig:
             value = getattr(self, name)
             if isinstance(value, list):  # Hydra / JSON give lists
                 setattr(self, name, tuple(value))
+        if len(self.kinematic_gate_init) != 2:
+            raise ValueError(
+                f"kinematic_gate_init takes two gate logits (first pose, last pose), got {self.kinematic_gate_init!r}"
+            )
         if self.traj_loss_candidates not in ("nearest", "all", "nearest+selected"):
             raise ValueError(
                 f"traj_loss_candidates must be nearest, all or nearest+selected, got {self.traj_loss_candidates!r}"

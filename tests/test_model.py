@@ -44,7 +44,9 @@ def test_every_output_has_the_documented_shape(batch):
     with torch.no_grad():
         kin_out = kin_agent(batch["features"])
     protos = kin_agent.model.prototypes[None].expand(b, -1, -1, -1)
-    gate = torch.sigmoid(torch.tensor(cfg.kinematic_gate_init))
+    first, last = cfg.kinematic_gate_init
+    assert first > 0 > last  # the plan's start follows T_kin, its end the prototypes
+    gate = torch.sigmoid(torch.linspace(first, last, 8))[:, None]  # (T, 1)
     assert kin_out["kinematic_trajectory"].shape == (b, 8, 3)
     kin = kin_out["kinematic_trajectory"][:, None]  # (B, 1, T, 3)
     torch.testing.assert_close(kin_out["candidates"], protos + gate * (kin - protos))
@@ -253,6 +255,8 @@ def test_config_validation():
         CoPhyConfig(traj_loss_candidates="some")
     with pytest.raises(ValueError, match="preset"):
         CoPhyConfig.preset("huge")
+    with pytest.raises(ValueError, match="kinematic_gate_init"):
+        CoPhyConfig(kinematic_gate_init=(0.0,))
     assert CoPhyConfig(image_token_grid=[4, 16]).image_token_grid == (4, 16)
 
 

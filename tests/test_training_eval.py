@@ -117,6 +117,7 @@ def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
                 "--agent",
                 "constant_velocity",
                 "--expert",
+                "--proxy",
                 "--json",
                 "--quiet",
             ]
@@ -124,6 +125,9 @@ def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
         == 0
     )
     results = json.loads(capsys.readouterr().out)
+    # --proxy: the agents' proxy comes from the same planning pass, with its per-family breakdown
+    proxy = results["cophy"]["proxy"]
+    assert proxy["scenes"] == 3 and set(proxy["per_family"]) == set(results["cophy"]["per_family"])
     assert set(results) == {"cophy", "constant_velocity", "expert"}
     assert results["expert"]["l2_3s"] == 0.0 and results["cophy"]["scenes"] == 3
     assert set(results["cophy"]["per_family"]) <= set(SCENARIO_FAMILIES)

@@ -25,6 +25,13 @@ class TrajectoryEncoder(nn.Module):
         return self.net(flatten_trajectory(traj, self.cfg))
 
 
+def initial_gate_logits(cfg: CoPhyConfig) -> torch.Tensor:
+    """The kinematic gate's initial logits (T, 3): linear from ``kinematic_gate_init[0]`` at the first pose to
+    ``kinematic_gate_init[1]`` at the last, the same for x, y and heading."""
+    first, last = cfg.kinematic_gate_init
+    return torch.linspace(first, last, cfg.num_poses)[:, None].repeat(1, 3)
+
+
 class Refiner(nn.Module):
     """pi_theta: candidate queries TE(T_p) + C attend to each other and to [B0, status]; an MLP predicts
     offsets (N, T, 3) that are added to the prototypes.  With ``refiner_ego_status`` the MLP also reads an
@@ -44,7 +51,7 @@ class Refiner(nn.Module):
         head_in = d + 3 * cfg.num_poses + (d if cfg.refiner_ego_status else 0)
         if cfg.refiner_kinematic_prior:
             self.kinematic = mlp([cfg.status_dim, 4 * d, 4 * d, 3 * cfg.num_poses])  # ego status -> T_kin
-            self.kinematic_gate = nn.Parameter(torch.full((cfg.num_poses, 3), cfg.kinematic_gate_init))
+            self.kinematic_gate = nn.Parameter(initial_gate_logits(cfg))  # (T, 3)
         self.head_norm = nn.LayerNorm(head_in)  # the pre-norm decoder's residual stream is not normalised
         self.head = mlp([head_in, d, 3 * cfg.num_poses])
         nn.init.zeros_(self.head[-1].weight)

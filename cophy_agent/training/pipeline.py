@@ -185,10 +185,12 @@ def evaluate_agent(
     rewards: bool = True,
     proxy: bool = True,
     predictions_out: Optional[Dict] = None,
+    proxy_per_family: bool = False,
 ) -> Dict:
     """Open-loop metrics of ``agent`` on a split (features from the cache, geometry from the scenes), the raster
     driving score (``gt_reward``: the RL rewards on ground-truth maps) and the local PDMS / EPDMS proxy
-    (``proxy``).  ``predictions_out``, when given, receives token -> planned trajectory."""
+    (``proxy``, with its ``per_family`` breakdown when ``proxy_per_family``).  ``predictions_out``, when given,
+    receives token -> planned trajectory."""
     dataset = cached_dataset(agent, cache_dir, data.tokens(split), in_memory=True)
     predictions = predict(agent, dataset, progress=progress)
     if predictions_out is not None:
@@ -199,8 +201,10 @@ def evaluate_agent(
     if rewards:
         result["gt_reward"] = gt_reward_metrics(agent, dataset, progress=progress, predictions=predictions)
     if proxy:
-        scores = proxy_scores(predictions, loader, agent.config, progress=progress)
-        result["proxy"] = {k: v for k, v in scores.items() if k != "per_family"}
+        scores = proxy_scores(
+            predictions, loader, agent.config, progress=progress, families=families if proxy_per_family else None
+        )
+        result["proxy"] = scores
     return result
 
 

@@ -123,10 +123,12 @@ config:
   refiner_ego_status: true
   # a kinematic prior inside pi_theta: an ego-status MLP regresses one trajectory T_kin (trained by L_kin) and
   # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init.
-  # Off by default: the gate hardly learns, so every candidate is pulled halfway to T_kin, which lowered L2
-  # but cost off-road rate, proxy PDMS and the commands' authority (docs/results.md)
+  # Off by default: it lowers L2 at 1-2 s and collisions but raises the off-road rate and lowers the
+  # PDMS / EPDMS proxies; the gate hardly learns, so its start below decides (docs/model.md, docs/results.md)
   refiner_kinematic_prior: false
-  kinematic_gate_init: 0.0  # gate logit: candidates start halfway between their prototype and T_kin
+  # initial gate logits g at the first and the last pose, linear in between (the same for x, y, heading):
+  # the first second follows the current kinematics, the horizon's end the prototypes (their spread)
+  kinematic_gate_init: [3.0, -3.0]
   wm_layers: 2
   decoder_channels: [128, 64, 64, 32, 32]  # one x2 upsampling stage each
   score_channels: 128
