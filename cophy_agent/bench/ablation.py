@@ -165,7 +165,8 @@ def run_ablation(
         "rl_epochs": rl_epochs,
         "batch_size": batch_size,
         "world_seed": world_seed,
-        "seconds": round(time.perf_counter() - t_start, 1),
+        # this call's wall time: runs finished by an earlier call (resumed) are not counted again
+        "seconds_this_call": round(time.perf_counter() - t_start, 1),
     }
     verdicts = step_verdicts(results)
     atomic_write_text(
@@ -177,22 +178,36 @@ def run_ablation(
     return {"meta": meta, "rows": summary, "steps": verdicts}
 
 
-def step_verdicts(results: Dict[str, List[Dict]], keys: Sequence[str] = ("pdms", "epdms")) -> List[Dict]:
+# a paired difference this small (half a PDMS point) counts as no change: RL rows that barely move the plans
+# would otherwise "help" or "hurt" on differences of 1e-4
+VERDICT_TOLERANCE = 0.005
+
+
+def _verdict(deltas: Sequence[float], tol: float) -> str:
+    signs = {1 if d > tol else -1 if d < -tol else 0 for d in deltas}
+    return {frozenset({1}): "helps", frozenset({-1}): "hurts", frozenset({0}): "no change"}.get(
+        frozenset(signs), "unclear"
+    )
+
+
+def step_verdicts(
+    results: Dict[str, List[Dict]], keys: Sequence[str] = ("pdms", "epdms"), tol: float = VERDICT_TOLERANCE
+) -> List[Dict]:
     """Paired per-seed differences (to row - from row) of each ablation step whose rows ran.
 
-    The verdict is ``helps`` / ``hurts`` when every seed moves the same way on every key, ``unclear`` otherwise
-    (three seeds cannot separate smaller effects from the seed's own spread)."""
+    Per key: ``helps`` / ``hurts`` when every seed moves the same way by more than ``tol``, ``no change`` when
+    no seed moves by more than ``tol``, ``unclear`` otherwise (three seeds cannot separate smaller effects from
+    the seed's own spread).  The step's ``verdict`` is the keys' common verdict, ``unclear`` when they differ."""
     out = []
     for step, a, b in STEPS:
         if a not in results or b not in results:
             continue
         row = {"step": step, "from": a, "to": b}
-        signs = set()
         for key in keys:
             deltas = [rb[key] - ra[key] for ra, rb in zip(results[a], results[b])]  # one per seed
-            row[key] = {"deltas": deltas, "mean": float(np.mean(deltas))}
-            signs |= {1 if d > 0 else -1 if d < 0 else 0 for d in deltas}
-        row["verdict"] = "helps" if signs == {1} else "hurts" if signs == {-1} else "unclear"
+            row[key] = {"deltas": deltas, "mean": float(np.mean(deltas)), "verdict": _verdict(deltas, tol)}
+        per_key = {row[key]["verdict"] for key in keys}
+        row["verdict"] = per_key.pop() if len(per_key) == 1 else "unclear"
         out.append(row)
     return out
 
@@ -204,7 +219,8 @@ def verdicts_markdown(verdicts: List[Dict]) -> str:
     ]
     for v in verdicts:
         cells = [
-            ", ".join(f"{d:+.3f}" for d in v[k]["deltas"]) + f" (mean {v[k]['mean']:+.3f})" for k in ("pdms", "epdms")
+            ", ".join(f"{d:+.3f}" for d in v[k]["deltas"]) + f" (mean {v[k]['mean']:+.3f}): {v[k]['verdict']}"
+            for k in ("pdms", "epdms")
         ]
         lines.append(f"| {v['step']} | {v['from']} -> {v['to']} | {cells[0]} | {cells[1]} | {v['verdict']} |")
     return "\n".join(lines) + "\n"
@@ -227,7 +243,11 @@ def results_markdown(summary: Dict, meta: Dict, verdicts: Optional[List[Dict]] =
         cells = [f"{m[k]['mean']:.3f} +- {m[k]['std']:.3f}" for k in keys]
         lines.append(f"| {LABELS.get(name, name)} | " + " | ".join(cells) + " |")
     if verdicts:
-        lines += ["", "Each step, paired by seed (helps / hurts: every seed agrees on both scores):", ""]
+        rule = (
+            f"helps / hurts: every seed moves the score the same way by more than {VERDICT_TOLERANCE}; no change: no"
+            " seed moves it by more; the step's verdict needs both scores to agree"
+        )
+        lines += ["", f"Each step, paired by seed ({rule}):", ""]
         lines.append(verdicts_markdown(verdicts))
     return "\n".join(lines) + "\n"
 
