@@ -52,8 +52,7 @@ def test_step_verdicts_pair_seeds_and_need_every_seed_to_agree():
     tiny = step_verdicts({"A0": runs(0.6, 0.6, 0.6), "A1": runs(0.6001, 0.6002, 0.6001)})[0]
     assert tiny["verdict"] == "no change" and tiny["pdms"]["verdict"] == "no change"
     # the scores disagree: PDMS helps on every seed, EPDMS does not move on one -> the step is unclear
-    mixed = step_verdicts({"A0": runs(0.5, 0.5, 0.5), "A1": [{"pdms": 0.55, "epdms": e} for e in (0.45, 0.45, 0.401)]})[
-        0
-    ]
+    mixed_a1 = [{"pdms": 0.55, "epdms": e} for e in (0.45, 0.45, 0.401)]
+    mixed = step_verdicts({"A0": runs(0.5, 0.5, 0.5), "A1": mixed_a1})[0]
     assert mixed["pdms"]["verdict"] == "helps" and mixed["epdms"]["verdict"] == "unclear"
     assert mixed["verdict"] == "unclear" and "): helps" in verdicts_markdown([mixed])

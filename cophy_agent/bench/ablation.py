@@ -185,9 +185,9 @@ VERDICT_TOLERANCE = 0.005
 
 def _verdict(deltas: Sequence[float], tol: float) -> str:
     signs = {1 if d > tol else -1 if d < -tol else 0 for d in deltas}
-    return {frozenset({1}): "helps", frozenset({-1}): "hurts", frozenset({0}): "no change"}.get(
-        frozenset(signs), "unclear"
-    )
+    if len(signs) > 1:
+        return "unclear"
+    return {1: "helps", -1: "hurts", 0: "no change"}[signs.pop()]
 
 
 def step_verdicts(
