@@ -50,8 +50,8 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
     c = model.tokenizer(enc_bev)
     encoded = {"bev_tokens": enc_bev, "status_token": enc_status, "ego_status": features["status_feature"]}
     cands = model.refine(encoded, c)
-    maps, egos = model.world_model(enc_bev, model.traj_encoder(cands), c)
-    e0 = model.traj_encoder(cands)
+    e0 = model.traj_encoder(cands)  # (B, N, d): shared by the WM and the physical score, as in plan()
+    maps, egos = model.world_model(enc_bev, e0, c)
     s_phy = model.physical_head(maps, egos, enc_status, e0)
     s_co = model.cognitive_scorer(cands, c)
     index = hierarchical_select(s_phy.softmax(-1), s_co, model.cfg.selection_threshold)

@@ -38,9 +38,10 @@ def labelled_forward(model: CoPhyModel, features):
     with record_function("## refiner (+TE)"):
         cands = model.refine(encoded, c)
     with record_function("## world model (+TE)"):
-        maps, egos = model.world_model(bev, model.traj_encoder(cands), c)
+        e0 = model.traj_encoder(cands)  # (B, N, d): once, for the WM and the physical score, as in plan()
+        maps, egos = model.world_model(bev, e0, c)
     with record_function("## physical score"):
-        s_phy = model.physical_head(maps, egos, status, model.traj_encoder(cands))
+        s_phy = model.physical_head(maps, egos, status, e0)
     with record_function("## cognitive score"):
         s_co = model.cognitive_scorer(cands, c)
     from cophy_agent.model.selection import hierarchical_select
