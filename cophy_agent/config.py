@@ -145,6 +145,10 @@ class CoPhyConfig:
     wm_layers: int = 2
     decoder_channels: Tuple[int, ...] = (128, 64, 64, 32, 32)  # one x2 upsampling stage each
     score_channels: int = 128
+    # the physical score also reads each candidate's offset from T_kin, T_hat - T_kin (scaled by
+    # refiner_offset_norm): with the kinematic prior on, how far a candidate leaves the current kinematics is
+    # what separates it from the expert at 1-2 s; needs refiner_kinematic_prior
+    score_kinematic_offset: bool = False
     trajectory_norm: Tuple[float, float, float] = (32.0, 16.0, 1.0)  # x, y, heading scales of TE / regressors
     # x, y, heading scales of the refiner's offsets: residuals to a prototype are ~1 m, and with the trajectory's
     # 32 m scale one optimiser step moved every candidate by metres
@@ -327,6 +331,11 @@ class CoPhyConfig:
         if len(self.kinematic_gate_init) != 2:
             raise ValueError(
                 f"kinematic_gate_init takes two gate logits (first pose, last pose), got {self.kinematic_gate_init!r}"
+            )
+        if self.score_kinematic_offset and not self.refiner_kinematic_prior:
+            raise ValueError(
+                "score_kinematic_offset reads T_hat - T_kin, which needs refiner_kinematic_prior: true "
+                "(set both, or score_kinematic_offset: false)"
             )
         if self.traj_loss_candidates not in ("nearest", "all", "nearest+selected"):
             raise ValueError(

@@ -61,6 +61,32 @@ def test_every_output_has_the_documented_shape(batch):
     assert enc["ego_status"].shape == (b, cfg.status_dim)
 
 
+def test_physical_score_reads_the_offset_from_the_kinematic_prior(batch):
+    cfg = small_config(vocab_path=batch["vocab"])
+    with pytest.raises(ValueError, match="refiner_kinematic_prior"):
+        cfg.replace(score_kinematic_offset=True)  # T_kin exists only with the prior
+    agent = CoPhyAgent(cfg.replace(refiner_kinematic_prior=True, score_kinematic_offset=True)).eval()
+    head = agent.model.physical_head
+    seen = {}
+    plain_forward = head.forward
+
+    def spy(maps, egos, status, e0, kinematic_offset=None):
+        seen["offset"], seen["args"] = kinematic_offset, (maps, egos, status, e0)
+        return plain_forward(maps, egos, status, e0, kinematic_offset)
+
+    head.forward = spy
+    with torch.no_grad():
+        out = agent(batch["features"])
+    b = out["candidates"].shape[0]
+    assert seen["offset"].shape == (b, N, 8, 3)  # T_hat - T_kin per candidate
+    torch.testing.assert_close(seen["offset"], out["candidates"] - out["kinematic_trajectory"][:, None])
+    with torch.no_grad():  # the offset changes the logits, and the head refuses to score without it
+        moved = plain_forward(*seen["args"], seen["offset"] + torch.tensor([1.0, 0.0, 0.0]))
+        assert (moved - plain_forward(*seen["args"], seen["offset"])).abs().max() > 1e-4
+        with pytest.raises(ValueError, match="kinematic_offset"):
+            plain_forward(*seen["args"])
+
+
 def overfit(agent: CoPhyAgent, features, targets, steps: int = 60):
     """``steps`` AdamW steps of L_IL on one batch; returns the loss terms of every step."""
     opt = torch.optim.AdamW(agent.parameters(), lr=agent.config.lr)

@@ -71,7 +71,10 @@ class CoPhyModel(nn.Module):
         scored = candidates if self.cfg.score_gradient_to_refiner else candidates.detach()
         e0 = self.traj_encoder(scored)  # (B, N, d)
         maps, egos = self.world_model(bev, e0, c)
-        s_phy_logits = self.physical_head(maps, egos, status, e0)  # (B, N)
+        offset = None  # T_hat - T_kin (B, N, T, 3); T_kin is trained by L_kin alone
+        if self.cfg.score_kinematic_offset:
+            offset = scored - kinematic.detach()[:, None]
+        s_phy_logits = self.physical_head(maps, egos, status, e0, offset)  # (B, N)
         out = {} if kinematic is None else {"kinematic_trajectory": kinematic}
         return {
             **out,

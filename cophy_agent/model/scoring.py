@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import List
+from typing import List, Optional
 
 import torch
 from torch import nn
@@ -14,7 +14,8 @@ from cophy_agent.model.cognition import mlp
 class PhysicalScoreHead(nn.Module):
     """Maps K imagined states (B, N, T, d), the ego features e_0 = TE(T_hat) and e_1..e_K (B, N, d) and the
     ego-status token (B, d) to logits (B, N) (softmax over N).  e_0 and the status token let the score check
-    a candidate's own kinematics against the current speed and command."""
+    a candidate's own kinematics against the current speed and command; with ``score_kinematic_offset`` it
+    also reads an embedding of the candidate's offset from the kinematic prior, T_hat - T_kin (B, N, T, 3)."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
@@ -29,10 +30,17 @@ class PhysicalScoreHead(nn.Module):
             nn.ReLU(inplace=True),
             nn.AdaptiveAvgPool2d(1),
         )
-        self.head = mlp([c + (cfg.wm_steps + 2) * cfg.d_model, cfg.d_model, 1])
+        self.offset_proj = mlp([3 * cfg.num_poses, cfg.d_model, cfg.d_model]) if cfg.score_kinematic_offset else None
+        extra = cfg.d_model if cfg.score_kinematic_offset else 0
+        self.head = mlp([c + (cfg.wm_steps + 2) * cfg.d_model + extra, cfg.d_model, 1])
 
     def forward(
-        self, maps: List[torch.Tensor], egos: List[torch.Tensor], status: torch.Tensor, e0: torch.Tensor
+        self,
+        maps: List[torch.Tensor],
+        egos: List[torch.Tensor],
+        status: torch.Tensor,
+        e0: torch.Tensor,
+        kinematic_offset: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
         b, n, t, d = maps[0].shape
         g = self.cfg.bev_grid
@@ -41,4 +49,10 @@ class PhysicalScoreHead(nn.Module):
         vec = self.compress(grid).flatten(1)  # (B*N, c)
         ego = torch.cat([e0] + list(egos), dim=-1).reshape(b * n, -1)  # (B*N, (K+1)*d)
         state = status[:, None].expand(b, n, -1).reshape(b * n, -1)  # (B*N, d)
-        return self.head(torch.cat([vec, ego, state], dim=-1)).reshape(b, n)
+        parts = [vec, ego, state]
+        if self.offset_proj is not None:
+            if kinematic_offset is None:
+                raise ValueError("score_kinematic_offset is on: pass kinematic_offset = T_hat - T_kin (B, N, T, 3)")
+            scale = kinematic_offset.new_tensor(self.cfg.refiner_offset_norm)
+            parts.append(self.offset_proj((kinematic_offset / scale).flatten(-2)).reshape(b * n, -1))  # (B*N, d)
+        return self.head(torch.cat(parts, dim=-1)).reshape(b, n)

@@ -132,6 +132,10 @@ config:
   wm_layers: 2
   decoder_channels: [128, 64, 64, 32, 32]  # one x2 upsampling stage each
   score_channels: 128
+  # the physical score also reads each candidate's offset from T_kin, T_hat - T_kin (scaled by
+  # refiner_offset_norm): with the kinematic prior on, how far a candidate leaves the current kinematics is
+  # what separates it from the expert at 1-2 s; needs refiner_kinematic_prior
+  score_kinematic_offset: false
   trajectory_norm: [32.0, 16.0, 1.0]  # x, y, heading scales of TE / regressors
   # x, y, heading scales of the refiner's offsets: residuals to a prototype are ~1 m, and with the trajectory's
   # 32 m scale one optimiser step moved every candidate by metres
