@@ -4,7 +4,8 @@
         --checkpoint outputs/demo/runs/cophy/checkpoints/last.ckpt [--split test]
 
 Prints L2 at 1-4 s of the selected trajectory, the best refined candidate, the refined candidate of the
-prototype nearest the expert and that prototype unrefined (cophy_agent/eval/candidates.py), as markdown.
+prototype nearest the expert, that prototype unrefined and, with the kinematic prior, T_kin
+(cophy_agent/eval/candidates.py), as markdown.
 """
 
 from __future__ import annotations

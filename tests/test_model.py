@@ -347,3 +347,10 @@ def test_candidate_decomposition_separates_refiner_and_selection(trained, batch)
     )
     assert 0.0 <= result["selected_is_nearest"] <= 1.0
     assert "| best candidate |" in decomposition_markdown(result, agent.config.interval_length)
+    assert "kinematic_prior" not in rows  # the T_kin row only exists with the prior
+    kin_agent = CoPhyAgent(agent.config.replace(refiner_kinematic_prior=True))
+    kin_rows = candidate_decomposition(kin_agent, pairs, batch_size=4)["l2_per_pose"]
+    with torch.no_grad():
+        kin = kin_agent.eval()(features)["kinematic_trajectory"]  # (B, T, 3)
+    expected = (kin[..., :2] - expert[..., :2]).norm(dim=-1).mean(0).numpy()
+    np.testing.assert_allclose(np.asarray(kin_rows["kinematic_prior"]), expected, rtol=1e-5)

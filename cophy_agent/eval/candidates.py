@@ -4,7 +4,8 @@ For each scene of a dataset, L2 to the expert per pose of four trajectories: the
 the N refined candidates (an oracle choice), the refined candidate of the prototype nearest the expert (the
 one L_traj trains) and that prototype unrefined.  If the nearest prototype's refined candidate is no better
 than the prototype, the refiner is not learning; if the best candidate is much better than the selected one,
-the scores are the bottleneck.
+the scores are the bottleneck.  With the refiner's kinematic prior a fifth row, T_kin itself (the ego-status
+regression every candidate's first second follows).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import torch
 from cophy_agent.losses import trajectory_distance
 
 ROWS = ("selected", "best_candidate", "nearest_prototype_refined", "nearest_prototype")
+KINEMATIC_ROW = "kinematic_prior"  # T_kin, only with refiner_kinematic_prior
 
 
 @torch.no_grad()
@@ -25,7 +27,8 @@ def candidate_decomposition(agent, dataset, batch_size: int = 16) -> Dict:
     candidates' and the prototypes' final positions."""
     agent.eval()
     model = agent.model
-    sums = {k: 0.0 for k in ROWS}
+    keys = ROWS + ((KINEMATIC_ROW,) if agent.config.refiner_kinematic_prior else ())
+    sums = {k: 0.0 for k in keys}
     same, spread_c, spread_p, count = 0.0, 0.0, 0.0, 0
     for features, targets in torch.utils.data.DataLoader(dataset, batch_size=batch_size):
         out = agent(features)
@@ -41,6 +44,8 @@ def candidate_decomposition(agent, dataset, batch_size: int = 16) -> Dict:
             "nearest_prototype_refined": cands[rows, nearest],
             "nearest_prototype": protos[rows, nearest],
         }
+        if KINEMATIC_ROW in sums:
+            picked[KINEMATIC_ROW] = out["kinematic_trajectory"]  # (B, T, 3)
         for key, traj in picked.items():
             sums[key] = sums[key] + (traj[..., :2] - expert[..., :2]).norm(dim=-1).sum(dim=0)  # (T,)
         same += float((out["selected_index"] == nearest).sum())
@@ -63,7 +68,7 @@ def decomposition_markdown(result: Dict, interval: float) -> str:
     secs = (1, 2, 3, 4)
     idx = [round(s / interval) - 1 for s in secs]
     lines = ["| trajectory | " + " | ".join(f"L2 {s} s" for s in secs) + " |", "|---" * (len(secs) + 1) + "|"]
-    for key in ROWS:
+    for key in result["l2_per_pose"]:
         vals = result["l2_per_pose"][key]
         cells = " | ".join(f"{vals[i]:.2f}" for i in idx if i < len(vals))
         lines.append(f"| {key.replace('_', ' ')} | {cells} |")
