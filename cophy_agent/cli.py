@@ -331,6 +331,7 @@ def cmd_bench(args) -> int:
         batch_size=args.batch_size,
         rows=args.rows,
         progress=not args.quiet,
+        overrides=parse_overrides(args.set),
     )
     print(json.dumps(result["meta"], indent=2))
     print(open(os.path.join(args.out, "results.md")).read())
@@ -434,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
     p.add_argument("--out", default=DEFAULT_OUT)
     p.add_argument("--scenes", type=int, default=1000)
-    p.add_argument("--minutes", type=float, default=25.0, help="IL training budget for all planners together")
+    p.add_argument("--minutes", type=float, default=35.0, help="IL training budget for all planners together")
     p.add_argument("--rl-minutes", type=float, default=6.0, help="budget of the GRPO stage after CoPhy's IL")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--camera-hw", type=_hw, default=(270, 480), help="camera size HxW for the demo world")
@@ -456,6 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rl-epochs", type=int, default=1, help="GRPO epochs of the B rows")
     p.add_argument("--batch-size", type=int, default=4, help="IL and RL batch size of every row")
     p.add_argument("--rows", nargs="+", default=None, help="a subset of A0 A1 A2 B1 B2 B3 K1 K4")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="a CoPhyConfig field of every row")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_bench)
 

@@ -136,8 +136,9 @@ class CoPhyConfig:
     refiner_ego_status: bool = True
     # a kinematic prior inside pi_theta: an ego-status MLP regresses one trajectory T_kin (trained by L_kin) and
     # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init.
-    # Off by default: it lowers L2 at 1-2 s and collisions but raises the off-road rate and lowers the
-    # PDMS / EPDMS proxies; the gate hardly learns, so its start below decides (docs/model.md, docs/results.md)
+    # Not in the paper, so off in the paper preset; on in the tiny preset, whose few hundred CPU steps leave
+    # the offsets near zero: it lowers L2 at 1-2 s but raises the off-road rate and lowers the PDMS / EPDMS
+    # proxies; the gate hardly learns, so its start below decides (docs/model.md, docs/results.md)
     refiner_kinematic_prior: bool = False
     # initial gate logits g at the first and the last pose, linear in between (the same for x, y, heading):
     # the first second follows the current kinematics, the horizon's end the prototypes (their spread)
@@ -278,7 +279,8 @@ class CoPhyConfig:
 
     @classmethod
     def tiny(cls, **overrides) -> CoPhyConfig:
-        """A model of about a million parameters that trains on a CPU in minutes."""
+        """A model of about a million parameters that trains on a CPU in minutes, with the kinematic prior and
+        a sharper physical-score target (what its short training needs to select well)."""
         values = dict(
             image_backbone="tiny_resnet",
             lidar_backbone="tiny_resnet",
@@ -298,6 +300,13 @@ class CoPhyConfig:
             max_epochs=8,
             warmup_epochs=0.5,
             batch_size=16,
+            # the plan's first seconds on a CPU budget (docs/results.md, "The tiny preset's selection"): every
+            # candidate starts from the ego-status regression T_kin (gate 0.99 at 0.5 s, 0.83 at 2 s, 0.05 at
+            # 4 s), the physical score reads T_hat - T_kin, and its target is sharper than the paper's exp(-d)
+            refiner_kinematic_prior=True,
+            kinematic_gate_init=(5.0, -3.0),
+            score_kinematic_offset=True,
+            phy_sigma=0.5,
         )
         values.update(overrides)
         return cls(**values)

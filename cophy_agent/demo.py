@@ -22,7 +22,7 @@ from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
 from cophy_agent.io_utils import atomic_write_text
 
 # share of the training budget per planner (all train the same number of epochs; the budget is a safety stop)
-BUDGET_SHARES = {"cophy": 0.65, "transfuser_style": 0.3, "ego_status_mlp": 0.05}
+BUDGET_SHARES = {"cophy": 0.7, "transfuser_style": 0.25, "ego_status_mlp": 0.05}
 # the demo's GRPO stage on the tiny preset (the paper's lr 1e-5 over 10 epochs is for the full model)
 DEMO_RL = {"rl_lr": 3e-4, "rl_max_epochs": 2}
 
@@ -32,7 +32,7 @@ def run_demo(
     scenes: int = 1000,
     seed: int = 0,
     camera_hw: Tuple[int, int] = (270, 480),
-    minutes: float = 25.0,
+    minutes: float = 35.0,
     rl_minutes: float = 6.0,
     quiet: bool = False,
 ) -> Dict:

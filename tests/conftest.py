@@ -125,6 +125,11 @@ def small_config(**kw) -> CoPhyConfig:
         image_token_grid=(1, 4),
         lr=3e-3,
         co_num_negatives=3,
+        # the paper's planner (tiny() turns the kinematic prior on): tests that need those options set them
+        refiner_kinematic_prior=False,
+        kinematic_gate_init=CoPhyConfig.kinematic_gate_init,
+        score_kinematic_offset=False,
+        phy_sigma=CoPhyConfig.phy_sigma,
     )
     values.update(kw)
     return CoPhyConfig.tiny(**values)

@@ -5,12 +5,22 @@ from __future__ import annotations
 import json
 import os
 
+import pytest
+
 from cophy_agent.bench.ablation import run_ablation
 
 
 def test_ablation_trains_each_row_per_seed_resumes_and_writes_table_and_plot(tmp_path):
     out = str(tmp_path / "ablation")
-    kwargs = dict(scenes=20, seeds=[0, 1], epochs=1, rl_epochs=1, rows=["A0", "B3"], baselines=("constant_velocity",))
+    kwargs = dict(
+        scenes=20,
+        seeds=[0, 1],
+        epochs=1,
+        rl_epochs=1,
+        rows=["A0", "B3"],
+        baselines=("constant_velocity",),
+        overrides={"phy_sigma": 0.7},
+    )
     result = run_ablation(out, progress=False, **kwargs)
     rows = result["rows"]
     assert set(rows) == {"constant_velocity", "A0", "A2", "B3"}  # B3 brought its IL row A2
@@ -22,8 +32,9 @@ def test_ablation_trains_each_row_per_seed_resumes_and_writes_table_and_plot(tmp
         os.path.join("A2", "seed1", "checkpoints", "last.ckpt")
     )
     a0 = json.load(open(os.path.join(out, "runs", "A0", "seed0", "config.json")))["config"]
-    assert a0["w_distill"] == 0.0 and a0["w_co"] == 0.0
+    assert a0["w_distill"] == 0.0 and a0["w_co"] == 0.0 and a0["phy_sigma"] == 0.7  # --set reaches every row
     table = open(os.path.join(out, "results.md")).read()
+    assert "tiny preset (phy_sigma=0.7)" in table
     assert "A0 physical score only" in table and "B3 A2 + both RL" in table and "+-" in table
     assert os.path.getsize(os.path.join(out, "ablation.png")) > 0
     assert [s["step"] for s in result["steps"]] == ["+ both RL"]  # the one step whose two rows ran
@@ -31,6 +42,9 @@ def test_ablation_trains_each_row_per_seed_resumes_and_writes_table_and_plot(tmp
     stamp = os.path.getmtime(os.path.join(out, "runs", "A2", "seed0", "metrics.json"))
     again = run_ablation(out, progress=False, **kwargs)
     assert again["rows"] == rows and os.path.getmtime(os.path.join(out, "runs", "A2", "seed0", "metrics.json")) == stamp
+    # resuming with other settings would mix their runs with these: refused, naming what changed
+    with pytest.raises(ValueError, match=r"overrides: .*phy_sigma"):
+        run_ablation(out, progress=False, **{**kwargs, "overrides": {"phy_sigma": 1.0}})
 
 
 def test_step_verdicts_pair_seeds_and_need_every_seed_to_agree():

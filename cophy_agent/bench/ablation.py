@@ -87,8 +87,10 @@ def run_ablation(
     world_seed: int = 0,
     camera_hw=(135, 240),
     progress: bool = True,
+    overrides: Optional[Dict] = None,
 ) -> Dict:
-    """Train and score every (row, seed); write ``out/results.json``, ``out/results.md`` and ``out/ablation.png``."""
+    """Train and score every (row, seed); write ``out/results.json``, ``out/results.md`` and ``out/ablation.png``.
+    ``overrides``: CoPhyConfig fields set on the tiny preset for every row (``cophy bench ablation --set``)."""
     from cophy_agent.cli import split_counts
     from cophy_agent.data.features import CoPhyFeatureBuilder
     from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
@@ -109,6 +111,19 @@ def run_ablation(
         batch_size=batch_size,  # small batches: more updates for the same compute at this budget
         rl_max_epochs=rl_epochs,
         rl_lr=3e-4,
+        **(overrides or {}),
+    )
+    check_settings(
+        out,
+        {
+            "scenes": scenes,
+            "epochs": epochs,
+            "rl_epochs": rl_epochs,
+            "batch_size": batch_size,
+            "world_seed": world_seed,
+            "camera_hw": list(camera_hw),
+            "overrides": dict(overrides or {}),
+        },
     )
     data_dir = os.path.join(out, "data")
     write_dataset(
@@ -165,6 +180,7 @@ def run_ablation(
         "rl_epochs": rl_epochs,
         "batch_size": batch_size,
         "world_seed": world_seed,
+        "overrides": dict(overrides or {}),
         # this call's wall time: runs finished by an earlier call (resumed) are not counted again
         "seconds_this_call": round(time.perf_counter() - t_start, 1),
     }
@@ -226,12 +242,38 @@ def verdicts_markdown(verdicts: List[Dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def check_settings(out: str, settings: Dict) -> None:
+    """A resumed ablation must keep its budget and overrides (finished runs are reused): ``out/settings.json``
+    holds those of the first call; a different one raises."""
+    path = os.path.join(out, "settings.json")
+    if os.path.isfile(path):
+        before = json.load(open(path))
+        changed = sorted(k for k in set(before) | set(settings) if before.get(k) != settings.get(k))
+        if changed:
+            detail = ", ".join(f"{k}: {before.get(k)!r} -> {settings.get(k)!r}" for k in changed)
+            raise ValueError(
+                f"{out} was run with other settings ({detail}); its finished runs would be mixed with new ones: "
+                "use another --out, or the first call's settings"
+            )
+        return
+    os.makedirs(out, exist_ok=True)
+    atomic_write_text(path, json.dumps(settings, indent=2))
+
+
+def overrides_text(overrides: Optional[Dict]) -> str:
+    """`` (k=v, ...)`` for the markdown header, empty without overrides."""
+    if not overrides:
+        return ""
+    return " (" + ", ".join(f"{k}={json.dumps(v)}" for k, v in sorted(overrides.items())) + ")"
+
+
 def results_markdown(summary: Dict, meta: Dict, verdicts: Optional[List[Dict]] = None) -> str:
     """The ablation table: mean +- std over seeds of every proxy sub-score, raster PDMS, L2 3 s, collisions."""
     keys = TABLE_KEYS + ("raster_pdms", "l2_3s", "collision")
     lines = [
         f"Synthetic world (world seed {meta['world_seed']}, {meta['scenes']['train']} train / {meta['scenes']['test']}"
-        f" test scenes), tiny preset, {meta['epochs']} IL epochs (+{meta['rl_epochs']} RL) at batch"
+        f" test scenes), tiny preset{overrides_text(meta.get('overrides'))},"
+        f" {meta['epochs']} IL epochs (+{meta['rl_epochs']} RL) at batch"
         f" {meta.get('batch_size', 16)}, seeds {meta['seeds']};"
         " mean +- std over seeds. PDMS / EPDMS and their sub-scores are the local proxy from ground-truth geometry,"
         " not the official NAVSIM score.",

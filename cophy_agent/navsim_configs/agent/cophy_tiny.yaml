@@ -23,3 +23,8 @@ config:
   max_epochs: 8
   warmup_epochs: 0.5
   batch_size: 16
+  # the plan's first seconds on a CPU budget (docs/results.md): kinematic prior, offsets from it in the score
+  refiner_kinematic_prior: true
+  kinematic_gate_init: [5.0, -3.0]
+  score_kinematic_offset: true
+  phy_sigma: 0.5
