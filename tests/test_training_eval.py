@@ -103,6 +103,11 @@ def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
     assert cli_main(args[:8] + ["2"] + args[9:]) == 0
     second = json.loads(capsys.readouterr().out)
     assert second["resumed_from"].endswith("last.ckpt") and second["global_step"] > first["global_step"]
+    # resuming with another model setting is refused, naming the field (it would mix two models)
+    stamp = os.path.getmtime(second["last_checkpoint"])
+    assert cli_main(args[:8] + ["3"] + args[9:] + ["--set", "phy_sigma=0.7"]) == 2
+    assert "phy_sigma: 0.5 -> 0.7" in capsys.readouterr().err
+    assert os.path.getmtime(second["last_checkpoint"]) == stamp  # nothing written
     agent = load_trained_agent(second["last_checkpoint"])
     assert agent.name() == "cophy" and agent.config.num_prototypes == 8
     assert not torch.equal(agent.model.prototypes, torch.zeros_like(agent.model.prototypes))

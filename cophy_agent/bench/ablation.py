@@ -105,14 +105,14 @@ def run_ablation(
         if base and base not in rows:
             rows.insert(rows.index(r), base)
     counts = split_counts(scenes, (0.8, 0.1, 0.1))
-    base_cfg = CoPhyConfig.tiny(
+    base_values = dict(
         num_prototypes=min(CoPhyConfig.tiny().num_prototypes, max(8, counts["train"] // 4)),
         max_epochs=epochs,
         batch_size=batch_size,  # small batches: more updates for the same compute at this budget
         rl_max_epochs=rl_epochs,
         rl_lr=3e-4,
-        **(overrides or {}),
     )
+    base_cfg = CoPhyConfig.tiny(**{**base_values, **(overrides or {})})  # --set wins over the budget's values
     check_settings(
         out,
         {

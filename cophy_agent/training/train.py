@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import glob
+import json
 import os
 from typing import Dict, Optional, Sequence
 
@@ -36,6 +38,39 @@ def cached_dataset(agent, cache_dir: str, tokens: Sequence[str], in_memory: bool
 def last_checkpoint(out_dir: str) -> Optional[str]:
     path = os.path.join(out_dir, "checkpoints", "last.ckpt")
     return path if os.path.isfile(path) else None
+
+
+# what a resumed run may change: its length, its batch size, psi (calibrated after training) and paths (a moved
+# folder)
+RESUMABLE_CHANGES = ("max_epochs", "rl_max_epochs", "batch_size", "selection_threshold")
+
+
+def check_resume_config(ckpt_path: str, config) -> None:
+    """Resuming ``ckpt_path`` with a ``config`` other than the one stored in it (beyond ``RESUMABLE_CHANGES``
+    and path fields) would load weights into another model, or train one model under two settings: raise,
+    naming the fields."""
+    if config is None or not dataclasses.is_dataclass(config):
+        return
+    stored = torch.load(ckpt_path, map_location="cpu", weights_only=True).get("cophy_config")
+    if not stored:
+        return
+    stored = json.loads(json.dumps(stored))  # tuples and lists compare alike
+    now = json.loads(json.dumps(dataclasses.asdict(config)))
+    changed = sorted(
+        k
+        for k in set(now) | set(stored)
+        if k not in RESUMABLE_CHANGES
+        and not k.endswith(("_path", "_dir", "_checkpoint"))
+        and now.get(k) != stored.get(k)
+    )
+    if changed:
+        detail = ", ".join(f"{k}: {stored.get(k)!r} -> {now.get(k)!r}" for k in changed[:6])
+        more = f" and {len(changed) - 6} more" if len(changed) > 6 else ""
+        run_dir = os.path.dirname(os.path.dirname(ckpt_path))
+        raise ValueError(
+            f"{ckpt_path} was trained with another config ({detail}{more}); resuming it would mix two models: "
+            f"train into another folder, or delete {run_dir} to start over"
+        )
 
 
 def fit(
@@ -82,6 +117,8 @@ def fit(
         deterministic=False,
     )
     ckpt_path = last_checkpoint(out_dir) if resume else None
+    if ckpt_path:
+        check_resume_config(ckpt_path, getattr(agent, "config", None))
     trainer.fit(module, train_loader, val_loader, ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
     return {
