@@ -144,14 +144,18 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
 
     # ------------------------------------------------------------------ stages
     def _set_trainable(self) -> None:
-        """IL: everything but the RL policy's std trains; RL: only ``model.refiner.*`` (its std if learned)."""
+        """IL: everything but the RL policy's std trains; RL: only ``model.refiner.*`` (its std if learned) but
+        its kinematic prior: T_kin and the gate are an ego-status regression shared by every candidate, and
+        the policy gradient moved them (and so every plan) by metres in two epochs of the demo."""
         cfg = self._config
         for name, param in self.named_parameters():
             is_std = name.startswith("model.refiner.policy.")
             if cfg.stage == "il":
                 param.requires_grad_(not is_std)  # the Gaussian policy only exists for the RL stage
             else:
-                param.requires_grad_(name.startswith("model.refiner.") and (cfg.rl_learn_std or not is_std))
+                is_prior = name.startswith(("model.refiner.kinematic.", "model.refiner.kinematic_gate"))
+                policy = name.startswith("model.refiner.") and not is_prior
+                param.requires_grad_(policy and (cfg.rl_learn_std or not is_std))
 
     def frozen_modules(self) -> List[torch.nn.Module]:
         """Modules kept in eval mode during training (RL: everything but the refiner)."""

@@ -165,7 +165,8 @@ def test_gaussian_policy_log_prob_entropy_and_bounds(batch):
 
 
 def test_rl_step_trains_only_the_refiner(batch, tmp_path):
-    il_cfg = small_config(vocab_path=batch["vocab"])
+    # the tiny preset's planner: the kinematic prior (T_kin, gate) stays frozen with the rest
+    il_cfg = small_config(vocab_path=batch["vocab"], refiner_kinematic_prior=True, score_kinematic_offset=True)
     il = CoPhyAgent(il_cfg)
     ckpt = str(tmp_path / "il.ckpt")
     torch.save({"state_dict": {f"agent.{k}": v for k, v in il.state_dict().items()}}, ckpt)
@@ -186,6 +187,8 @@ def test_rl_step_trains_only_the_refiner(batch, tmp_path):
     assert torch.isfinite(loss)
     changed = {n for n, p in agent.named_parameters() if not torch.equal(p, before[n])}
     assert changed and all(n.startswith("model.refiner.") for n in changed)
+    prior = [n for n, _ in agent.named_parameters() if n.startswith("model.refiner.kinematic")]
+    assert prior and not changed.intersection(prior)  # T_kin's MLP and the gate did not move
     assert any(n.startswith("model.refiner.policy.") for n in changed)
     assert torch.equal(agent.model.prototypes, il.model.prototypes)
     terms = agent.last_loss_terms
