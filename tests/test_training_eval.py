@@ -136,3 +136,12 @@ def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
     assert set(results) == {"cophy", "constant_velocity", "expert"}
     assert results["expert"]["l2_3s"] == 0.0 and results["cophy"]["scenes"] == 3
     assert set(results["cophy"]["per_family"]) <= set(SCENARIO_FAMILIES)
+
+
+def test_a_resumed_run_reports_its_whole_training_time(tmp_path):
+    from cophy_agent.training.pipeline import record_train_seconds
+
+    run = str(tmp_path)
+    assert record_train_seconds(run, 1.5) == 1.5
+    assert record_train_seconds(run, 2.0) == 3.5  # the resumed call adds to the first one
+    assert json.load(open(os.path.join(run, "train_seconds.json")))["seconds"] == 3.5

@@ -140,7 +140,7 @@ def train_planner(
         seed=seed,
         progress=progress,
     )
-    info["train_seconds"] = time.perf_counter() - t0
+    info["train_seconds"] = record_train_seconds(out_dir, time.perf_counter() - t0)
     info["parameters"] = int(sum(p.numel() for p in agent.parameters()))
     if kind == "cophy" and val_set is not None and calibrate:
         selection = calibrate_threshold(agent, val_set)
@@ -150,6 +150,15 @@ def train_planner(
     info["agent"] = agent
     info["trained"] = True
     return info
+
+
+def record_train_seconds(out_dir: str, seconds: float) -> float:
+    """Add this call's training time to ``out_dir/train_seconds.json`` and return the run's total: a resumed
+    run reports all its training, not the few seconds a finished run takes to reload."""
+    path = os.path.join(out_dir, "train_seconds.json")
+    total = (json.load(open(path))["seconds"] if os.path.isfile(path) else 0.0) + seconds
+    atomic_write_text(path, json.dumps({"seconds": round(total, 3)}))
+    return total
 
 
 def run_selection_file(checkpoint_path: str) -> str:
