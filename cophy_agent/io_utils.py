@@ -1,4 +1,5 @@
-"""Atomic file writes: write to a temporary file in the same folder, then rename."""
+"""Atomic file writes (write to a temporary file in the same folder, then rename) and the comparison of
+settings stored beside a resumable job."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import gzip
 import os
 import pickle
 import tempfile
-from typing import Any
+from typing import Any, Callable, Dict
 
 
 def _atomic_write(path: str, write) -> str:
@@ -40,3 +41,11 @@ def dump_gzip_pickle(path: str, obj: Any, compresslevel: int = 1) -> str:
 def load_gzip_pickle(path: str) -> Any:
     with gzip.open(path, "rb") as handle:
         return pickle.load(handle)
+
+
+def describe_changes(before: Dict, now: Dict, ignore: Callable[[str], bool] = lambda key: False, limit: int = 6) -> str:
+    """``"key: old -> new, ..."`` for the keys whose values differ (``ignore``d keys skipped; at most ``limit``
+    listed, then a count); empty when nothing differs."""
+    changed = sorted(k for k in set(before) | set(now) if not ignore(k) and before.get(k) != now.get(k))
+    text = ", ".join(f"{k}: {before.get(k)!r} -> {now.get(k)!r}" for k in changed[:limit])
+    return text + (f" and {len(changed) - limit} more" if len(changed) > limit else "")

@@ -24,7 +24,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
-from cophy_agent.io_utils import atomic_write_text
+from cophy_agent.io_utils import atomic_write_text, describe_changes
 
 NO_FILTER = -1.01  # psi below every cosine: the cognitive score never filters
 
@@ -247,10 +247,8 @@ def check_settings(out: str, settings: Dict) -> None:
     holds those of the first call; a different one raises."""
     path = os.path.join(out, "settings.json")
     if os.path.isfile(path):
-        before = json.load(open(path))
-        changed = sorted(k for k in set(before) | set(settings) if before.get(k) != settings.get(k))
-        if changed:
-            detail = ", ".join(f"{k}: {before.get(k)!r} -> {settings.get(k)!r}" for k in changed)
+        detail = describe_changes(json.load(open(path)), settings)
+        if detail:
             raise ValueError(
                 f"{out} was run with other settings ({detail}); its finished runs would be mixed with new ones: "
                 "use another --out, or the first call's settings"

@@ -13,6 +13,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from cophy_agent.data.dataset import CachedFeatureTargetDataset
+from cophy_agent.io_utils import describe_changes
 from cophy_agent.training.lightning_module import AgentLightningModule
 
 
@@ -56,19 +57,13 @@ def check_resume_config(ckpt_path: str, config) -> None:
         return
     stored = json.loads(json.dumps(stored))  # tuples and lists compare alike
     now = json.loads(json.dumps(dataclasses.asdict(config)))
-    changed = sorted(
-        k
-        for k in set(now) | set(stored)
-        if k not in RESUMABLE_CHANGES
-        and not k.endswith(("_path", "_dir", "_checkpoint"))
-        and now.get(k) != stored.get(k)
+    detail = describe_changes(
+        stored, now, ignore=lambda k: k in RESUMABLE_CHANGES or k.endswith(("_path", "_dir", "_checkpoint"))
     )
-    if changed:
-        detail = ", ".join(f"{k}: {stored.get(k)!r} -> {now.get(k)!r}" for k in changed[:6])
-        more = f" and {len(changed) - 6} more" if len(changed) > 6 else ""
+    if detail:
         run_dir = os.path.dirname(os.path.dirname(ckpt_path))
         raise ValueError(
-            f"{ckpt_path} was trained with another config ({detail}{more}); resuming it would mix two models: "
+            f"{ckpt_path} was trained with another config ({detail}); resuming it would mix two models: "
             f"train into another folder, or delete {run_dir} to start over"
         )
 
