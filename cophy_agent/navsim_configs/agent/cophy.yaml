@@ -123,8 +123,9 @@ config:
   refiner_ego_status: true
   # a kinematic prior inside pi_theta: an ego-status MLP regresses one trajectory T_kin (trained by L_kin) and
   # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init.
-  # Off by default: it lowers L2 at 1-2 s and collisions but raises the off-road rate and lowers the
-  # PDMS / EPDMS proxies; the gate hardly learns, so its start below decides (docs/model.md, docs/results.md)
+  # Not in the paper, so off in the paper preset; on in the tiny preset, whose few hundred CPU steps leave
+  # the offsets near zero: it lowers L2 at 1-2 s but raises the off-road rate and lowers the PDMS / EPDMS
+  # proxies; the gate hardly learns, so its start below decides (docs/model.md, docs/results.md)
   refiner_kinematic_prior: false
   # initial gate logits g at the first and the last pose, linear in between (the same for x, y, heading):
   # the first second follows the current kinematics, the horizon's end the prototypes (their spread)
