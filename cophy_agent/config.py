@@ -34,6 +34,12 @@ BEV_CLASS_NAMES: Tuple[str, ...] = (
 )
 
 
+def is_path_field(name: str) -> bool:
+    """CoPhyConfig fields that hold a path (``*_path``, ``*_dir``, ``*_checkpoint``): read from the environment
+    in the NAVSIM yaml, free to differ when a run resumes from a moved folder."""
+    return name.endswith(("_path", "_dir", "_checkpoint"))
+
+
 @dataclass
 class CoPhyConfig:
     """Every constant of the CoPhy agent.  Units: metres, seconds, radians."""

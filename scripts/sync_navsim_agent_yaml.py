@@ -20,16 +20,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cophy_agent.config import CoPhyConfig  # noqa: E402
+from cophy_agent.config import CoPhyConfig, is_path_field  # noqa: E402
 
 YAML_PATH = ROOT / "cophy_agent" / "navsim_configs" / "agent" / "cophy.yaml"
 CONFIG_SOURCE = ROOT / "cophy_agent" / "config.py"
 HEADER_END = "config:\n  _target_: cophy_agent.config.CoPhyConfig\n  _convert_: 'all'\n"
 EXACT_COMMENTS = {"camera_crop_rows": "28 / 1080: ", "camera_crop_cols_side": "416 / 1920: "}
-
-
-def is_path_field(name: str) -> bool:
-    return name.endswith(("_path", "_dir", "_checkpoint"))
 
 
 def config_block() -> str:

@@ -12,6 +12,7 @@ import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from cophy_agent.config import is_path_field
 from cophy_agent.data.dataset import CachedFeatureTargetDataset
 from cophy_agent.io_utils import describe_changes
 from cophy_agent.training.lightning_module import AgentLightningModule
@@ -57,9 +58,7 @@ def check_resume_config(ckpt_path: str, config) -> None:
         return
     stored = json.loads(json.dumps(stored))  # tuples and lists compare alike
     now = json.loads(json.dumps(dataclasses.asdict(config)))
-    detail = describe_changes(
-        stored, now, ignore=lambda k: k in RESUMABLE_CHANGES or k.endswith(("_path", "_dir", "_checkpoint"))
-    )
+    detail = describe_changes(stored, now, ignore=lambda k: k in RESUMABLE_CHANGES or is_path_field(k))
     if detail:
         run_dir = os.path.dirname(os.path.dirname(ckpt_path))
         raise ValueError(
