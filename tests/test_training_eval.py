@@ -145,3 +145,27 @@ def test_a_resumed_run_reports_its_whole_training_time(tmp_path):
     assert record_train_seconds(run, 1.5) == 1.5
     assert record_train_seconds(run, 2.0) == 3.5  # the resumed call adds to the first one
     assert json.load(open(os.path.join(run, "train_seconds.json")))["seconds"] == 3.5
+
+
+@pytest.mark.parametrize("torch_has_mmap", [True, False])
+def test_resume_check_reads_the_stored_config_with_or_without_mmap(tmp_path, monkeypatch, torch_has_mmap):
+    import dataclasses
+
+    from cophy_agent.training.train import check_resume_config
+
+    config = CoPhyConfig.tiny()
+    ckpt = str(tmp_path / "run" / "checkpoints" / "last.ckpt")
+    os.makedirs(os.path.dirname(ckpt))
+    torch.save({"state_dict": {"w": torch.zeros(3)}, "cophy_config": dataclasses.asdict(config)}, ckpt)
+    if not torch_has_mmap:  # torch < 2.1 (NAVSIM's pin) has no mmap argument: the check falls back to a plain load
+        real_load = torch.load
+
+        def load_without_mmap(*args, **kwargs):
+            if "mmap" in kwargs:
+                raise TypeError("load() got an unexpected keyword argument 'mmap'")
+            return real_load(*args, **kwargs)
+
+        monkeypatch.setattr(torch, "load", load_without_mmap)
+    check_resume_config(ckpt, dataclasses.replace(config, max_epochs=config.max_epochs + 5))  # resumable
+    with pytest.raises(ValueError, match=r"phy_sigma: 0\.5 -> 0\.7"):
+        check_resume_config(ckpt, dataclasses.replace(config, phy_sigma=0.7))

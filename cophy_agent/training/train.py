@@ -53,7 +53,11 @@ def check_resume_config(ckpt_path: str, config) -> None:
     naming the fields."""
     if config is None or not dataclasses.is_dataclass(config):
         return
-    stored = torch.load(ckpt_path, map_location="cpu", weights_only=True).get("cophy_config")
+    try:  # mmap: only the pickle is read, the weights stay on disk (the paper preset's are hundreds of MB)
+        checkpoint = torch.load(ckpt_path, map_location="cpu", weights_only=True, mmap=True)
+    except TypeError:  # torch < 2.1 has no mmap
+        checkpoint = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    stored = checkpoint.get("cophy_config")
     if not stored:
         return
     stored = json.loads(json.dumps(stored))  # tuples and lists compare alike
