@@ -4,6 +4,7 @@ settings stored beside a resumable job."""
 from __future__ import annotations
 
 import gzip
+import json
 import os
 import pickle
 import tempfile
@@ -49,3 +50,9 @@ def describe_changes(before: Dict, now: Dict, ignore: Callable[[str], bool] = la
     changed = sorted(k for k in set(before) | set(now) if not ignore(k) and before.get(k) != now.get(k))
     text = ", ".join(f"{k}: {before.get(k)!r} -> {now.get(k)!r}" for k in changed[:limit])
     return text + (f" and {len(changed) - limit} more" if len(changed) > limit else "")
+
+
+def read_json(path: str) -> Any:
+    """The JSON document at ``path`` (the file closed after reading)."""
+    with open(path) as handle:
+        return json.load(handle)

@@ -37,6 +37,8 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
+from cophy_agent.io_utils import read_json
+
 # official CSV column -> proxy key, for each NAVSIM version
 V11_COLUMNS = {
     "no_at_fault_collisions": "nc",
@@ -394,7 +396,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     agent.initialize()
     navsim_loader = navsim_scene_loader(args.data, agent.get_sensor_config())
     tokens = sorted(navsim_loader.tokens)
-    expected = set(json.load(open(os.path.join(args.data, "cophy_splits.json")))["tokens"]["test"])
+    expected = set(read_json(os.path.join(args.data, "cophy_splits.json"))["tokens"]["test"])
     csv_tokens = {t for rows in list(official_v11.values()) + list(official_main.values()) for t in rows}
     print(
         f"{len(tokens)} NAVSIM test tokens; cophy_splits.json: {len(expected)}; CSVs: {len(csv_tokens)}; "

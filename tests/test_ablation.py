@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import os
 
 import pytest
 
 from cophy_agent.bench.ablation import run_ablation
+from cophy_agent.io_utils import read_json
 
 
 def test_ablation_trains_each_row_per_seed_resumes_and_writes_table_and_plot(tmp_path):
@@ -27,11 +27,11 @@ def test_ablation_trains_each_row_per_seed_resumes_and_writes_table_and_plot(tmp
     for name, m in rows.items():
         assert 0.0 <= m["pdms"]["mean"] <= 1.0 and m["pdms"]["std"] >= 0.0, name
     assert rows["constant_velocity"]["pdms"]["std"] == 0.0  # nothing trained: identical over seeds
-    b3 = json.load(open(os.path.join(out, "runs", "B3", "seed1", "config.json")))["config"]
+    b3 = read_json(os.path.join(out, "runs", "B3", "seed1", "config.json"))["config"]
     assert b3["stage"] == "rl" and b3["rl_init_checkpoint"].endswith(
         os.path.join("A2", "seed1", "checkpoints", "last.ckpt")
     )
-    a0 = json.load(open(os.path.join(out, "runs", "A0", "seed0", "config.json")))["config"]
+    a0 = read_json(os.path.join(out, "runs", "A0", "seed0", "config.json"))["config"]
     assert a0["w_distill"] == 0.0 and a0["w_co"] == 0.0 and a0["phy_sigma"] == 0.7  # --set reaches every row
     table = open(os.path.join(out, "results.md")).read()
     assert "tiny preset (phy_sigma=0.7)" in table

@@ -15,7 +15,7 @@ from cophy_agent.data.dataset import CachedFeatureTargetDataset, SceneFeatureTar
 from cophy_agent.data.features import CoPhyFeatureBuilder
 from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import build_vocabulary, load_vocabulary, save_vocabulary
-from cophy_agent.io_utils import load_gzip_pickle
+from cophy_agent.io_utils import load_gzip_pickle, read_json
 from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
 from cophy_agent.synthetic.world import SyntheticSceneLoader, record_to_scene
 
@@ -74,7 +74,7 @@ def test_vocabulary_clusters_and_round_trips(tmp_path):
     np.testing.assert_allclose(np.sort(vocab[:, -1, 0]), [8.0, 16.0, 24.0], atol=0.1)
     path, meta = save_vocabulary(str(tmp_path / "v.npy"), vocab, {"source": "test", "seed": 0, "count": 90})
     np.testing.assert_array_equal(load_vocabulary(path, num_prototypes=3, num_poses=8), vocab)
-    assert json.load(open(meta))["num_prototypes"] == 3
+    assert read_json(meta)["num_prototypes"] == 3
     with pytest.raises(ValueError, match="num_prototypes=4"):
         load_vocabulary(path, num_prototypes=4)
     with pytest.raises(ValueError, match="distinct trajectories"):
@@ -110,7 +110,7 @@ def test_dataset_on_disk_matches_generation_and_resumes(tmp_path, world_cfg, cfg
 def test_incomplete_dataset_is_refused(tmp_path, world_cfg, cfg):
     root = str(tmp_path / "d")
     write_dataset(root, world_cfg, 0, {"train": 1}, agent_sensors(cfg), progress=False)
-    manifest = json.load(open(os.path.join(root, "manifest.json")))
+    manifest = read_json(os.path.join(root, "manifest.json"))
     manifest["complete"] = False
     json.dump(manifest, open(os.path.join(root, "manifest.json"), "w"))
     with pytest.raises(ValueError, match="incomplete"):
@@ -141,7 +141,7 @@ def test_cli_synth_cache_vocab_viz(tmp_path, capsys):
             data,
             "scenes",
             "test",
-            json.load(open(os.path.join(data, "manifest.json")))["tokens"]["test"][0] + ".pkl.gz",
+            read_json(os.path.join(data, "manifest.json"))["tokens"]["test"][0] + ".pkl.gz",
         )
     )
     assert meta.split == "test"

@@ -28,6 +28,7 @@ from cophy_agent.cognition.captions import (  # noqa: E402
 from cophy_agent.cognition.prior_store import PriorStore, write_prior_store  # noqa: E402
 from cophy_agent.cognition.text_encoder import TextEncoder  # noqa: E402
 from cophy_agent.config import SyntheticWorldConfig  # noqa: E402
+from cophy_agent.io_utils import read_json  # noqa: E402
 from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset  # noqa: E402
 
 
@@ -164,7 +165,7 @@ def test_store_from_captions_round_trip_and_checks(dataset, tmp_path):
     token = source.tokens[3]
     assert store.text(token) == source.reference(token)
     np.testing.assert_allclose(store.embedding(token), encoder.encode([source.reference(token)])[0], atol=1e-6)
-    assert json.load(open(os.path.join(out, "teacher.json")))["teachers"] == ["synthetic:ground-truth"]
+    assert read_json(os.path.join(out, "teacher.json"))["teachers"] == ["synthetic:ground-truth"]
     with pytest.raises(ValueError, match="written with encoder 'hash:test'"):
         build_store_from_captions(folder, source.tokens, HashEncoder("hash:other"), out)
 

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import json
 import os
 
 from cophy_agent.cognition.intent import INTENT_COMMANDS
 from cophy_agent.demo import run_demo
+from cophy_agent.io_utils import read_json
 
 
 def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
     out = str(tmp_path / "demo")
     run_demo(out, scenes=30, seed=3, camera_hw=(135, 240), minutes=0.6, rl_minutes=0.3, quiet=True)
-    results = json.load(open(os.path.join(out, "results.json")))
+    results = read_json(os.path.join(out, "results.json"))
     planners = ("expert", "constant_velocity", "ego_status_mlp", "transfuser_style", "cophy", "cophy_rl")
     assert set(planners) | {"intent"} == set(results)
     for name in planners[1:]:
@@ -24,6 +24,6 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
     assert all(0.0 <= v["compliance_with"] <= 1.0 for v in results["intent"].values())
     report = open(os.path.join(out, "report.md")).read()
     assert "Raster driving score" in report and "Intent commands" in report and "rl_changed" in report
-    summary = json.load(open(os.path.join(out, "summary.json")))
+    summary = read_json(os.path.join(out, "summary.json"))
     pictures = [os.path.join(out, p) for p in summary["pictures"].values()]
     assert any("rl_changed" in p for p in pictures) and all(os.path.isfile(p) for p in pictures)

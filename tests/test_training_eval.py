@@ -13,6 +13,7 @@ from cophy_agent.cli import main as cli_main
 from cophy_agent.config import SCENARIO_FAMILIES, CoPhyConfig
 from cophy_agent.eval.metrics import SceneGeometry, trajectory_metrics
 from cophy_agent.geometry import local_to_global
+from cophy_agent.io_utils import read_json
 from cophy_agent.training.pipeline import load_trained_agent
 
 from .conftest import lane_element, make_scene
@@ -144,7 +145,7 @@ def test_a_resumed_run_reports_its_whole_training_time(tmp_path):
     run = str(tmp_path)
     assert record_train_seconds(run, 1.5) == 1.5
     assert record_train_seconds(run, 2.0) == 3.5  # the resumed call adds to the first one
-    assert json.load(open(os.path.join(run, "train_seconds.json")))["seconds"] == 3.5
+    assert read_json(os.path.join(run, "train_seconds.json"))["seconds"] == 3.5
 
 
 @pytest.mark.parametrize("torch_has_mmap", [True, False])

@@ -27,6 +27,7 @@ from cophy_agent.cognition.vlm_lora import (  # noqa: E402
 from cophy_agent.cognition.vlm_tiny import build_tiny_internvl, save_tiny_internvl  # noqa: E402
 from cophy_agent.cognition.vlm_train import VLMTrainConfig, answer_loss, train_vlm_lora  # noqa: E402
 from cophy_agent.cognition.vqa import Conversation  # noqa: E402
+from cophy_agent.io_utils import read_json  # noqa: E402
 
 QUESTION = "Describe the traffic lights, the road and the other agents."
 ANSWER = "The light ahead is red ; the ego car stops behind a truck in the right lane ."
@@ -133,7 +134,7 @@ def test_lora_training_lowers_the_loss_and_the_adapter_reloads_identically(tiny_
     assert torch.allclose(reloaded_logits, trained_logits, atol=1e-5)
     assert not torch.allclose(reloaded_logits, base_logits, atol=1e-3)
     assert not any(p.requires_grad for p in reloaded.parameters())
-    assert json.load(open(os.path.join(info["adapter"], "cophy_vlm.json")))["base_model"] == tiny_folder
+    assert read_json(os.path.join(info["adapter"], "cophy_vlm.json"))["base_model"] == tiny_folder
 
 
 def test_bf16_step_runs(tiny_folder, tmp_path):

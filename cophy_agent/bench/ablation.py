@@ -24,7 +24,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
-from cophy_agent.io_utils import atomic_write_text, describe_changes
+from cophy_agent.io_utils import atomic_write_text, describe_changes, read_json
 
 NO_FILTER = -1.01  # psi below every cosine: the cognitive score never filters
 
@@ -163,7 +163,7 @@ def run_ablation(
                 metrics = evaluate_agent(info["agent"], data, "test", prepared["cache_dir"])
                 metrics.pop("per_family", None)
                 atomic_write_text(done, json.dumps(metrics, indent=2))
-            results.setdefault(name, []).append(_flatten(json.load(open(done))))
+            results.setdefault(name, []).append(_flatten(read_json(done)))
     summary = {
         name: {
             key: {"mean": float(np.mean([r[key] for r in runs])), "std": float(np.std([r[key] for r in runs], ddof=1))}
@@ -247,7 +247,7 @@ def check_settings(out: str, settings: Dict) -> None:
     holds those of the first call; a different one raises."""
     path = os.path.join(out, "settings.json")
     if os.path.isfile(path):
-        detail = describe_changes(json.load(open(path)), settings)
+        detail = describe_changes(read_json(path), settings)
         if detail:
             raise ValueError(
                 f"{out} was run with other settings ({detail}); its finished runs would be mixed with new ones: "

@@ -9,7 +9,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text
+from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, read_json
 
 EMBEDDINGS = "embeddings.npy"
 INDEX = "index.json"
@@ -44,7 +44,7 @@ class PriorStore:
         index_path = os.path.join(folder, INDEX)
         if not os.path.isfile(index_path):
             raise FileNotFoundError(f"no prior store at {folder} ({INDEX} missing); build one with `cophy priors`")
-        index = json.load(open(index_path))
+        index = read_json(index_path)
         self.folder = folder
         self.encoder_id: str = index["encoder"]
         if expected_encoder is not None and expected_encoder != self.encoder_id:

@@ -7,6 +7,8 @@ import os
 from dataclasses import asdict, dataclass
 from typing import List, Optional, Sequence, Tuple
 
+from cophy_agent.io_utils import read_json
+
 LLM_PROJECTIONS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
 META = "cophy_vlm.json"
 
@@ -91,7 +93,7 @@ def load_adapter(base_model, folder: str, trainable: bool = False):
 def adapter_base_model(folder: str) -> str:
     """The base model id/path recorded beside an adapter by :func:`save_adapter` ("" when unknown)."""
     path = os.path.join(folder, META)
-    return json.load(open(path)).get("base_model", "") if os.path.isfile(path) else ""
+    return read_json(path).get("base_model", "") if os.path.isfile(path) else ""
 
 
 def settings_dict(settings: LoRASettings) -> dict:

@@ -41,7 +41,7 @@ from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import unary_union
 
 from cophy_agent.config import SyntheticWorldConfig
-from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text
+from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, read_json
 from cophy_agent.synthetic import roads, sensors
 from cophy_agent.synthetic.world import (
     MAP_LOCATIONS,
@@ -709,7 +709,7 @@ def read_splits(root: str) -> Dict:
     path = os.path.join(root, SPLITS_FILE)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path} not found: export the synthetic world with `cophy synth --navsim-out {root}`")
-    return json.load(open(path))
+    return read_json(path)
 
 
 def log_overrides(root: str) -> str:

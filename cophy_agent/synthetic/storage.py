@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import SyntheticWorldConfig
-from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, dump_gzip_pickle, load_gzip_pickle
+from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, dump_gzip_pickle, load_gzip_pickle, read_json
 from cophy_agent.synthetic import sensors
 from cophy_agent.synthetic.world import (
     SPLITS,
@@ -109,7 +109,7 @@ def write_dataset(
         "complete": False,
     }
     if os.path.isfile(manifest_path):
-        old = json.load(open(manifest_path))
+        old = read_json(manifest_path)
         for key in ("format", "seed", "world_config", "sensors"):
             if old.get(key) != manifest[key]:
                 raise ValueError(
@@ -195,7 +195,7 @@ class SyntheticDataset:
         path = os.path.join(root, "manifest.json")
         if not os.path.isfile(path):
             raise FileNotFoundError(f"{path} not found: write a dataset with `cophy synth --out {root}` first")
-        self.manifest = json.load(open(path))
+        self.manifest = read_json(path)
         if self.manifest.get("format") != FORMAT:
             raise ValueError(f"{path} has format {self.manifest.get('format')!r}, expected {FORMAT!r}")
         if not self.manifest.get("complete"):

@@ -27,7 +27,7 @@ from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
 from cophy_agent.eval.metrics import evaluate, predict
 from cophy_agent.eval.proxy_score import proxy_scores
 from cophy_agent.eval.rewards_eval import gt_reward_metrics
-from cophy_agent.io_utils import atomic_write_text
+from cophy_agent.io_utils import atomic_write_text, read_json
 from cophy_agent.synthetic.storage import SyntheticDataset
 from cophy_agent.training.calibrate import apply_threshold, calibrate_threshold, save_selection
 from cophy_agent.training.train import cached_dataset, fit
@@ -116,7 +116,7 @@ def train_planner(
     if cfg.stage == "rl":  # rollouts select like the IL agent: its calibrated psi
         psi_file = run_selection_file(cfg.rl_init_checkpoint)
         if os.path.isfile(psi_file):
-            cfg = cfg.replace(selection_threshold=json.load(open(psi_file))["selection_threshold"])
+            cfg = cfg.replace(selection_threshold=read_json(psi_file)["selection_threshold"])
     atomic_write_text(
         os.path.join(out_dir, "config.json"), json.dumps({"agent": kind, "config": dataclasses.asdict(cfg)}, indent=2)
     )
@@ -156,7 +156,7 @@ def record_train_seconds(out_dir: str, seconds: float) -> float:
     """Add this call's training time to ``out_dir/train_seconds.json`` and return the run's total: a resumed
     run reports all its training, not the few seconds a finished run takes to reload."""
     path = os.path.join(out_dir, "train_seconds.json")
-    total = (json.load(open(path))["seconds"] if os.path.isfile(path) else 0.0) + seconds
+    total = (read_json(path)["seconds"] if os.path.isfile(path) else 0.0) + seconds
     atomic_write_text(path, json.dumps({"seconds": round(total, 3)}))
     return total
 
@@ -181,7 +181,7 @@ def load_trained_agent(checkpoint_path: str, kind: Optional[str] = None):
     agent.initialize()
     selection = run_selection_file(checkpoint_path)
     if kind == "cophy" and os.path.isfile(selection):  # psi calibrated on validation by train_planner
-        apply_threshold(agent, json.load(open(selection))["selection_threshold"])
+        apply_threshold(agent, read_json(selection)["selection_threshold"])
     return agent
 
 
