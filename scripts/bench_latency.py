@@ -44,26 +44,42 @@ def load_line() -> str:
         return "uptime unavailable"
 
 
+def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
+    """The inputs and outputs of every module of one VLM-free CoPhy forward, computed as ``plan()`` does
+    (tests/test_benchmarks.py checks that the scores equal plan()'s)."""
+    enc_bev, enc_status = model.encoder(features)  # (B, G*G, d), (B, d)
+    c = model.tokenizer(enc_bev)  # (B, cognitive_dim)
+    encoded = {"bev_tokens": enc_bev, "status_token": enc_status, "ego_status": features["status_feature"]}
+    kinematic = model.kinematic_prior(encoded)  # T_kin (B, T, 3) or None
+    cands = model.refine(encoded, c, kinematic)  # (B, N, T, 3)
+    e0 = model.traj_encoder(cands)  # (B, N, d): shared by the WM and the physical score, as in plan()
+    maps, egos = model.world_model(enc_bev, e0, c)  # K x (B, N, T, d), K x (B, N, d)
+    offset = model.kinematic_offset(cands, kinematic)  # (B, N, T, 3) or None
+    s_phy_logits = model.physical_head(maps, egos, enc_status, e0, offset)  # (B, N)
+    s_co = model.cognitive_scorer(cands, c)  # (B, N)
+    index = hierarchical_select(s_phy_logits.softmax(-1), s_co, model.cfg.selection_threshold)  # (B,)
+    return dict(
+        **{"enc_bev": enc_bev, "enc_status": enc_status, "c": c, "encoded": encoded, "kinematic": kinematic},
+        **{"cands": cands, "e0": e0, "maps": maps, "egos": egos, "offset": offset},
+        **{"s_phy_logits": s_phy_logits, "s_co": s_co, "index": index},
+    )
+
+
 def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int) -> Dict[str, float]:
     """Seconds per module of one CoPhy forward (each stage timed on the previous stage's cached outputs)."""
-    enc_bev, enc_status = model.encoder(features)
-    c = model.tokenizer(enc_bev)
-    encoded = {"bev_tokens": enc_bev, "status_token": enc_status, "ego_status": features["status_feature"]}
-    cands = model.refine(encoded, c)
-    e0 = model.traj_encoder(cands)  # (B, N, d): shared by the WM and the physical score, as in plan()
-    maps, egos = model.world_model(enc_bev, e0, c)
-    s_phy = model.physical_head(maps, egos, enc_status, e0)
-    s_co = model.cognitive_scorer(cands, c)
-    index = hierarchical_select(s_phy.softmax(-1), s_co, model.cfg.selection_threshold)
+    st = stages(model, features)
+    bev, c, encoded, maps = st["enc_bev"], st["c"], st["encoded"], st["maps"]
     return {
         "encoder": timed(lambda: model.encoder(features), repeats),
-        "BE": timed(lambda: model.tokenizer(enc_bev), repeats),
-        "refiner (+TE)": timed(lambda: model.refine(encoded, c), repeats),
-        "world model (+TE)": timed(lambda: model.world_model(enc_bev, model.traj_encoder(cands), c), repeats),
-        "physical score": timed(lambda: model.physical_head(maps, egos, enc_status, e0), repeats),
-        "cognitive score": timed(lambda: model.cognitive_scorer(cands, c), repeats),
-        "current-map decoder": timed(lambda: model.decoder(enc_bev), repeats),
-        "imagined-map decoder (selected)": timed(lambda: model.decode_candidates(maps, index), repeats),
+        "BE": timed(lambda: model.tokenizer(bev), repeats),
+        "refiner (+TE)": timed(lambda: model.refine(encoded, c, model.kinematic_prior(encoded)), repeats),
+        "world model (+TE)": timed(lambda: model.world_model(bev, model.traj_encoder(st["cands"]), c), repeats),
+        "physical score": timed(
+            lambda: model.physical_head(maps, st["egos"], st["enc_status"], st["e0"], st["offset"]), repeats
+        ),
+        "cognitive score": timed(lambda: model.cognitive_scorer(st["cands"], c), repeats),
+        "current-map decoder": timed(lambda: model.decoder(bev), repeats),
+        "imagined-map decoder (selected)": timed(lambda: model.decode_candidates(maps, st["index"]), repeats),
     }
 
 

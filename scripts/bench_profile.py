@@ -36,12 +36,13 @@ def labelled_forward(model: CoPhyModel, features):
         model.decoder(bev)
     encoded = {"bev_tokens": bev, "status_token": status, "ego_status": features["status_feature"]}
     with record_function("## refiner (+TE)"):
-        cands = model.refine(encoded, c)
+        kinematic = model.kinematic_prior(encoded)  # T_kin (B, T, 3) or None, as in plan()
+        cands = model.refine(encoded, c, kinematic)
     with record_function("## world model (+TE)"):
         e0 = model.traj_encoder(cands)  # (B, N, d): once, for the WM and the physical score, as in plan()
         maps, egos = model.world_model(bev, e0, c)
     with record_function("## physical score"):
-        s_phy = model.physical_head(maps, egos, status, e0)
+        s_phy = model.physical_head(maps, egos, status, e0, model.kinematic_offset(cands, kinematic))
     with record_function("## cognitive score"):
         s_co = model.cognitive_scorer(cands, c)
     from cophy_agent.model.selection import hierarchical_select

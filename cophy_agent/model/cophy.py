@@ -61,19 +61,28 @@ class CoPhyModel(nn.Module):
         memory = torch.cat([bev, status[:, None]], dim=1)  # (B, G*G + 1, d)
         return self.refiner(protos, self.traj_encoder(protos), memory, c, encoded["ego_status"], kinematic)
 
+    def kinematic_prior(self, encoded: Dict[str, torch.Tensor]) -> Optional[torch.Tensor]:
+        """T_kin (B, T, 3) from ``ego_status`` with ``refiner_kinematic_prior``, else None."""
+        if not self.cfg.refiner_kinematic_prior:
+            return None
+        return self.refiner.kinematic_trajectory(encoded["ego_status"])
+
+    def kinematic_offset(self, scored: torch.Tensor, kinematic: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+        """T_hat - T_kin (B, N, T, 3), the physical score's extra input with ``score_kinematic_offset``, else
+        None.  T_kin is detached: it is trained by L_kin alone."""
+        if not self.cfg.score_kinematic_offset:
+            return None
+        return scored - kinematic.detach()[:, None]
+
     def plan(self, encoded: Dict[str, torch.Tensor], c: torch.Tensor) -> Dict:
         """Refine the N prototypes, imagine K steps for each, score them.  c: (B, cognitive_dim)."""
         bev, status = encoded["bev_tokens"], encoded["status_token"]
-        kinematic = None  # T_kin (B, T, 3): computed once, for the refiner and for L_kin
-        if self.cfg.refiner_kinematic_prior:
-            kinematic = self.refiner.kinematic_trajectory(encoded["ego_status"])
+        kinematic = self.kinematic_prior(encoded)  # computed once, for the refiner and for L_kin
         candidates = self.refine(encoded, c, kinematic)  # (B, N, T, 3)
         scored = candidates if self.cfg.score_gradient_to_refiner else candidates.detach()
         e0 = self.traj_encoder(scored)  # (B, N, d)
         maps, egos = self.world_model(bev, e0, c)
-        offset = None  # T_hat - T_kin (B, N, T, 3); T_kin is trained by L_kin alone
-        if self.cfg.score_kinematic_offset:
-            offset = scored - kinematic.detach()[:, None]
+        offset = self.kinematic_offset(scored, kinematic)
         s_phy_logits = self.physical_head(maps, egos, status, e0, offset)  # (B, N)
         out = {} if kinematic is None else {"kinematic_trajectory": kinematic}
         return {

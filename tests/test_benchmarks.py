@@ -1,0 +1,67 @@
+"""The benchmark scripts time CoPhy stage by stage: their stages must be the model's own forward."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+
+import pytest
+import torch
+
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.model.cophy import CoPhyModel
+
+SCRIPTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts")
+
+
+def load_script(name: str):
+    spec = importlib.util.spec_from_file_location(name, os.path.join(SCRIPTS, f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        CoPhyConfig.tiny(num_prototypes=8),  # kinematic prior and offset embedding on
+        CoPhyConfig.tiny(num_prototypes=8, refiner_kinematic_prior=False, score_kinematic_offset=False),
+    ],
+    ids=["tiny", "tiny-without-kinematic-prior"],
+)
+def test_latency_stages_reproduce_plan(cfg):
+    bench = load_script("bench_latency")
+    torch.manual_seed(0)
+    model = CoPhyModel(cfg, torch.randn(cfg.num_prototypes, cfg.num_poses, 3)).eval()
+    features = {
+        "camera_feature": torch.rand(2, 3, cfg.camera_height, cfg.camera_width),
+        "lidar_feature": torch.rand(2, 1, *cfg.lidar_hw),
+        "status_feature": torch.rand(2, cfg.status_dim),
+    }
+    with torch.no_grad():
+        st = bench.stages(model, features)
+        plan = model.plan(model.encode(features), st["c"])
+        times = bench.breakdown(model, features, repeats=1)
+    assert (st["offset"] is not None) == cfg.score_kinematic_offset
+    torch.testing.assert_close(st["cands"], plan["candidates"])
+    torch.testing.assert_close(st["s_phy_logits"], plan["s_phy_logits"])
+    torch.testing.assert_close(st["s_co"], plan["s_co"])
+    assert set(times) >= {"encoder", "world model (+TE)", "physical score"}
+    assert all(t > 0 for t in times.values())
+
+
+def test_profile_labels_every_module_of_the_tiny_forward():
+    from torch.profiler import ProfilerActivity, profile
+
+    bench = load_script("bench_profile")
+    cfg = CoPhyConfig.tiny(num_prototypes=8)  # the kinematic prior's inputs must reach the physical score
+    model = CoPhyModel(cfg, torch.randn(cfg.num_prototypes, cfg.num_poses, 3)).eval()
+    features = {
+        "camera_feature": torch.rand(1, 3, cfg.camera_height, cfg.camera_width),
+        "lidar_feature": torch.rand(1, 1, *cfg.lidar_hw),
+        "status_feature": torch.rand(1, cfg.status_dim),
+    }
+    with torch.no_grad(), profile(activities=[ProfilerActivity.CPU]) as prof:
+        bench.labelled_forward(model, features)
+    labels = {event.key for event in prof.key_averages() if event.key.startswith("## ")}
+    assert {"## encoder", "## refiner (+TE)", "## world model (+TE)", "## physical score"} <= labels
