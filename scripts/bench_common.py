@@ -9,7 +9,8 @@ from __future__ import annotations
 import os
 import subprocess
 import tempfile
-from typing import Dict
+import time
+from typing import Callable, Dict
 
 import torch
 
@@ -22,6 +23,17 @@ def load_line() -> str:
         return subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
     except OSError:
         return "uptime unavailable"
+
+
+def timed(fn: Callable, repeats: int, *args) -> float:
+    """Median seconds of ``fn(*args)`` over ``repeats`` runs after one warm-up."""
+    fn(*args)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(*args)
+        times.append(time.perf_counter() - t0)
+    return sorted(times)[len(times) // 2]
 
 
 def random_features(cfg: CoPhyConfig, b: int, seed: int = 0) -> Dict[str, torch.Tensor]:

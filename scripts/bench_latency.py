@@ -12,10 +12,10 @@ load (``uptime``) is printed beside each table: on a shared machine only the sid
 from __future__ import annotations
 
 import argparse
-import subprocess
-import time
+import os
+import sys
 from functools import partial
-from typing import Callable, Dict
+from typing import Dict
 
 import torch
 
@@ -24,24 +24,9 @@ from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.cophy import CoPhyModel
 from cophy_agent.model.selection import hierarchical_select
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-def timed(fn: Callable, repeats: int) -> float:
-    """Median seconds of ``fn()`` over ``repeats`` runs after one warm-up."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return sorted(times)[len(times) // 2]
-
-
-def load_line() -> str:
-    """The load averages (``uptime``)."""
-    try:
-        return subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
-    except OSError:
-        return "uptime unavailable"
+from bench_common import load_line, random_features, random_prototypes, timed  # noqa: E402
 
 
 def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
@@ -58,11 +43,20 @@ def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
     s_phy_logits = model.physical_head(maps, egos, enc_status, e0, offset)  # (B, N)
     s_co = model.cognitive_scorer(cands, c)  # (B, N)
     index = hierarchical_select(s_phy_logits.softmax(-1), s_co, model.cfg.selection_threshold)  # (B,)
-    return dict(
-        **{"enc_bev": enc_bev, "enc_status": enc_status, "c": c, "encoded": encoded, "kinematic": kinematic},
-        **{"cands": cands, "e0": e0, "maps": maps, "egos": egos, "offset": offset},
-        **{"s_phy_logits": s_phy_logits, "s_co": s_co, "index": index},
-    )
+    return {
+        "enc_bev": enc_bev,
+        "enc_status": enc_status,
+        "c": c,
+        "encoded": encoded,
+        "cands": cands,
+        "e0": e0,
+        "maps": maps,
+        "egos": egos,
+        "offset": offset,
+        "s_phy_logits": s_phy_logits,
+        "s_co": s_co,
+        "index": index,
+    }
 
 
 def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int) -> Dict[str, float]:
@@ -94,14 +88,10 @@ def main() -> None:
     print(f"torch {torch.__version__}, {args.threads} CPU threads, median of {args.repeats} runs\n")
     for preset in args.presets:
         cfg = CoPhyConfig.preset(preset)
-        cophy = CoPhyModel(cfg, torch.randn(cfg.num_prototypes, cfg.num_poses, 3)).eval()
+        cophy = CoPhyModel(cfg, random_prototypes(cfg)).eval()
         baseline = TransFuserStyleAgent(cfg).model.eval()  # the baseline agent's network
         for b in args.batches:
-            features = {
-                "camera_feature": torch.rand(b, 3, cfg.camera_height, cfg.camera_width),
-                "lidar_feature": torch.rand(b, 1, *cfg.lidar_hw),
-                "status_feature": torch.rand(b, cfg.status_dim),
-            }
+            features = random_features(cfg, b)
             with torch.no_grad():
                 full = timed(partial(cophy, features, decode_imagined=True), args.repeats)
                 bare = timed(partial(cophy, features, decode_imagined=False), args.repeats)

@@ -31,7 +31,7 @@ import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from bench_common import load_line, random_features, random_targets, random_vocab_file  # noqa: E402
+from bench_common import load_line, random_features, random_targets, random_vocab_file, timed  # noqa: E402
 
 from cophy_agent.config import CoPhyConfig  # noqa: E402
 
@@ -48,17 +48,6 @@ def timed_pair(fn_a: Callable, fn_b: Callable, repeats: int, *args):
             fn(*args)
             times.append(time.perf_counter() - t0)
     return min(times_a), min(times_b)
-
-
-def timed(fn: Callable, repeats: int, *args) -> float:
-    """Median seconds of ``fn(*args)`` over ``repeats`` runs after one warm-up."""
-    fn(*args)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn(*args)
-        times.append(time.perf_counter() - t0)
-    return sorted(times)[len(times) // 2]
 
 
 def make_agent(cfg: CoPhyConfig, stage: str = "il"):

@@ -31,13 +31,8 @@ def load_script(name: str):
 )
 def test_latency_stages_reproduce_plan(cfg):
     bench = load_script("bench_latency")
-    torch.manual_seed(0)
-    model = CoPhyModel(cfg, torch.randn(cfg.num_prototypes, cfg.num_poses, 3)).eval()
-    features = {
-        "camera_feature": torch.rand(2, 3, cfg.camera_height, cfg.camera_width),
-        "lidar_feature": torch.rand(2, 1, *cfg.lidar_hw),
-        "status_feature": torch.rand(2, cfg.status_dim),
-    }
+    model = CoPhyModel(cfg, load_script("bench_common").random_prototypes(cfg)).eval()
+    features = load_script("bench_common").random_features(cfg, 2)
     with torch.no_grad():
         st = bench.stages(model, features)
         plan = model.plan(model.encode(features), st["c"])
@@ -55,12 +50,8 @@ def test_profile_labels_every_module_of_the_tiny_forward():
 
     bench = load_script("bench_profile")
     cfg = CoPhyConfig.tiny(num_prototypes=8)  # the kinematic prior's inputs must reach the physical score
-    model = CoPhyModel(cfg, torch.randn(cfg.num_prototypes, cfg.num_poses, 3)).eval()
-    features = {
-        "camera_feature": torch.rand(1, 3, cfg.camera_height, cfg.camera_width),
-        "lidar_feature": torch.rand(1, 1, *cfg.lidar_hw),
-        "status_feature": torch.rand(1, cfg.status_dim),
-    }
+    model = CoPhyModel(cfg, load_script("bench_common").random_prototypes(cfg)).eval()
+    features = load_script("bench_common").random_features(cfg, 1)
     with torch.no_grad(), profile(activities=[ProfilerActivity.CPU]) as prof:
         bench.labelled_forward(model, features)
     labels = {event.key for event in prof.key_averages() if event.key.startswith("## ")}
