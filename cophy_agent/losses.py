@@ -38,11 +38,19 @@ def ego_box_mask(poses: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
 
 
 def world_model_targets(future_maps: torch.Tensor, candidate: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
-    """M_k^j: the future maps (B, K, H, W) with candidate j's ego box (B, T, 3) drawn at its pose at each t_k."""
+    """M_k^j: the future maps (B, K, H, W) with candidate j's ego box (B, T, 3) drawn at its pose at each t_k.
+
+    The box is drawn under the obstacles (``reward_obstacle_classes``): where candidate j would overlap another
+    agent, the target keeps that agent, so a colliding candidate's imagined map can show the collision that
+    R_NC reads (drawn over them, every imagined footprint was clear by construction)."""
     out = future_maps.clone().long()
+    ids = cfg.bev_class_ids
+    obstacle = torch.zeros_like(out, dtype=torch.bool)
+    for name in cfg.reward_obstacle_classes:
+        obstacle |= out == ids[name]
     for k, offset in enumerate(cfg.future_frame_offsets()):
         pose = candidate[:, offset - 1]  # pose index of time t_k
-        out[:, k][ego_box_mask(pose, cfg)] = cfg.bev_class_ids["ego"]
+        out[:, k][ego_box_mask(pose, cfg) & ~obstacle[:, k]] = ids["ego"]
     return out
 
 
@@ -85,7 +93,7 @@ def il_losses(
 
     # L_WM: focal loss on one sampled candidate's imagined maps (ego box drawn at its poses)
     j = torch.randint(0, n, (b,), device=candidates.device)
-    imagined = model.decode_candidates(plan["wm_states"], j)  # (B, K, C, H, W)
+    imagined = model.decode_candidates(plan["wm_states"], j, encoded.get("bev_skip"))  # (B, K, C, H, W)
     wm_target = world_model_targets(
         targets["future_bev_semantic_maps"].to(candidates.device), candidates[rows, j].detach(), cfg
     )

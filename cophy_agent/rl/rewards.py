@@ -169,6 +169,27 @@ def agent_cells(agent_probs: torch.Tensor, cfg: CoPhyConfig):
     return picked.view(*lead, q, 2), present.view(*lead, q)
 
 
+# ----------------------------------------------------------------------------- soft hazards
+def collision_scores(traj: torch.Tensor, current_probs: torch.Tensor, future_probs: torch.Tensor, cfg: CoPhyConfig):
+    """Soft collision score: the highest obstacle probability under the ego footprint over all poses, each pose
+    reading the map nearest in time (as R_NC does).  traj (B, S, T, 3), current_probs (B, C, H, W), future_probs
+    (B, S, K, C, H, W) -> (B, S) in [0, 1]; footprint points outside the BEV window count as 0."""
+    index = pose_map_index(cfg, traj.device)
+    now = class_probability(current_probs, cfg.reward_obstacle_classes, cfg)[:, None]  # (B, 1, H, W)
+    later = class_probability(future_probs, cfg.reward_obstacle_classes, cfg)  # (B, S, K, H, W)
+    values, valid = sample_now_and_later(now, later, index, traj, cfg)  # (B, S, T, P)
+    return torch.where(valid, values, torch.zeros_like(values)).flatten(2).amax(-1)
+
+
+def offroad_scores(traj: torch.Tensor, current_probs: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """Soft off-road score: 1 - the lowest drivable probability under the shrunk footprint on the current map.
+    traj (B, S, T, 3), current_probs (B, C, H, W) -> (B, S)."""
+    drivable = class_probability(current_probs, cfg.reward_drivable_classes, cfg)[:, None, None]  # (B, 1, 1, H, W)
+    zeros = torch.zeros(traj.shape[2], dtype=torch.long, device=traj.device)
+    values, valid = sample_at_poses(drivable, zeros, traj, cfg, cfg.reward_dac_margin)
+    return 1.0 - torch.where(valid, values, torch.ones_like(values)).flatten(2).amin(-1)
+
+
 # ----------------------------------------------------------------------------- rewards
 def progress_reward(traj: torch.Tensor, speed: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
     """R_EP = sigmoid((x_K - mu_v) / sigma_v), mu_v = v * ep_horizon, sigma_v = max(frac mu_v, min).

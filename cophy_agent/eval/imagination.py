@@ -1,0 +1,192 @@
+"""How well the world model foresees: imagined vs ground-truth maps, collisions and rewards of CoPhy's candidates.
+
+For each scene, the selected candidate and ``candidates_per_scene - 1`` random others are rolled out by the
+world model (the plan's own rollout) and their K imagined maps decoded.  Against the ground truth:
+
+* **map IoU** per class (vehicle, pedestrian, static object, road) and imagined step, of the imagined argmax
+  map vs the world-model target M_k^j (``losses.world_model_targets``: the future scene in the current ego
+  frame with candidate j's ego box), separately for the selected and for the random candidates;
+* **imagined collision score vs ground-truth NC**: the score is the highest obstacle probability under the ego
+  footprint over the plan's poses (``collision_scores``, the soft form of R_NC); its AUROC against the
+  ground-truth collision label (R_NC on the ground-truth maps = 0), pooled over every candidate of every scene,
+  and the mean of the within-scene AUROCs where a scene has both colliding and free candidates;
+* **imagined drivable score vs ground-truth DAC** likewise (lowest drivable probability under the shrunk
+  footprint on the decoded current map);
+* **within-scene Spearman** of imagined vs ground-truth R_phy (selection and GRPO rank candidates inside a
+  scene), averaged over scenes whose rewards are not constant.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Sequence
+
+import numpy as np
+import torch
+from scipy.stats import spearmanr
+from sklearn.metrics import roc_auc_score
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from cophy_agent.data.features import status_velocity
+from cophy_agent.eval.rewards_eval import _to, scoring_config
+from cophy_agent.losses import world_model_targets
+from cophy_agent.rl.rewards import collision_scores, ground_truth_rewards, offroad_scores, physical_rewards
+
+IOU_CLASSES: Sequence[str] = ("vehicle", "pedestrian", "static_object", "road")
+
+
+# ----------------------------------------------------------------------------- building blocks
+def class_iou_counts(pred: torch.Tensor, target: torch.Tensor, class_id: int) -> np.ndarray:
+    """Intersection and union pixel counts of one class: class-id maps pred, target (..., H, W) -> (2,)."""
+    p, t = pred == class_id, target == class_id
+    return np.array([float((p & t).sum()), float((p | t).sum())])
+
+
+def auroc(labels: np.ndarray, scores: np.ndarray) -> float:
+    """Area under the ROC curve of ``scores`` for binary ``labels``; NaN when only one class is present."""
+    labels = np.asarray(labels).astype(bool)
+    if labels.all() or not labels.any():
+        return float("nan")
+    return float(roc_auc_score(labels, np.asarray(scores, dtype=np.float64)))
+
+
+def within_scene_auroc(labels: np.ndarray, scores: np.ndarray) -> Dict[str, float]:
+    """Mean AUROC over scenes (rows of (scenes, candidates) arrays) that have both classes, and how many do."""
+    values = [auroc(lab, sc) for lab, sc in zip(labels, scores)]
+    values = [v for v in values if np.isfinite(v)]
+    return {"mean": float(np.mean(values)) if values else float("nan"), "scenes": len(values)}
+
+
+def within_scene_spearman(imagined: np.ndarray, truth: np.ndarray) -> Dict[str, float]:
+    """Mean Spearman correlation over scenes (rows of (scenes, candidates) arrays) where neither side is
+    constant, and how many such scenes there are."""
+    values = []
+    for a, b in zip(imagined, truth):
+        if np.ptp(a) > 0 and np.ptp(b) > 0:
+            values.append(float(spearmanr(a, b).statistic))
+    return {"mean": float(np.mean(values)) if values else float("nan"), "scenes": len(values)}
+
+
+# ----------------------------------------------------------------------------- the evaluation
+@torch.no_grad()
+def imagination_metrics(
+    agent,
+    dataset,
+    candidates_per_scene: int = 16,
+    batch_size: int = 8,
+    seed: int = 0,
+    progress: bool = False,
+) -> Dict:
+    """World-model foresight metrics of a trained CoPhy ``agent`` on a cached ``dataset`` (see the module
+    docstring).  Returns a JSON-ready dict: ``iou`` (group -> class -> per-step list), ``collision`` and
+    ``offroad`` (pooled and within-scene AUROC, imagined and ground-truth rates at the reward threshold),
+    ``spearman_phy`` (within-scene), ``pearson_phy`` (pooled) and counts."""
+    agent.eval()
+    cfg, model = scoring_config(agent.config), agent.model
+    device = next(agent.parameters()).device
+    gen = torch.Generator().manual_seed(seed)
+    ids = [cfg.bev_class_ids[c] for c in IOU_CLASSES]
+    counts = {g: np.zeros((len(IOU_CLASSES), cfg.wm_steps, 2)) for g in ("selected", "random")}
+    rows: Dict[str, list] = {k: [] for k in ("coll_score", "coll_gt", "off_score", "off_gt", "phy_im", "phy_gt")}
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    for features, targets in tqdm(loader, desc="imagination", unit="batch", disable=not progress):
+        features, targets = _to(features, device), _to(targets, device)
+        out = model(features, decode_imagined=False)
+        cands = out["candidates"]  # (B, N, T, 3)
+        b, n = cands.shape[:2]
+        k = min(candidates_per_scene, n)
+        others = []
+        for i in range(b):  # k - 1 random candidates other than the selected one
+            perm = torch.randperm(n, generator=gen).to(device)
+            others.append(perm[perm != out["selected_index"][i]][: k - 1])
+        index = torch.cat([out["selected_index"][:, None], torch.stack(others)], dim=1)  # (B, k)
+        traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
+
+        skip = out.get("bev_skip")
+        logits = torch.stack([model.decode_candidates(out["wm_states"], index[:, j], skip) for j in range(k)], dim=1)
+        probs = logits.softmax(dim=3)  # (B, k, K, C, H, W)
+        current = out["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
+        velocity = status_velocity(features["status_feature"])
+
+        # maps: imagined argmax vs M_k^j (the future scene with candidate j's ego box)
+        future = targets["future_bev_semantic_maps"]
+        pred_ids = probs.argmax(dim=3)  # (B, k, K, H, W)
+        for j in range(k):
+            target = world_model_targets(future, traj[:, j], cfg)  # (B, K, H, W)
+            group = counts["selected" if j == 0 else "random"]
+            for c, cid in enumerate(ids):
+                for step in range(cfg.wm_steps):
+                    group[c, step] += class_iou_counts(pred_ids[:, j, step], target[:, step], cid)
+
+        gt = ground_truth_rewards(traj, targets, velocity, cfg)
+        imagined = physical_rewards(traj, current, probs, velocity, cfg)
+        rows["coll_score"].append(collision_scores(traj, current, probs, cfg).cpu().numpy())
+        rows["coll_gt"].append((gt["nc"] < 0.5).cpu().numpy())
+        rows["off_score"].append(offroad_scores(traj, current, cfg).cpu().numpy())
+        rows["off_gt"].append((gt["dac"] < 0.5).cpu().numpy())
+        rows["phy_im"].append(imagined["phy"].cpu().numpy())
+        rows["phy_gt"].append(gt["phy"].cpu().numpy())
+
+    arr = {key: np.concatenate(v, axis=0) for key, v in rows.items()}  # (scenes, k)
+    width = arr["phy_gt"].shape[1]
+    tau = cfg.reward_prob_threshold
+
+    def binary(score_key: str, gt_key: str) -> Dict[str, float]:
+        return {
+            "auroc": auroc(arr[gt_key].ravel(), arr[score_key].ravel()),
+            "within_scene_auroc": within_scene_auroc(arr[gt_key], arr[score_key]),
+            "gt_rate": float(arr[gt_key].mean()),
+            "imagined_rate": float((arr[score_key] >= tau).mean()),
+        }
+
+    phy_im, phy_gt = arr["phy_im"].ravel(), arr["phy_gt"].ravel()
+    pearson = float(np.corrcoef(phy_im, phy_gt)[0, 1]) if phy_im.std() > 0 and phy_gt.std() > 0 else float("nan")
+    iou = {
+        group: {
+            name: [float(c[i, s, 0] / c[i, s, 1]) if c[i, s, 1] > 0 else float("nan") for s in range(cfg.wm_steps)]
+            for i, name in enumerate(IOU_CLASSES)
+        }
+        for group, c in counts.items()
+    }
+    return {
+        "iou": iou,
+        "collision": binary("coll_score", "coll_gt"),
+        "offroad": binary("off_score", "off_gt"),
+        "spearman_phy": within_scene_spearman(arr["phy_im"], arr["phy_gt"]),
+        "pearson_phy": pearson,
+        "scenes": int(arr["phy_gt"].shape[0]),
+        "candidates_per_scene": int(width),
+        "step_times": list(cfg.wm_step_times),
+    }
+
+
+def imagination_markdown(result: Dict) -> str:
+    """The metrics as markdown tables (IoU per class and step; collision / off-road AUROC; Spearman)."""
+    steps = [f"t={t:g}s" for t in result["step_times"]]
+    lines = ["| candidates | class | " + " | ".join(steps) + " |", "|---|---|" + "---|" * len(steps)]
+    for group, classes in result["iou"].items():
+        for name, values in classes.items():
+            lines.append(f"| {group} | {name} | " + " | ".join(f"{v:.3f}" for v in values) + " |")
+    lines += [
+        "",
+        "| check | AUROC pooled | AUROC within scene (scenes) | GT rate | imagined rate |",
+        "|---|---|---|---|---|",
+    ]
+    for key, label in (
+        ("collision", "imagined collision vs GT NC = 0"),
+        ("offroad", "imagined off-road vs GT DAC = 0"),
+    ):
+        r = result[key]
+        ws = r["within_scene_auroc"]
+        lines.append(
+            f"| {label} | {r['auroc']:.3f} | {ws['mean']:.3f} ({ws['scenes']}) | {r['gt_rate']:.3f} | "
+            f"{r['imagined_rate']:.3f} |"
+        )
+    sp = result["spearman_phy"]
+    lines += [
+        "",
+        f"R_phy imagined vs ground truth: within-scene Spearman {sp['mean']:.3f} over {sp['scenes']} scenes, "
+        f"pooled Pearson {result['pearson_phy']:.3f} ({result['scenes']} scenes x "
+        f"{result['candidates_per_scene']} candidates).",
+    ]
+    return "\n".join(lines)
