@@ -23,7 +23,7 @@ def warmup_cosine(total: float, warmup: float):
 
     def factor(step: int) -> float:
         if warmup > 0 and step < warmup:
-            return (step + 1) / warmup
+            return min(1.0, (step + 1) / warmup)  # a warm-up shorter than one unit must not start above lr
         progress = min(1.0, (step - warmup) / max(1e-9, total - warmup))
         return 0.5 * (1.0 + math.cos(math.pi * progress))
 

@@ -10,6 +10,7 @@ from torch import nn
 from torch.distributions import Normal
 
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.features import status_velocity
 from cophy_agent.model.cognition import flatten_trajectory, mlp
 
 
@@ -23,6 +24,16 @@ class TrajectoryEncoder(nn.Module):
 
     def forward(self, traj: torch.Tensor) -> torch.Tensor:
         return self.net(flatten_trajectory(traj, self.cfg))
+
+
+def constant_velocity_rollout(velocity: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """Poses (B, T, 3) of driving on at the current velocity (B, 2) (ego frame, heading along the velocity; a
+    standing ego keeps heading 0)."""
+    t = torch.arange(1, cfg.num_poses + 1, device=velocity.device, dtype=velocity.dtype) * cfg.interval_length
+    xy = velocity[:, None, :] * t[None, :, None]  # (B, T, 2)
+    speed = velocity.norm(dim=-1, keepdim=True)  # (B, 1)
+    heading = torch.where(speed > 0.1, torch.atan2(velocity[:, 1:2], velocity[:, 0:1]), torch.zeros_like(speed))
+    return torch.cat([xy, heading[:, None].expand(-1, cfg.num_poses, 1)], dim=-1)
 
 
 def initial_gate_logits(cfg: CoPhyConfig) -> torch.Tensor:
@@ -50,7 +61,9 @@ class Refiner(nn.Module):
         self.ego_proj = mlp([cfg.status_dim, d, d]) if cfg.refiner_ego_status else None
         head_in = d + 3 * cfg.num_poses + (d if cfg.refiner_ego_status else 0)
         if cfg.refiner_kinematic_prior:
-            self.kinematic = mlp([cfg.status_dim, 4 * d, 4 * d, 3 * cfg.num_poses])  # ego status -> T_kin
+            self.kinematic = mlp([cfg.status_dim, 4 * d, 4 * d, 3 * cfg.num_poses])  # ego status -> T_kin - CV
+            nn.init.zeros_(self.kinematic[-1].weight)
+            nn.init.zeros_(self.kinematic[-1].bias)
             self.kinematic_gate = nn.Parameter(initial_gate_logits(cfg))  # (T, 3)
         self.head_norm = nn.LayerNorm(head_in)  # the pre-norm decoder's residual stream is not normalised
         self.head = mlp([head_in, d, 3 * cfg.num_poses])
@@ -59,9 +72,13 @@ class Refiner(nn.Module):
         self.policy = GaussianWaypointPolicy(cfg)  # the stochastic refiner of the RL stage
 
     def kinematic_trajectory(self, ego_status: torch.Tensor) -> torch.Tensor:
-        """T_kin (B, T, 3): the kinematic prior's trajectory from the raw ego status (B, status_dim)."""
-        scale = ego_status.new_tensor(self.cfg.trajectory_norm)
-        return self.kinematic(ego_status).unflatten(-1, (self.cfg.num_poses, 3)) * scale
+        """T_kin (B, T, 3): the constant-velocity rollout of the raw ego status (B, status_dim) plus the kinematic
+        MLP's residual.  The residual's last layer starts at zero, so an untrained prior is constant velocity
+        (NAVSIM's own baseline), not a random trajectory: a few optimiser steps (NAVSIM's batch-64 epochs on a
+        small split) left a random start in place and drove every candidate off the road."""
+        scale = ego_status.new_tensor(self.cfg.refiner_offset_norm)
+        residual = self.kinematic(ego_status).unflatten(-1, (self.cfg.num_poses, 3)) * scale  # (B, T, 3)
+        return constant_velocity_rollout(status_velocity(ego_status), self.cfg) + residual
 
     def base(
         self, prototypes: torch.Tensor, ego_status: torch.Tensor, kinematic: Optional[torch.Tensor] = None
