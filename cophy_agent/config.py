@@ -151,6 +151,11 @@ class CoPhyConfig:
     kinematic_gate_init: Tuple[float, float] = (3.0, -3.0)
     wm_layers: int = 2
     decoder_channels: Tuple[int, ...] = (128, 64, 64, 32, 32)  # one x2 upsampling stage each
+    # the spatial decoder also reads the scene's forward LiDAR histogram through a stride-4 conv stem (a skip at
+    # the 32 x 64 stage): the 8 x 8 token grid (8 m a token) alone cannot draw agents where a footprint meets them.
+    # Not in the paper (its decoder reads B_k only): off in the paper preset; measured in docs/results.md
+    decoder_lidar_skip: bool = False
+    decoder_skip_channels: int = 16
     score_channels: int = 128
     # the physical score also reads each candidate's offset from T_kin, T_hat - T_kin (scaled by
     # refiner_offset_norm): with the kinematic prior on, how far a candidate leaves the current kinematics is
@@ -161,6 +166,11 @@ class CoPhyConfig:
     # 32 m scale one optimiser step moved every candidate by metres
     refiner_offset_norm: Tuple[float, float, float] = (2.0, 1.0, 0.1)
     selection_threshold: float = 0.5  # psi: candidates with s_co >= psi are eligible
+    # safety check at selection (also with a command): walk the first safety_top_k candidates of the selection's
+    # order and take the first whose imagined hazard (soft collision on its imagined maps, soft off-road on the
+    # current map) is below safety_threshold, else the least hazardous.  0: off (the paper's plain argmax)
+    safety_top_k: int = 0
+    safety_threshold: float = 0.5
     decode_imagined: bool = True  # decode the selected candidate's imagined maps at inference
 
     # ---- losses (L_IL = sum of weighted terms) -----------------------------------
@@ -397,6 +407,21 @@ class CoPhyConfig:
                 f"{upsampled}, but bev_pixel_height is {self.bev_pixel_height}; use "
                 f"log2({self.bev_pixel_height} / {self.bev_grid // 2}) stages"
             )
+        if self.decoder_lidar_skip:
+            if not self.use_lidar:
+                raise ValueError("decoder_lidar_skip reads the LiDAR histogram: it needs use_lidar: true")
+            rows, cols = self.lidar_hw
+            if (rows // 2, cols) != (self.bev_pixel_height, self.bev_pixel_width) or self.lidar_max_x != (
+                self.bev_pixel_height * self.bev_pixel_size
+            ):
+                raise ValueError(
+                    f"decoder_lidar_skip needs the LiDAR histogram's forward half ({rows // 2} x {cols}) to be the BEV "
+                    f"map's grid ({self.bev_pixel_height} x {self.bev_pixel_width} at {self.bev_pixel_size} m)"
+                )
+            if self.bev_pixel_height // 4 not in [
+                (self.bev_grid // 2) * 2 ** (i + 1) for i in range(len(self.decoder_channels))
+            ]:
+                raise ValueError("decoder_lidar_skip needs a decoder stage at a quarter of bev_pixel_height")
         if self.co_num_negatives >= self.num_prototypes:
             raise ValueError(f"co_num_negatives={self.co_num_negatives} must be < num_prototypes={self.num_prototypes}")
         if self.num_poses <= 0:

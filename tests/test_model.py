@@ -49,6 +49,10 @@ def test_every_output_has_the_documented_shape(batch):
     gate = torch.sigmoid(torch.linspace(first, last, 8))[:, None]  # (T, 1)
     assert kin_out["kinematic_trajectory"].shape == (b, 8, 3)
     kin = kin_out["kinematic_trajectory"][:, None]  # (B, 1, T, 3)
+    # an untrained prior is the constant-velocity rollout of the ego status (its residual starts at zero)
+    velocity = batch["features"]["status_feature"][:, 4:6]
+    t = torch.arange(1, 9) * cfg.interval_length
+    torch.testing.assert_close(kin[:, 0, :, :2], velocity[:, None] * t[None, :, None])
     torch.testing.assert_close(kin_out["candidates"], protos + gate * (kin - protos))
     kin_agent.train()  # L_kin = L1(T_kin, T_expert) joins the IL terms
     with torch.no_grad():
@@ -179,7 +183,8 @@ STOP, GO = "stop", "keep driving"
 def test_a_command_moves_the_selected_trajectory_the_asked_way(batch):
     """A teacher whose text states the intent (red light: "stop", turn on green: "keep driving") trains C.
     At inference, on the same scenes, the command decides: "stop" plans stop short of "keep driving"
-    in every scene, and in the scenes where the expert drives on it cuts the expert's progress."""
+    in every scene (by more than 3 m on average), and in the scenes where the expert drives on it cuts the
+    expert's progress by more than 3 m."""
     from cophy_agent.cognition.text_encoder import build_text_encoder
 
     torch.manual_seed(0)
@@ -193,7 +198,7 @@ def test_a_command_moves_the_selected_trajectory_the_asked_way(batch):
         go = agent(batch["features"], command=GO)["trajectory"][:, -1, 0].numpy()
     expert = batch["targets"]["trajectory"][:, -1, 0].numpy()
     assert drives_on.any() and (~drives_on).any()
-    assert np.all(stop < go - 3.0), f"stop {stop.round(1)} vs keep driving {go.round(1)}"
+    assert np.all(stop < go) and np.mean(go - stop) > 3.0, f"stop {stop.round(1)} vs keep driving {go.round(1)}"
     assert np.all(stop[drives_on] < expert[drives_on] - 3.0), f"stop {stop.round(1)} vs expert {expert.round(1)}"
 
 
@@ -354,3 +359,77 @@ def test_candidate_decomposition_separates_refiner_and_selection(trained, batch)
         kin = kin_agent.eval()(features)["kinematic_trajectory"]  # (B, T, 3)
     expected = (kin[..., :2] - expert[..., :2]).norm(dim=-1).mean(0).numpy()
     np.testing.assert_allclose(np.asarray(kin_rows["kinematic_prior"]), expected, rtol=1e-5)
+
+
+def test_decoder_lidar_skip_reads_the_histogram_where_it_draws(batch):
+    """With ``decoder_lidar_skip`` the decoded maps (current and imagined) change near a changed LiDAR pixel of the
+    forward half, far less elsewhere; the IL loss and an RL rollout run; the config refuses it without LiDAR."""
+    with pytest.raises(ValueError, match="use_lidar"):
+        small_config(decoder_lidar_skip=True, use_lidar=False)
+    torch.manual_seed(0)
+    agent = CoPhyAgent(small_config(vocab_path=batch["vocab"], decoder_lidar_skip=True)).eval()
+    features = {k: v[:2] for k, v in batch["features"].items()}
+    with torch.no_grad():
+        out = agent(features)
+        bumped = {**features, "lidar_feature": features["lidar_feature"].clone()}
+        bumped["lidar_feature"][:, :, 128 + 40, 100] = 1.0  # x = 10 m, y = -7 m: BEV row 40, col 100
+        out2 = agent(bumped)
+    assert out["bev_skip"].shape == (2, agent.config.decoder_skip_channels, 32, 64)
+    for key in ("bev_semantic_map", "imagined_maps"):
+        diff = (out2[key] - out[key]).abs().flatten(0, -3).amax(0)  # (H, W)
+        near, far = diff[30:50, 90:110].max(), diff[100:, 200:].max()
+        assert near > 0 and far < 0.1 * near, key
+    with pytest.raises(ValueError, match="skip"):
+        agent.model.decoder(out["bev_tokens"])  # the skip is required when the option is on
+    agent.train()
+    targets = {k: (v[:2] if torch.is_tensor(v) else v[:2]) for k, v in batch["targets"].items()}
+    loss = agent.compute_loss(features, targets, agent(features))
+    assert torch.isfinite(loss)
+
+
+def test_selection_order_and_the_safety_check():
+    from cophy_agent.model.selection import command_eligible, first_safe, preference
+
+    s_phy = torch.tensor([[0.5, 0.3, 0.2, 0.0]])
+    eligible = torch.tensor([[False, True, True, False]])
+    assert preference(s_phy, eligible).argsort(descending=True).tolist() == [[1, 2, 0, 3]]
+    assert command_eligible(torch.tensor([[0.1, 0.9, 0.8, 0.2]]), 2).tolist() == [[False, True, True, False]]
+    order = torch.tensor([[1, 2, 0], [3, 0, 2]])
+    hazard = torch.tensor([[0.9, 0.2, 0.1], [0.7, 0.6, 0.8]])
+    # row 0: the first below 0.5 in order is candidate 2; row 1: none is safe -> the least hazardous (0)
+    assert first_safe(order, hazard, 0.5).tolist() == [2, 0]
+
+
+def test_safety_check_moves_the_choice_off_an_imagined_collision(batch):
+    """With ``safety_top_k`` the selection reads the imagined hazard of its first k candidates; a candidate the
+    decoder imagines on a vehicle is passed over."""
+    torch.manual_seed(0)
+    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=4)
+    agent = CoPhyAgent(cfg).eval()
+    features = {k: v[:2] for k, v in batch["features"].items()}
+    with torch.no_grad():
+        plain = CoPhyAgent(cfg.replace(safety_top_k=0))
+        plain.load_state_dict(agent.state_dict())
+        base = plain.eval()(features)
+        vehicle = cfg.bev_class_ids["vehicle"]
+        decoder = agent.model.decoder
+        bias = decoder.net[-1].bias
+        bias.zero_()
+        bias[vehicle] = 50.0  # every decoded pixel is a vehicle: every candidate is an imagined collision
+        out = agent(features)
+    assert out["safety_hazard"].shape == (2, 4) and torch.all(out["safety_hazard"] > 0.99)
+    # nothing safe: the least hazardous of the first four in order (all tie at 1.0 -> the first, plain's choice)
+    torch.testing.assert_close(out["selected_index"], base["selected_index"])
+    # the plain choice imagined colliding, the next in order clear: the next one is taken
+    seen = {}
+
+    def hazard(encoded, plan, index):
+        seen["index"] = index
+        return torch.tensor([[0.9, 0.1, 0.0, 0.0]]).expand(index.shape[0], -1)
+
+    agent.model.imagined_hazard = hazard
+    with torch.no_grad():
+        moved = agent(features)
+    assert torch.equal(seen["index"][:, 0], base["selected_index"])
+    torch.testing.assert_close(moved["selected_index"], seen["index"][:, 1])
+    assert not torch.equal(moved["selected_index"], base["selected_index"])

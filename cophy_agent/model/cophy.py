@@ -13,9 +13,10 @@ from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
 from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
 from cophy_agent.model.scoring import PhysicalScoreHead
-from cophy_agent.model.selection import command_select, hierarchical_select
+from cophy_agent.model.selection import command_eligible, first_safe, preference, threshold_eligible
 from cophy_agent.model.trajectory import Refiner, TrajectoryEncoder
 from cophy_agent.model.world_model import WorldModel
+from cophy_agent.rl.rewards import collision_scores, offroad_scores
 
 
 class CoPhyModel(nn.Module):
@@ -43,12 +44,15 @@ class CoPhyModel(nn.Module):
         """B0 (B, T, d), status token (B, d), the raw ego status (B, 8), c_hat = BE(B0) (B, c) and the decoded
         current map (B, classes, H, W)."""
         bev, status = self.encoder(features)
+        skip = self.decoder.skip_features(features["lidar_feature"]) if self.cfg.decoder_lidar_skip else None
+        out = {} if skip is None else {"bev_skip": skip}  # (B, c, H/4, W/4), the decoder's per-scene input
         return {
+            **out,
             "bev_tokens": bev,
             "status_token": status,
             "ego_status": features["status_feature"],
             "cognitive_vector": self.tokenizer(bev),
-            "bev_semantic_map": self.decoder(bev),
+            "bev_semantic_map": self.decoder(bev, skip),
         }
 
     def refine(
@@ -95,13 +99,26 @@ class CoPhyModel(nn.Module):
             "s_co": self.cognitive_scorer(scored, c),
         }
 
-    def decode_candidates(self, wm_states, index: torch.Tensor) -> torch.Tensor:
-        """Imagined maps of one candidate per sample: index (B,) -> logits (B, K, classes, H, W)."""
-        b = index.shape[0]
+    def decode_candidates(self, wm_states, index: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Imagined maps of one candidate per sample: index (B,) [, the scene's decoder skip (B, c, h, w)] -> logits
+        (B, K, classes, H, W)."""
+        b, k = index.shape[0], len(wm_states)
         rows = torch.arange(b, device=index.device)
         picked = torch.stack([state[rows, index] for state in wm_states], dim=1)  # (B, K, T, d)
-        logits = self.decoder(picked.flatten(0, 1))
-        return logits.unflatten(0, (b, len(wm_states)))
+        skip = None if skip is None else skip.repeat_interleave(k, dim=0)  # (B*K, c, h, w)
+        logits = self.decoder(picked.flatten(0, 1), skip)
+        return logits.unflatten(0, (b, k))
+
+    def imagined_hazard(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor) -> torch.Tensor:
+        """The imagined hazard (B, k) of candidates ``index`` (B, k): the larger of the soft collision score on
+        their decoded imagined maps and the soft off-road score on the decoded current map (``rl.rewards``)."""
+        cands = plan["candidates"]
+        traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
+        skip = encoded.get("bev_skip")
+        maps = [self.decode_candidates(plan["wm_states"], index[:, j], skip) for j in range(index.shape[1])]
+        future = torch.stack(maps, dim=1).softmax(dim=3)  # (B, k, K, C, H, W)
+        current = encoded["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
+        return torch.maximum(collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg))
 
     def forward(
         self,
@@ -117,11 +134,19 @@ class CoPhyModel(nn.Module):
             cond = cond.expand(encoded["bev_tokens"].shape[0], -1)
         out = self.plan(encoded, cond)
         if c is None:  # VLM-free: C = BE(B0), hierarchical selection with the calibrated psi
-            index = hierarchical_select(out["s_phy"], out["s_co"], self.cfg.selection_threshold)
+            eligible = threshold_eligible(out["s_co"], self.cfg.selection_threshold)
         else:  # a command: the best-matching candidates are eligible, s_phy decides among them
-            index = command_select(out["s_phy"], out["s_co"], self.cfg.command_top_k)
+            eligible = command_eligible(out["s_co"], self.cfg.command_top_k)
+        order = preference(out["s_phy"], eligible)  # (B, N)
+        extra = {}
+        if self.cfg.safety_top_k > 0:  # the first of the top-k whose imagined hazard is low
+            top = order.topk(min(self.cfg.safety_top_k, order.shape[1]), dim=1).indices  # (B, k)
+            extra["safety_hazard"] = self.imagined_hazard(encoded, out, top)  # (B, k)
+            index = first_safe(top, extra["safety_hazard"], self.cfg.safety_threshold)
+        else:
+            index = order.argmax(dim=1)
         rows = torch.arange(index.shape[0], device=index.device)
-        result = {**encoded, **out, "selected_index": index, "trajectory": out["candidates"][rows, index]}
+        result = {**encoded, **out, **extra, "selected_index": index, "trajectory": out["candidates"][rows, index]}
         if self.cfg.decode_imagined if decode_imagined is None else decode_imagined:
-            result["imagined_maps"] = self.decode_candidates(out["wm_states"], index)
+            result["imagined_maps"] = self.decode_candidates(out["wm_states"], index, encoded.get("bev_skip"))
         return result

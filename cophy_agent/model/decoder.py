@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import nn
 
@@ -9,7 +11,12 @@ from cophy_agent.config import CoPhyConfig
 
 
 class SpatialDecoder(nn.Module):
-    """Takes the forward half of the token grid (rows of x >= 0) and upsamples it x2 per stage to the BEV map."""
+    """Takes the forward half of the token grid (rows of x >= 0) and upsamples it x2 per stage to the BEV map.
+
+    With ``decoder_lidar_skip`` the scene's forward LiDAR histogram (the BEV map's own 0.25 m grid) also enters,
+    through a small stride-4 conv stem added after the stage of that resolution: an 8 m token cannot place a
+    4.5 x 2 m vehicle under a footprint, the histogram can.  The skip is per scene (the same for B0 and for every
+    candidate's B_k); the world model's tokens still say what moves where and where the ego box goes."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
@@ -25,9 +32,40 @@ class SpatialDecoder(nn.Module):
             ch = out_ch
         layers.append(nn.Conv2d(ch, cfg.num_bev_classes, 1))
         self.net = nn.Sequential(*layers)
+        self.skip_stage: Optional[int] = None
+        if cfg.decoder_lidar_skip:
+            c = cfg.decoder_skip_channels
+            self.skip_stem = nn.Sequential(
+                nn.Conv2d(1, c, 3, stride=2, padding=1),
+                nn.BatchNorm2d(c),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(c, c, 3, stride=2, padding=1),
+                nn.BatchNorm2d(c),
+                nn.ReLU(inplace=True),
+            )
+            rows = [(cfg.bev_grid // 2) * 2 ** (i + 1) for i in range(len(cfg.decoder_channels))]
+            self.skip_stage = rows.index(cfg.bev_pixel_height // 4)  # the config checks that it exists
+            self.skip_proj = nn.Conv2d(c, cfg.decoder_channels[self.skip_stage], 1)
 
-    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        """tokens (B', G*G, d) -> logits (B', classes, 128, 256)."""
+    def skip_features(self, lidar_feature: torch.Tensor) -> Optional[torch.Tensor]:
+        """The per-scene skip (B, c, H/4, W/4) from ``lidar_feature`` (B, 1, 256, 256) (its forward half is the BEV
+        map's grid), or None without ``decoder_lidar_skip``."""
+        if self.skip_stage is None:
+            return None
+        rows = lidar_feature.shape[-2]
+        return self.skip_stem(lidar_feature[:, :, rows // 2 :])  # x >= 0: (B, 1, 128, 256) -> (B, c, 32, 64)
+
+    def forward(self, tokens: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """tokens (B', G*G, d) [, skip (B', c, H/4, W/4) with ``decoder_lidar_skip``] -> logits (B', classes, 128,
+        256)."""
         g = self.cfg.bev_grid
-        grid = tokens.transpose(1, 2).reshape(tokens.shape[0], -1, g, g)  # (B', d, G rows = x, G cols = y)
-        return self.net(grid[:, :, g // 2 :])  # forward half: x in [0, 32) m
+        x = tokens.transpose(1, 2).reshape(tokens.shape[0], -1, g, g)[:, :, g // 2 :]  # forward half: x in [0, 32) m
+        if self.skip_stage is None:
+            return self.net(x)
+        if skip is None:
+            raise ValueError("decoder_lidar_skip is on: pass skip = SpatialDecoder.skip_features(lidar_feature)")
+        for i in range(len(self.cfg.decoder_channels)):
+            x = self.net[4 * i : 4 * i + 4](x)
+            if i == self.skip_stage:
+                x = x + self.skip_proj(skip)
+        return self.net[-1](x)

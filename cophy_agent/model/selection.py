@@ -1,22 +1,43 @@
 """Selection.  Hierarchical: among candidates with s_co >= psi take the highest s_phy; if none, the highest
 s_phy.  With a user command: the ``k`` candidates that best match the command (highest s_co) are eligible and
-the highest s_phy among them wins, so the world model's physical score still vetoes unsafe ones."""
+the highest s_phy among them wins.  Both are an order over the candidates (``preference``: eligible first, by
+s_phy); the optional safety check walks the first ``safety_top_k`` of that order and takes the first whose
+imagined hazard is below a threshold, so that neither psi nor a command can pick an imagined collision."""
 
 from __future__ import annotations
 
 import torch
 
 
+def preference(s_phy: torch.Tensor, eligible: torch.Tensor) -> torch.Tensor:
+    """A score (B, N) whose order is the selection's: eligible candidates first, each group by s_phy (in [0, 1])."""
+    return s_phy + 2.0 * eligible.to(s_phy.dtype)
+
+
+def threshold_eligible(s_co: torch.Tensor, psi: float) -> torch.Tensor:
+    """Candidates (B, N) with s_co >= psi."""
+    return s_co >= psi
+
+
+def command_eligible(s_co: torch.Tensor, k: int) -> torch.Tensor:
+    """The top-k candidates (B, N) by s_co (bool)."""
+    top = s_co.topk(min(k, s_co.shape[1]), dim=1).indices
+    return torch.zeros_like(s_co, dtype=torch.bool).scatter(1, top, True)
+
+
 def hierarchical_select(s_phy: torch.Tensor, s_co: torch.Tensor, psi: float) -> torch.Tensor:
     """s_phy, s_co (B, N) -> selected indices (B,)."""
-    eligible = s_co >= psi  # (B, N)
-    masked = torch.where(eligible, s_phy, torch.full_like(s_phy, float("-inf")))
-    fallback = ~eligible.any(dim=1)
-    return torch.where(fallback, s_phy.argmax(dim=1), masked.argmax(dim=1))
+    return preference(s_phy, threshold_eligible(s_co, psi)).argmax(dim=1)
 
 
 def command_select(s_phy: torch.Tensor, s_co: torch.Tensor, k: int) -> torch.Tensor:
     """s_phy, s_co (B, N) -> indices (B,): argmax s_phy among the top-k candidates by s_co."""
-    k = min(k, s_co.shape[1])
-    top = s_co.topk(k, dim=1).indices  # (B, k)
-    return top.gather(1, s_phy.gather(1, top).argmax(dim=1, keepdim=True))[:, 0]
+    return preference(s_phy, command_eligible(s_co, k)).argmax(dim=1)
+
+
+def first_safe(order: torch.Tensor, hazard: torch.Tensor, threshold: float) -> torch.Tensor:
+    """order (B, k) candidate indices in preference order, hazard (B, k) -> the first candidate (B,) whose hazard
+    is below ``threshold``; the least hazardous one where none is."""
+    safe = hazard < threshold
+    pick = torch.where(safe.any(dim=1), safe.float().argmax(dim=1), hazard.argmin(dim=1))  # position in order
+    return order.gather(1, pick[:, None])[:, 0]

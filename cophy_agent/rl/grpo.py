@@ -45,12 +45,18 @@ def clipped_surrogate(logp_new: torch.Tensor, logp_old: torch.Tensor, adv: torch
     return objective, stats
 
 
-def imagined_probabilities(model, wm_states, chunk: int = 256) -> torch.Tensor:
-    """Decode every imagined step of every trajectory: K x (B, S, T, d) -> probabilities (B, S, K, C, H, W)."""
+def imagined_probabilities(model, wm_states, skip=None, chunk: int = 256) -> torch.Tensor:
+    """Decode every imagined step of every trajectory: K x (B, S, T, d) [, the scenes' decoder skip (B, c, h, w)]
+    -> probabilities (B, S, K, C, H, W)."""
     stacked = torch.stack(list(wm_states), dim=2)  # (B, S, K, T, d)
+    b, s, k = stacked.shape[:3]
     flat = stacked.flatten(0, 2)
-    probs = torch.cat([F.softmax(model.decoder(flat[i : i + chunk]), dim=1) for i in range(0, len(flat), chunk)])
-    return probs.unflatten(0, stacked.shape[:3])
+    scene = torch.arange(b, device=flat.device).repeat_interleave(s * k)  # the scene of each flat row
+    probs = []
+    for i in range(0, len(flat), chunk):
+        rows_skip = None if skip is None else skip[scene[i : i + chunk]]
+        probs.append(F.softmax(model.decoder(flat[i : i + chunk], rows_skip), dim=1))
+    return torch.cat(probs).unflatten(0, (b, s, k))
 
 
 @torch.no_grad()
@@ -59,7 +65,7 @@ def rewards_from_states(model, encoded: Dict, wm_states, traj: torch.Tensor, co_
 
     ``co_cond`` is the C of the cognitive reward.  Returns the reward components (B, S), ``co`` and the total
     ``reward``."""
-    future = imagined_probabilities(model, wm_states)
+    future = imagined_probabilities(model, wm_states, encoded.get("bev_skip"))
     current = F.softmax(encoded["bev_semantic_map"], dim=1)
     out = physical_rewards(traj, current, future, encoded["velocity"], cfg)
     out["co"] = cognitive_reward(model.cognitive_scorer, traj, co_cond)

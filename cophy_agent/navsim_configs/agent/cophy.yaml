@@ -132,6 +132,11 @@ config:
   kinematic_gate_init: [3.0, -3.0]
   wm_layers: 2
   decoder_channels: [128, 64, 64, 32, 32]  # one x2 upsampling stage each
+  # the spatial decoder also reads the scene's forward LiDAR histogram through a stride-4 conv stem (a skip at
+  # the 32 x 64 stage): the 8 x 8 token grid (8 m a token) alone cannot draw agents where a footprint meets them.
+  # Not in the paper (its decoder reads B_k only): off in the paper preset; measured in docs/results.md
+  decoder_lidar_skip: false
+  decoder_skip_channels: 16
   score_channels: 128
   # the physical score also reads each candidate's offset from T_kin, T_hat - T_kin (scaled by
   # refiner_offset_norm): with the kinematic prior on, how far a candidate leaves the current kinematics is
@@ -142,6 +147,11 @@ config:
   # 32 m scale one optimiser step moved every candidate by metres
   refiner_offset_norm: [2.0, 1.0, 0.1]
   selection_threshold: 0.5  # psi: candidates with s_co >= psi are eligible
+  # safety check at selection (also with a command): walk the first safety_top_k candidates of the selection's
+  # order and take the first whose imagined hazard (soft collision on its imagined maps, soft off-road on the
+  # current map) is below safety_threshold, else the least hazardous.  0: off (the paper's plain argmax)
+  safety_top_k: 0
+  safety_threshold: 0.5
   decode_imagined: true  # decode the selected candidate's imagined maps at inference
 
   # ---- losses (L_IL = sum of weighted terms)
