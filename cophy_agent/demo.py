@@ -41,6 +41,7 @@ def run_demo(
     from cophy_agent.cognition.intent import INTENT_COMMANDS
     from cophy_agent.data.features import CoPhyFeatureBuilder
     from cophy_agent.data.vocabulary import load_vocabulary
+    from cophy_agent.eval.imagination import imagination_metrics, scene_imagination
     from cophy_agent.eval.intent_eval import intent_report, plan_with_commands
     from cophy_agent.eval.rewards_eval import reward_agreement
     from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
@@ -120,6 +121,7 @@ def run_demo(
     test_set = cached_dataset(runs["cophy"]["agent"], prepared["cache_dir"], data.tokens("test"), in_memory=True)
     results["cophy"]["reward_agreement"] = reward_agreement(runs["cophy"]["agent"], test_set)
     results["cophy_rl"]["reward_agreement"] = reward_agreement(runs["cophy_rl"]["agent"], test_set)
+    results["cophy"]["world_model"] = imagination_metrics(runs["cophy"]["agent"], test_set, progress=progress)
     plans = plan_with_commands(runs["cophy"]["agent"], test_set, INTENT_COMMANDS, progress=progress)
     results["intent"] = intent_report(plans, data.loader("test"), cfg)
     atomic_write_text(os.path.join(out, "results.json"), json.dumps(results, indent=2))
@@ -140,6 +142,14 @@ def run_demo(
         pictures[f"cophy_{item['record'].family}"] = viz.save(
             fig, os.path.join(fig_dir, f"cophy_{item['record'].family}.png")
         )
+
+    # the world model's imagination: a few candidates of the first test scene that has a colliding candidate
+    scene = next(
+        (s for s in (scene_imagination(cophy, *test_set[i]) for i in range(len(test_set))) if "colliding" in str(s)),
+        None,
+    ) or scene_imagination(cophy, *test_set[0])
+    fig = viz.imagination_figure(scene["truth"], scene["imagined"], scene["trajectories"], scene["labels"], cfg)
+    pictures["imagination"] = viz.save(fig, os.path.join(fig_dir, "imagination.png"))
 
     changed = sorted(
         predictions["cophy"],
@@ -184,6 +194,7 @@ def run_demo(
 
 
 def _report(s: Dict, results: Dict) -> str:
+    from cophy_agent.eval.imagination import imagination_markdown
     from cophy_agent.eval.proxy_score import proxy_table
     from cophy_agent.eval.report import agreement_table, family_table, intent_table, metrics_table, reward_table
 
@@ -222,6 +233,14 @@ def _report(s: Dict, results: Dict) -> str:
         "against the same rewards on ground-truth maps.",
         "",
         agreement_table(planners),
+        "",
+        "## The world model's foresight (CoPhy IL)",
+        "",
+        "Per test scene, the selected candidate and 15 random others: IoU of the imagined maps with the",
+        "ground-truth M_k^j, the imagined collision / off-road scores against ground-truth NC / DAC (AUROC), and",
+        "the within-scene rank agreement of imagined and ground-truth R_phy (cophy_agent/eval/imagination.py).",
+        "",
+        imagination_markdown(results["cophy"]["world_model"]) if "world_model" in results.get("cophy", {}) else "",
         "",
         "## Intent commands (CoPhy IL, C = text encoder(command))",
         "",

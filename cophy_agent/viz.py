@@ -224,3 +224,24 @@ def comparison_figure(sem: np.ndarray, trajectories: Dict[str, np.ndarray], cfg:
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     fig.tight_layout()
     return fig
+
+
+def imagination_figure(
+    truth: np.ndarray, imagined: np.ndarray, trajectories: np.ndarray, labels: Sequence[str], cfg: CoPhyConfig
+):
+    """Imagined vs ground-truth maps of a few candidates of one scene: truth / imagined (k, K, H, W) class ids,
+    trajectories (k, T, 3), a label per candidate.  One row per candidate: ground truth and imagined at each t_k."""
+    k, steps = truth.shape[:2]
+    fig, axes = plt.subplots(k, 2 * steps, figsize=(2.6 * 2 * steps, 2.3 * k), squeeze=False)
+    for row in range(k):
+        for step in range(steps):
+            t = cfg.wm_step_times[step]
+            for col, (maps, kind) in enumerate(((truth, "ground truth"), (imagined, "imagined"))):
+                ax = axes[row, 2 * step + col]
+                draw_bev(ax, maps[row, step], cfg, f"{labels[row]}\n{kind} t = {t:.0f} s")
+                draw_trajectory(ax, trajectories[row], color="red", lw=1.0, ms=2.0)
+                ax.set_xlabel("")
+                ax.set_ylabel("")
+    bev_legend(axes[0, 0], cfg)
+    fig.tight_layout()
+    return fig

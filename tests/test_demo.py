@@ -20,10 +20,13 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
         assert r["scenes"] == 3 and 0.0 <= r["gt_reward"]["pdms"] <= 1.0 and 0.0 <= r["proxy"]["pdms"] <= 1.0
     assert results["cophy_rl"]["training"]["trained"] and results["cophy_rl"]["training"]["epochs"] >= 1
     assert set(results["cophy"]["reward_agreement"]) >= {"pearson_phy", "nc_accuracy", "dac_accuracy"}
+    wm = results["cophy"]["world_model"]
+    assert wm["scenes"] == 3 and set(wm["iou"]["selected"]) == {"vehicle", "pedestrian", "static_object", "road"}
     assert set(results["intent"]) == set(INTENT_COMMANDS)
     assert all(0.0 <= v["compliance_with"] <= 1.0 for v in results["intent"].values())
     report = open(os.path.join(out, "report.md")).read()
     assert "Raster driving score" in report and "Intent commands" in report and "rl_changed" in report
+    assert "The world model's foresight" in report and "imagination.png" in report
     summary = read_json(os.path.join(out, "summary.json"))
     pictures = [os.path.join(out, p) for p in summary["pictures"].values()]
     assert any("rl_changed" in p for p in pictures) and all(os.path.isfile(p) for p in pictures)

@@ -64,6 +64,8 @@ def test_cophy_scores_above_constant_velocity_under_navsim_scorer(tmp_path_facto
         epochs=8,
         batch_size=64,
         progress=False,
+        trained=("cophy_tiny",),
+        references=("constant_velocity_agent", "human_agent"),
     )
     result = bench.run()
     table = result["scores"][env.label]

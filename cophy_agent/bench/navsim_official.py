@@ -89,6 +89,8 @@ class OfficialBenchmark:
         camera_hw: Sequence[int] = (270, 480),
         cophy_overrides: Sequence[str] = (),
         progress: bool = True,
+        trained: Sequence[str] = (COPHY_AGENT, MLP_AGENT),
+        references: Sequence[str] = REFERENCE_AGENTS,
     ):
         if not envs:
             raise ValueError("give at least one NAVSIM environment (NAVSIM main and / or v1.1)")
@@ -101,6 +103,7 @@ class OfficialBenchmark:
         self.camera_hw = tuple(camera_hw)
         self.cophy_overrides = list(cophy_overrides)
         self.progress = progress
+        self.trained, self.references = tuple(trained), tuple(references)
         from cophy_agent.cli import split_counts
 
         self.counts = split_counts(scenes, tuple(fractions))
@@ -239,11 +242,11 @@ class OfficialBenchmark:
         self.out.mkdir(parents=True, exist_ok=True)
         self.export()
         self.priors_and_vocabulary()
-        checkpoints = {agent: self.train(agent) for agent in (COPHY_AGENT, MLP_AGENT)}
+        checkpoints = {agent: self.train(agent) for agent in self.trained}
         scores: Dict[str, Dict] = {}
         for env in self.envs:
             table = {agent: self.score(env, agent, ckpt) for agent, ckpt in checkpoints.items()}
-            table.update({agent: self.score(env, agent, None) for agent in REFERENCE_AGENTS})
+            table.update({agent: self.score(env, agent, None) for agent in self.references})
             scores[env.label] = table
         training = {}
         for agent in checkpoints:

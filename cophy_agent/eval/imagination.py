@@ -190,3 +190,33 @@ def imagination_markdown(result: Dict) -> str:
         f"{result['candidates_per_scene']} candidates).",
     ]
     return "\n".join(lines)
+
+
+@torch.no_grad()
+def scene_imagination(agent, features: Dict, targets: Dict, count: int = 4) -> Dict[str, np.ndarray]:
+    """For one scene (unbatched features / targets): the selected candidate and ``count - 1`` others, the most
+    hazardous of them on ground truth first, with their ground-truth M_k^j and imagined maps (class ids), for
+    ``viz.imagination_figure``.  Returns truth / imagined (k, K, H, W), trajectories (k, T, 3), labels."""
+    cfg, model = scoring_config(agent.config), agent.model
+    agent.eval()
+    f = {k: v[None] for k, v in features.items() if torch.is_tensor(v)}
+    t = {k: (v[None] if torch.is_tensor(v) else [v]) for k, v in targets.items()}
+    out = model(f, decode_imagined=False)
+    cands = out["candidates"]  # (1, N, T, 3)
+    gt = ground_truth_rewards(cands, t, status_velocity(f["status_feature"]), cfg)
+    selected = int(out["selected_index"][0])
+    colliding = [int(i) for i in torch.nonzero(gt["nc"][0] < 0.5).flatten() if int(i) != selected]
+    rest = [int(i) for i in gt["phy"][0].argsort(descending=True) if int(i) != selected and int(i) not in colliding]
+    picked = ([selected] + colliding[:1] + rest)[:count]
+    index = torch.tensor(picked)[None]  # (1, k)
+    maps = [model.decode_candidates(out["wm_states"], index[:, j], out.get("bev_skip")) for j in range(len(picked))]
+    imagined = torch.cat(maps, dim=0).argmax(dim=2)  # (k, K, H, W)
+    traj = cands[0, index[0]]  # (k, T, 3)
+    truth = torch.cat(
+        [world_model_targets(t["future_bev_semantic_maps"], traj[j : j + 1], cfg) for j in range(len(picked))]
+    )
+    labels = []
+    for i in picked:
+        kind = "selected" if i == selected else ("colliding" if i in colliding else "candidate")
+        labels.append(f"{kind} #{i} (NC {gt['nc'][0, i]:.0f})")
+    return {"truth": truth.numpy(), "imagined": imagined.numpy(), "trajectories": traj.numpy(), "labels": labels}
