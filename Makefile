@@ -8,7 +8,12 @@ export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup demo test lint clean
+# `make test-navsim`: the NAVSIM tests against the real NAVSIM (main and v1.1), each in its own environment under
+# .navsim/ built by scripts/setup_navsim_env.sh from ../shared/third_party (COPHY_THIRD_PARTY overrides it).
+NAVSIM_VARIANTS ?= main v1.1
+NAVSIM_TESTS    := tests/test_navsim_scripts.py tests/test_navsim_integration.py tests/test_navsim_api.py
+
+.PHONY: setup demo test test-navsim lint clean
 
 setup: $(STAMP)
 
@@ -24,9 +29,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VPY) -m pytest -q
 
+test-navsim:
+	@set -e; for v in $(NAVSIM_VARIANTS); do \
+	    PYTHON=$(PYTHON) bash scripts/setup_navsim_env.sh $$v .navsim/$$v; \
+	    echo "== NAVSIM $$v: $(NAVSIM_TESTS)"; \
+	    .navsim/$$v/bin/python -m pytest -q --junitxml=.navsim/$$v/junit.xml $(NAVSIM_TESTS); \
+	    .navsim/$$v/bin/python scripts/check_junit.py .navsim/$$v/junit.xml --label navsim-$$v; \
+	done
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check cophy_agent tests scripts
 	$(VENV)/bin/ruff format --check cophy_agent tests scripts
 
 clean:
-	rm -rf $(VENV) outputs .pytest_cache .ruff_cache
+	rm -rf $(VENV) .navsim outputs .pytest_cache .ruff_cache
