@@ -21,10 +21,12 @@
 # environment is only checked.  At the end it prints, and writes to VENV_DIR/navsim.env:
 #   PYTHON=<venv python>
 #   NAVSIM_DEVKIT_ROOT=<NAVSIM source tree>   (scripts/*.sh need it; the tests find it from `import navsim`)
+# and the versions it got to VENV_DIR/navsim-freeze.txt.  pip reports NAVSIM's own pins (torch==2.0.1, ...) as
+# conflicts: expected, NAVSIM runs with the versions installed here (tests/test_navsim_*.py).
 set -euo pipefail
 
 usage() {
-    sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//' >&2
+    sed -n '2,25p' "$0" | sed 's/^# \{0,1\}//' >&2
     exit 2
 }
 
@@ -190,6 +192,7 @@ else
 fi
 check
 touch "$STATE/all.done"
+"$VPY" -m pip freeze --exclude-editable >"$VENV/navsim-freeze.txt" 2>/dev/null || true
 printf 'PYTHON=%s\nNAVSIM_DEVKIT_ROOT=%s\n' "$VPY" "$NAVSIM_ROOT" >"$VENV/navsim.env"
 log "ready in $((SECONDS - T0)) s; $VENV/navsim.env:"
 cat "$VENV/navsim.env"
