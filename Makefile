@@ -8,9 +8,11 @@ export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 export PYTHONUNBUFFERED := 1
 
-# `make test-navsim`: the NAVSIM tests against the real NAVSIM (main and v1.1), each in its own environment under
-# .navsim/ built by scripts/setup_navsim_env.sh from ../shared/third_party (COPHY_THIRD_PARTY overrides it).
+# `make test-navsim`: the NAVSIM tests against the real NAVSIM, main and then v1.1, in the environment NAVSIM_ENV
+# built by scripts/setup_navsim_env.sh from ../shared/third_party (COPHY_THIRD_PARTY overrides it); the two
+# versions need the same packages, so the script switches NAVSIM in place for the second one.
 NAVSIM_VARIANTS ?= main v1.1
+NAVSIM_ENV      ?= .navsim/env
 NAVSIM_TESTS    := tests/test_navsim_scripts.py tests/test_navsim_integration.py tests/test_navsim_api.py
 
 .PHONY: setup demo test test-navsim lint clean
@@ -31,10 +33,10 @@ test: $(STAMP)
 
 test-navsim:
 	@set -e; for v in $(NAVSIM_VARIANTS); do \
-	    PYTHON=$(PYTHON) bash scripts/setup_navsim_env.sh $$v .navsim/$$v; \
+	    PYTHON=$(PYTHON) bash scripts/setup_navsim_env.sh $$v $(NAVSIM_ENV) .navsim/src/$$v; \
 	    echo "== NAVSIM $$v: $(NAVSIM_TESTS)"; \
-	    .navsim/$$v/bin/python -m pytest -q --junitxml=.navsim/$$v/junit.xml $(NAVSIM_TESTS); \
-	    .navsim/$$v/bin/python scripts/check_junit.py .navsim/$$v/junit.xml --label navsim-$$v; \
+	    $(NAVSIM_ENV)/bin/python -m pytest -q --junitxml=.navsim/junit-$$v.xml $(NAVSIM_TESTS); \
+	    $(NAVSIM_ENV)/bin/python scripts/check_junit.py .navsim/junit-$$v.xml --label navsim-$$v; \
 	done
 
 lint: $(STAMP)

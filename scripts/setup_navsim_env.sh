@@ -18,7 +18,9 @@
 #                       still come from this repo's pyproject.toml)
 #
 # Re-running is cheap: each finished step leaves a stamp in VENV_DIR/.cophy-navsim/ and is skipped; a finished
-# environment is only checked.  At the end it prints, and writes to VENV_DIR/navsim.env:
+# environment is only checked.  Main and v1.1 need the same packages: given an environment of the other of the two,
+# it switches NAVSIM in place (`make test-navsim` tests both in one environment that way).
+# At the end it prints, and writes to VENV_DIR/navsim.env:
 #   PYTHON=<venv python>
 #   NAVSIM_DEVKIT_ROOT=<NAVSIM source tree>   (scripts/*.sh need it; the tests find it from `import navsim`)
 # and the versions it got to VENV_DIR/navsim-freeze.txt.  pip reports NAVSIM's own pins (torch==2.0.1, ...) as
@@ -26,7 +28,7 @@
 set -euo pipefail
 
 usage() {
-    sed -n '2,25p' "$0" | sed 's/^# \{0,1\}//' >&2
+    sed -n '2,27p' "$0" | sed 's/^# \{0,1\}//' >&2
     exit 2
 }
 
@@ -168,8 +170,14 @@ print('  navsim', navsim.__file__); print('  torch', torch.__version__, 'numpy',
 # ---------------------------------------------------------------- run
 mkdir -p "$STATE"
 T0=$SECONDS
-if [ -f "$STATE/variant" ] && [ "$(cat "$STATE/variant")" != "$VARIANT" ]; then
-    die "$VENV was built for variant $(cat "$STATE/variant"); remove it or pick another folder"
+BUILT=$(cat "$STATE/variant" 2>/dev/null || true)
+if [ -n "$BUILT" ] && [ "$BUILT" != "$VARIANT" ]; then
+    # main and v1.1 need the same packages: switch NAVSIM (and its sources) in place, a few seconds
+    case "$BUILT:$VARIANT" in
+        main:v1.1 | v1.1:main) log "switching $VENV from NAVSIM $BUILT to $VARIANT" ;;
+        *) die "$VENV was built for variant $BUILT; remove it or pick another folder" ;;
+    esac
+    rm -f "$STATE/extract.done" "$STATE/devkits.done" "$STATE/all.done"
 fi
 echo "$VARIANT" >"$STATE/variant"
 # The sources live outside the venv: a fresh or another SRC_DIR is unpacked and installed again.
