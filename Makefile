@@ -14,6 +14,8 @@ export PYTHONUNBUFFERED := 1
 NAVSIM_VARIANTS ?= main v1.1
 NAVSIM_ENV      ?= .navsim/env
 NAVSIM_TESTS    := tests/test_navsim_scripts.py tests/test_navsim_integration.py tests/test_navsim_api.py
+# the official-score guard (CoPhy above constant velocity after NAVSIM's run_training.py): NAVSIM main only
+NAVSIM_GUARD    := tests/test_navsim_official.py
 
 .PHONY: setup demo test test-navsim lint clean
 
@@ -35,7 +37,8 @@ test-navsim:
 	@set -e; for v in $(NAVSIM_VARIANTS); do \
 	    PYTHON=$(PYTHON) bash scripts/setup_navsim_env.sh $$v $(NAVSIM_ENV) .navsim/src/$$v; \
 	    echo "== NAVSIM $$v: $(NAVSIM_TESTS)"; \
-	    $(NAVSIM_ENV)/bin/python -m pytest -q --junitxml=.navsim/junit-$$v.xml $(NAVSIM_TESTS); \
+	    extra=""; [ "$$v" = main ] && extra="$(NAVSIM_GUARD)"; \
+	    $(NAVSIM_ENV)/bin/python -m pytest -q --junitxml=.navsim/junit-$$v.xml $(NAVSIM_TESTS) $$extra; \
 	    $(NAVSIM_ENV)/bin/python scripts/check_junit.py .navsim/junit-$$v.xml --label navsim-$$v; \
 	done
 
