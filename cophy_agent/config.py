@@ -149,6 +149,7 @@ class CoPhyConfig:
     # initial gate logits g at the first and the last pose, linear in between (the same for x, y, heading):
     # the first second follows the current kinematics, the horizon's end the prototypes (their spread)
     kinematic_gate_init: Tuple[float, float] = (3.0, -3.0)
+    kinematic_max_curvature: float = 0.2  # 1/m: the kinematic rollout's curvature bound (a 5 m turning radius)
     wm_layers: int = 2
     decoder_channels: Tuple[int, ...] = (128, 64, 64, 32, 32)  # one x2 upsampling stage each
     # the spatial decoder also reads the scene's forward LiDAR histogram through a stride-4 conv stem (a skip at

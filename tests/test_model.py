@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
 from cophy_agent.losses import ego_box_mask, focal_loss, world_model_targets
 from cophy_agent.model.selection import hierarchical_select
+from cophy_agent.model.trajectory import kinematic_rollout
 
 from .conftest import N, small_config
 
@@ -49,10 +51,8 @@ def test_every_output_has_the_documented_shape(batch):
     gate = torch.sigmoid(torch.linspace(first, last, 8))[:, None]  # (T, 1)
     assert kin_out["kinematic_trajectory"].shape == (b, 8, 3)
     kin = kin_out["kinematic_trajectory"][:, None]  # (B, 1, T, 3)
-    # an untrained prior is the constant-velocity rollout of the ego status (its residual starts at zero)
-    velocity = batch["features"]["status_feature"][:, 4:6]
-    t = torch.arange(1, 9) * cfg.interval_length
-    torch.testing.assert_close(kin[:, 0, :, :2], velocity[:, None] * t[None, :, None])
+    # an untrained prior is the kinematic rollout of the ego status (its residual starts at zero)
+    torch.testing.assert_close(kin[:, 0], kinematic_rollout(batch["features"]["status_feature"], cfg))
     torch.testing.assert_close(kin_out["candidates"], protos + gate * (kin - protos))
     kin_agent.train()  # L_kin = L1(T_kin, T_expert) joins the IL terms
     with torch.no_grad():
@@ -63,6 +63,20 @@ def test_every_output_has_the_documented_shape(batch):
     enc = agent(batch["features"])
     assert set(enc) == {"bev_tokens", "status_token", "ego_status", "cognitive_vector", "bev_semantic_map"}
     assert enc["ego_status"].shape == (b, cfg.status_dim)
+
+
+def test_kinematic_rollout_drives_straight_follows_a_curve_and_stops():
+    cfg = CoPhyConfig()
+    status = torch.zeros(3, cfg.status_dim)  # command (4), velocity (2), acceleration (2)
+    status[0, 4] = 10.0  # 10 m/s straight on
+    status[1, 4], status[1, 7] = 10.0, 2.0  # 10 m/s, 2 m/s^2 to the left: a curve of radius 50 m
+    status[2, 4], status[2, 6] = 5.0, -2.5  # 5 m/s braking at 2.5 m/s^2: stands after 2 s and 5 m
+    poses = kinematic_rollout(status, cfg)  # (3, 8, 3)
+    torch.testing.assert_close(poses[0, -1], torch.tensor([40.0, 0.0, 0.0]))
+    radius, arc = 50.0, 40.0
+    exact = [radius * math.sin(arc / radius), radius * (1 - math.cos(arc / radius)), arc / radius]
+    torch.testing.assert_close(poses[1, -1], torch.tensor(exact), atol=1e-4, rtol=1e-4)
+    assert poses[2, 3:, 0].tolist() == [5.0] * 5 and poses[2, 0, 0] < poses[2, 1, 0] < 5.0
 
 
 def test_physical_score_reads_the_offset_from_the_kinematic_prior(batch):

@@ -10,7 +10,7 @@ from torch import nn
 from torch.distributions import Normal
 
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.data.features import status_velocity
+from cophy_agent.data.features import STATUS_ACCELERATION, status_velocity
 from cophy_agent.model.cognition import flatten_trajectory, mlp
 
 
@@ -26,14 +26,28 @@ class TrajectoryEncoder(nn.Module):
         return self.net(flatten_trajectory(traj, self.cfg))
 
 
-def constant_velocity_rollout(velocity: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
-    """Poses (B, T, 3) of driving on at the current velocity (B, 2) (ego frame, heading along the velocity; a
-    standing ego keeps heading 0)."""
-    t = torch.arange(1, cfg.num_poses + 1, device=velocity.device, dtype=velocity.dtype) * cfg.interval_length
-    xy = velocity[:, None, :] * t[None, :, None]  # (B, T, 2)
+def kinematic_rollout(ego_status: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """Poses (B, T, 3) of driving on with the current speed, longitudinal acceleration and curvature, from the
+    ego status (B, status_dim): velocity (vx, vy) and acceleration (a_long, a_lat) in the ego frame, curvature
+    a_lat / v^2 (constant turn rate and acceleration; the speed stops at 0, the curvature is bounded by
+    ``kinematic_max_curvature``).  Constant velocity leaves the road in every curve; this follows it."""
+    t = torch.arange(1, cfg.num_poses + 1, device=ego_status.device, dtype=ego_status.dtype) * cfg.interval_length
+    velocity = status_velocity(ego_status)  # (B, 2)
+    accel = ego_status[..., STATUS_ACCELERATION]  # (B, 2)
     speed = velocity.norm(dim=-1, keepdim=True)  # (B, 1)
-    heading = torch.where(speed > 0.1, torch.atan2(velocity[:, 1:2], velocity[:, 0:1]), torch.zeros_like(speed))
-    return torch.cat([xy, heading[:, None].expand(-1, cfg.num_poses, 1)], dim=-1)
+    a_long = accel[:, :1]
+    stop = torch.where(a_long < 0, speed / (-a_long).clamp(min=1e-6), torch.full_like(speed, float("inf")))
+    tc = torch.minimum(t[None], stop)  # (B, T): time driven before standing still
+    s = speed * tc + 0.5 * a_long * tc**2  # (B, T) arc length
+    kappa = (accel[:, 1:] / speed.clamp(min=1.0) ** 2).clamp(-cfg.kinematic_max_curvature, cfg.kinematic_max_curvature)
+    kappa = torch.where(speed > 1.0, kappa, torch.zeros_like(kappa))  # (B, 1)
+    heading0 = torch.where(speed > 0.1, torch.atan2(velocity[:, 1:2], velocity[:, 0:1]), torch.zeros_like(speed))
+    turn = kappa * s  # (B, T) heading change along the arc
+    along = s * torch.sinc(turn / math.pi)  # sin(turn) / kappa, stable at kappa = 0
+    across = s * (turn / 2) * torch.sinc(turn / (2 * math.pi)) ** 2  # (1 - cos(turn)) / kappa
+    c, n = torch.cos(heading0), torch.sin(heading0)
+    x, y = c * along - n * across, n * along + c * across
+    return torch.stack([x, y, heading0 + turn], dim=-1)  # (B, T, 3)
 
 
 def initial_gate_logits(cfg: CoPhyConfig) -> torch.Tensor:
@@ -72,13 +86,13 @@ class Refiner(nn.Module):
         self.policy = GaussianWaypointPolicy(cfg)  # the stochastic refiner of the RL stage
 
     def kinematic_trajectory(self, ego_status: torch.Tensor) -> torch.Tensor:
-        """T_kin (B, T, 3): the constant-velocity rollout of the raw ego status (B, status_dim) plus the kinematic
-        MLP's residual.  The residual's last layer starts at zero, so an untrained prior is constant velocity
-        (NAVSIM's own baseline), not a random trajectory: a few optimiser steps (NAVSIM's batch-64 epochs on a
-        small split) left a random start in place and drove every candidate off the road."""
+        """T_kin (B, T, 3): the kinematic rollout of the raw ego status (B, status_dim; ``kinematic_rollout``) plus
+        the kinematic MLP's residual.  The residual's last layer starts at zero, so an untrained prior drives on
+        along the current curvature, not a random trajectory: a few optimiser steps (NAVSIM's batch-64 epochs on
+        a small split) left a random start in place and drove every candidate off the road."""
         scale = ego_status.new_tensor(self.cfg.refiner_offset_norm)
         residual = self.kinematic(ego_status).unflatten(-1, (self.cfg.num_poses, 3)) * scale  # (B, T, 3)
-        return constant_velocity_rollout(status_velocity(ego_status), self.cfg) + residual
+        return kinematic_rollout(ego_status, self.cfg) + residual
 
     def base(
         self, prototypes: torch.Tensor, ego_status: torch.Tensor, kinematic: Optional[torch.Tensor] = None
