@@ -103,6 +103,9 @@ extract() {
 make_venv() {
     "$PY" -c 'import sys; sys.exit(not ((3, 9) <= sys.version_info[:2] <= (3, 12)))' ||
         die "$PY is not Python 3.9-3.12"
+    if [ "$VARIANT" = pins ] && ! "$PY" -c 'import sys; sys.exit(sys.version_info[:2] > (3, 11))'; then
+        die "torch 2.0.1 (NAVSIM's pin) has no wheels for Python 3.12: use PYTHON=python3.11 or older"
+    fi
     rm -rf "$VENV/bin" "$VENV/lib" "$VENV/lib64" "$VENV/include" "$VENV/pyvenv.cfg"
     "$PY" -m venv "$VENV"
 }
@@ -114,12 +117,16 @@ write_constraints() {
     {
         echo "# written by scripts/setup_navsim_env.sh $VARIANT"
         if [ "$VARIANT" = pins ]; then
-            # NAVSIM's requirements.txt, except: numpy 1.23.4 -> 1.23.5 (opencv-python 4.9.0.80 and others need
-            # it on Python 3.11) and hydra-core 1.2.0 -> 1.3.2 on Python >= 3.11 (1.2.0 does not import there).
-            printf '%s\n' torch==2.0.1 torchvision==0.15.2 pytorch-lightning==2.2.1 numpy==1.23.5 \
+            # NAVSIM's requirements.txt, except on Python 3.11: numpy 1.23.4 -> 1.23.5 (opencv-python 4.9.0.80
+            # needs it there) and hydra-core 1.2.0 -> 1.3.2 (1.2.0 does not import there).
+            printf '%s\n' torch==2.0.1 torchvision==0.15.2 pytorch-lightning==2.2.1 \
                 scikit-learn==1.2.2 tensorboard==2.16.2 protobuf==4.25.3 opencv-python==4.9.0.80 \
                 opencv-python-headless==4.9.0.80 positional-encodings==6.0.1 "SQLAlchemy<2" "shapely>=2"
-            if [ "$py_minor" -ge 11 ]; then echo hydra-core==1.3.2; else echo hydra-core==1.2.0; fi
+            if [ "$py_minor" -ge 11 ]; then
+                printf '%s\n' numpy==1.23.5 hydra-core==1.3.2
+            else
+                printf '%s\n' numpy==1.23.4 hydra-core==1.2.0
+            fi
             # transformers 4.50 and 4.51 need torch.compiler (torch >= 2.1); 4.52 and later disable torch below 2.1
             echo "transformers<4.50"
         else
