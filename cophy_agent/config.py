@@ -140,7 +140,8 @@ class CoPhyConfig:
     # the raw ego status (status_feature) also feeds the refiner's offset head directly, beside the fused
     # status token in its memory: the first second of a plan is mostly the current kinematics
     refiner_ego_status: bool = True
-    # a kinematic prior inside pi_theta: an ego-status MLP regresses one trajectory T_kin (trained by L_kin) and
+    # a kinematic prior inside pi_theta: T_kin = the ego status' constant turn rate and acceleration rollout plus
+    # an ego-status MLP's residual (zero at the start; trained by L_kin), and
     # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init.
     # Not in the paper, so off in the paper preset; on in the tiny preset, whose few hundred CPU steps leave
     # the offsets near zero: it lowers L2 at 1-2 s but raises the off-road rate and lowers the PDMS / EPDMS
@@ -318,7 +319,7 @@ class CoPhyConfig:
             warmup_epochs=0.5,
             batch_size=16,
             # the plan's first seconds on a CPU budget (docs/results.md, "The tiny preset's selection"): every
-            # candidate starts from the ego-status regression T_kin (gate 0.99 at 0.5 s, 0.83 at 2 s, 0.05 at
+            # candidate starts from the kinematic prior T_kin (gate 0.99 at 0.5 s, 0.83 at 2 s, 0.05 at
             # 4 s), the physical score reads T_hat - T_kin, and its target is sharper than the paper's exp(-d)
             refiner_kinematic_prior=True,
             kinematic_gate_init=(5.0, -3.0),

@@ -121,7 +121,8 @@ config:
   # the raw ego status (status_feature) also feeds the refiner's offset head directly, beside the fused
   # status token in its memory: the first second of a plan is mostly the current kinematics
   refiner_ego_status: true
-  # a kinematic prior inside pi_theta: an ego-status MLP regresses one trajectory T_kin (trained by L_kin) and
+  # a kinematic prior inside pi_theta: T_kin = the ego status' constant turn rate and acceleration rollout plus
+  # an ego-status MLP's residual (zero at the start; trained by L_kin), and
   # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init.
   # Not in the paper, so off in the paper preset; on in the tiny preset, whose few hundred CPU steps leave
   # the offsets near zero: it lowers L2 at 1-2 s but raises the off-road rate and lowers the PDMS / EPDMS
