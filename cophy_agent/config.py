@@ -269,6 +269,11 @@ class CoPhyConfig:
         return rows, cols
 
     @property
+    def decoder_stage_rows(self) -> Tuple[int, ...]:
+        """BEV rows after each x2 stage of the spatial decoder (it starts from the forward half of the grid)."""
+        return tuple((self.bev_grid // 2) * 2 ** (i + 1) for i in range(len(self.decoder_channels)))
+
+    @property
     def wm_step_times(self) -> Tuple[float, ...]:
         """Times (s after now) of the K imagined maps, e.g. (2.0, 4.0) for K=2."""
         return tuple(self.wm_horizon * (k + 1) / self.wm_steps for k in range(self.wm_steps))
@@ -420,9 +425,7 @@ class CoPhyConfig:
                     f"decoder_lidar_skip needs the LiDAR histogram's forward half ({rows // 2} x {cols}) to be the BEV "
                     f"map's grid ({self.bev_pixel_height} x {self.bev_pixel_width} at {self.bev_pixel_size} m)"
                 )
-            if self.bev_pixel_height // 4 not in [
-                (self.bev_grid // 2) * 2 ** (i + 1) for i in range(len(self.decoder_channels))
-            ]:
+            if self.bev_pixel_height // 4 not in self.decoder_stage_rows:
                 raise ValueError("decoder_lidar_skip needs a decoder stage at a quarter of bev_pixel_height")
         if self.co_num_negatives >= self.num_prototypes:
             raise ValueError(f"co_num_negatives={self.co_num_negatives} must be < num_prototypes={self.num_prototypes}")

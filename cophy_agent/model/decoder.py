@@ -43,8 +43,7 @@ class SpatialDecoder(nn.Module):
                 nn.BatchNorm2d(c),
                 nn.ReLU(inplace=True),
             )
-            rows = [(cfg.bev_grid // 2) * 2 ** (i + 1) for i in range(len(cfg.decoder_channels))]
-            self.skip_stage = rows.index(cfg.bev_pixel_height // 4)  # the config checks that it exists
+            self.skip_stage = cfg.decoder_stage_rows.index(cfg.bev_pixel_height // 4)  # the config checks it exists
             self.skip_proj = nn.Conv2d(c, cfg.decoder_channels[self.skip_stage], 1)
 
     def skip_features(self, lidar_feature: torch.Tensor) -> Optional[torch.Tensor]:
