@@ -41,7 +41,7 @@ def run_demo(
     from cophy_agent.cognition.intent import INTENT_COMMANDS
     from cophy_agent.data.features import CoPhyFeatureBuilder
     from cophy_agent.data.vocabulary import load_vocabulary
-    from cophy_agent.eval.imagination import imagination_metrics, scene_imagination
+    from cophy_agent.eval.imagination import example_scene, imagination_metrics
     from cophy_agent.eval.intent_eval import intent_report, plan_with_commands
     from cophy_agent.eval.rewards_eval import reward_agreement
     from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
@@ -144,10 +144,7 @@ def run_demo(
         )
 
     # the world model's imagination: a few candidates of the first test scene that has a colliding candidate
-    scene = next(
-        (s for s in (scene_imagination(cophy, *test_set[i]) for i in range(len(test_set))) if "colliding" in str(s)),
-        None,
-    ) or scene_imagination(cophy, *test_set[0])
+    scene = example_scene(cophy, test_set)
     fig = viz.imagination_figure(scene["truth"], scene["imagined"], scene["trajectories"], scene["labels"], cfg)
     pictures["imagination"] = viz.save(fig, os.path.join(fig_dir, "imagination.png"))
 

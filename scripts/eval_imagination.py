@@ -17,7 +17,7 @@ import sys
 
 def main(argv=None) -> int:
     from cophy_agent import viz
-    from cophy_agent.eval.imagination import imagination_markdown, imagination_metrics, scene_imagination
+    from cophy_agent.eval.imagination import example_scene, imagination_markdown, imagination_metrics
     from cophy_agent.io_utils import atomic_write_text
     from cophy_agent.synthetic.storage import SyntheticDataset
     from cophy_agent.training.pipeline import cache_dir_for, load_trained_agent
@@ -41,16 +41,7 @@ def main(argv=None) -> int:
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         atomic_write_text(os.path.join(a.out, "imagination.json"), json.dumps(result, indent=2))
-        # the first scene where some candidate collides on ground truth (else the first scene)
-        scene = next(
-            (
-                s
-                for s in (scene_imagination(agent, *dataset[i]) for i in range(len(dataset)))
-                if any("colliding" in lab for lab in s["labels"])
-            ),
-            None,
-        )
-        scene = scene or scene_imagination(agent, *dataset[0])
+        scene = example_scene(agent, dataset)
         fig = viz.imagination_figure(
             scene["truth"], scene["imagined"], scene["trajectories"], scene["labels"], agent.config
         )

@@ -102,9 +102,9 @@ def imagination_metrics(
         index = torch.cat([out["selected_index"][:, None], torch.stack(others)], dim=1)  # (B, k)
         traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
 
-        skip = out.get("bev_skip")
-        logits = torch.stack([model.decode_candidates(out["wm_states"], index[:, j], skip) for j in range(k)], dim=1)
-        probs = logits.softmax(dim=3)  # (B, k, K, C, H, W)
+        probs = model.decode_candidates(out["wm_states"], index, out.get("bev_skip")).softmax(
+            dim=3
+        )  # (B, k, K, C, H, W)
         current = out["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
         velocity = status_velocity(features["status_feature"])
 
@@ -209,8 +209,7 @@ def scene_imagination(agent, features: Dict, targets: Dict, count: int = 4) -> D
     rest = [int(i) for i in gt["phy"][0].argsort(descending=True) if int(i) != selected and int(i) not in colliding]
     picked = ([selected] + colliding[:1] + rest)[:count]
     index = torch.tensor(picked)[None]  # (1, k)
-    maps = [model.decode_candidates(out["wm_states"], index[:, j], out.get("bev_skip")) for j in range(len(picked))]
-    imagined = torch.cat(maps, dim=0).argmax(dim=2)  # (k, K, H, W)
+    imagined = model.decode_candidates(out["wm_states"], index, out.get("bev_skip"))[0].argmax(dim=2)  # (k, K, H, W)
     traj = cands[0, index[0]]  # (k, T, 3)
     truth = torch.cat(
         [world_model_targets(t["future_bev_semantic_maps"], traj[j : j + 1], cfg) for j in range(len(picked))]
@@ -219,4 +218,23 @@ def scene_imagination(agent, features: Dict, targets: Dict, count: int = 4) -> D
     for i in picked:
         kind = "selected" if i == selected else ("colliding" if i in colliding else "candidate")
         labels.append(f"{kind} #{i} (NC {gt['nc'][0, i]:.0f})")
-    return {"truth": truth.numpy(), "imagined": imagined.numpy(), "trajectories": traj.numpy(), "labels": labels}
+    return {
+        "truth": truth.numpy(),
+        "imagined": imagined.numpy(),
+        "trajectories": traj.numpy(),
+        "labels": labels,
+        "colliding": bool(colliding),
+    }
+
+
+def example_scene(agent, dataset, count: int = 4) -> Dict[str, np.ndarray]:
+    """``scene_imagination`` of the first scene of ``dataset`` where some candidate collides on ground truth (the
+    first scene when none does): the picture grid of ``cophy demo`` and ``scripts/eval_imagination.py``."""
+    first = None
+    for i in range(len(dataset)):
+        scene = scene_imagination(agent, *dataset[i], count=count)
+        if scene["colliding"]:
+            return scene
+        if first is None:
+            first = scene
+    return first

@@ -100,23 +100,25 @@ class CoPhyModel(nn.Module):
         }
 
     def decode_candidates(self, wm_states, index: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """Imagined maps of one candidate per sample: index (B,) [, the scene's decoder skip (B, c, h, w)] -> logits
-        (B, K, classes, H, W)."""
-        b, k = index.shape[0], len(wm_states)
-        rows = torch.arange(b, device=index.device)
-        picked = torch.stack([state[rows, index] for state in wm_states], dim=1)  # (B, K, T, d)
-        skip = None if skip is None else skip.repeat_interleave(k, dim=0)  # (B*K, c, h, w)
-        logits = self.decoder(picked.flatten(0, 1), skip)
-        return logits.unflatten(0, (b, k))
+        """Imagined maps of candidates ``index`` (B,) or (B, k) [, the scenes' decoder skip (B, c, h, w)] -> logits
+        (B, K, classes, H, W) or (B, k, K, classes, H, W), in one decoder call."""
+        steps = len(wm_states)
+        lead = index.shape  # (B,) or (B, k)
+        rows = torch.arange(lead[0], device=index.device).view(-1, *([1] * (index.dim() - 1)))
+        picked = torch.stack([state[rows, index] for state in wm_states], dim=index.dim())  # (*lead, K, T, d)
+        per_scene = picked.shape[1 : index.dim() + 1].numel()  # maps per scene: K, or k * K
+        skip = None if skip is None else skip.repeat_interleave(per_scene, dim=0)  # (B * maps per scene, c, h, w)
+        logits = self.decoder(picked.flatten(0, index.dim()), skip)
+        return logits.unflatten(0, (*lead, steps))
 
     def imagined_hazard(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor) -> torch.Tensor:
         """The imagined hazard (B, k) of candidates ``index`` (B, k): the larger of the soft collision score on
         their decoded imagined maps and the soft off-road score on the decoded current map (``rl.rewards``)."""
         cands = plan["candidates"]
         traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
-        skip = encoded.get("bev_skip")
-        maps = [self.decode_candidates(plan["wm_states"], index[:, j], skip) for j in range(index.shape[1])]
-        future = torch.stack(maps, dim=1).softmax(dim=3)  # (B, k, K, C, H, W)
+        future = self.decode_candidates(plan["wm_states"], index, encoded.get("bev_skip")).softmax(
+            dim=3
+        )  # (B, k, K, C, H, W)
         current = encoded["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
         return torch.maximum(collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg))
 
