@@ -71,6 +71,10 @@ class CoPhyConfig:
     lidar_hist_max_per_pixel: int = 5
     lidar_split_height: float = 0.2  # points above it form the histogram
     lidar_max_height: float = 100.0
+    # LiDAR sweeps in lidar_feature, one histogram channel each: channel 0 the current sweep, channel i the sweep
+    # i frames (0.5 s each) back, moved into the current ego frame by AgentInput's ego poses.  One sweep cannot
+    # tell a parked car from a moving one; two let the world model see motion.  Paper / TransFuser: 1
+    lidar_history_frames: int = 1
 
     # ---- ego status feature --------------------------------------------------
     status_dim: int = 8  # driving command (4) + velocity (2) + acceleration (2)
@@ -413,6 +417,11 @@ class CoPhyConfig:
                 f"decoder_channels has {len(self.decoder_channels)} x2 stages: {self.bev_grid // 2} rows -> "
                 f"{upsampled}, but bev_pixel_height is {self.bev_pixel_height}; use "
                 f"log2({self.bev_pixel_height} / {self.bev_grid // 2}) stages"
+            )
+        if not 1 <= self.lidar_history_frames <= self.num_history_frames:
+            raise ValueError(
+                f"lidar_history_frames must be 1..num_history_frames ({self.num_history_frames}), "
+                f"got {self.lidar_history_frames}"
             )
         if self.decoder_lidar_skip:
             if not self.use_lidar:

@@ -41,7 +41,7 @@ def random_features(cfg: CoPhyConfig, b: int, seed: int = 0) -> Dict[str, torch.
     g = torch.Generator().manual_seed(seed)
     return {
         "camera_feature": torch.rand(b, 3, cfg.camera_height, cfg.camera_width, generator=g),
-        "lidar_feature": torch.rand(b, 1, *cfg.lidar_hw, generator=g),
+        "lidar_feature": torch.rand(b, cfg.lidar_history_frames, *cfg.lidar_hw, generator=g),
         "status_feature": torch.rand(b, cfg.status_dim, generator=g),
     }
 

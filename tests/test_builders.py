@@ -194,3 +194,42 @@ def test_rasterizer_ego_box_sits_ahead_of_the_rear_axle(cfg):
     rows = np.where((sem == cfg.bev_class_ids["ego"]).any(axis=1))[0]
     front = cfg.ego_rear_axle_to_center + cfg.ego_length / 2
     assert rows.min() == 0 and abs(rows.max() * cfg.bev_pixel_size - front) <= cfg.bev_pixel_size
+
+
+def test_an_older_lidar_sweep_is_moved_into_the_current_ego_frame(cfg):
+    """A wall point seen 0.5 s ago from 5 m back and turned by 0.1 rad lands where the current sweep sees it."""
+    two = cfg.replace(use_camera=False, lidar_history_frames=2)
+    wall = np.array([20.1, 3.1])  # the current ego frame (inside a pixel, off its edges)
+    prev_pose = np.array([-5.0, 0.4, 0.1])  # the previous frame's ego pose, in the current frame (NAVSIM's local)
+    c, s = np.cos(prev_pose[2]), np.sin(prev_pose[2])
+    d = wall - prev_pose[:2]
+    seen_before = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])  # the wall in the previous ego frame
+
+    def sweep(xy):
+        pc = np.zeros((6, 1), np.float32)
+        pc[:3, 0] = [xy[0], xy[1], 1.0]
+        return nav.Lidar(pc)
+
+    def status(pose):
+        return nav.EgoStatus(np.asarray(pose, float), np.array([10.0, 0.0]), np.zeros(2), np.array([0, 1, 0, 0]))
+
+    poses = [prev_pose - [5, 0, 0], prev_pose - [2.5, 0, 0], prev_pose, np.zeros(3)]
+    lidars = [nav.Lidar(), nav.Lidar(), sweep(seen_before), sweep(wall)]
+    f = CoPhyFeatureBuilder(two).compute_features(nav.AgentInput([status(p) for p in poses], [None] * 4, lidars))
+    hist = f["lidar_feature"].numpy()
+    assert hist.shape == (2, 256, 256)
+    row, col = int((wall[0] + 32) * 4), int((wall[1] + 32) * 4)
+    assert hist[0, row, col] > 0 and hist[1, row, col] > 0 and hist.sum() == pytest.approx(2 / 5)
+    # the same poses taken as global ones with the current frame elsewhere give the same histogram
+    origin = np.array([100.0, -40.0, 0.7])
+    shifted = [status(local_to_global(p, origin)) for p in poses]
+    g = CoPhyFeatureBuilder(two).compute_features(nav.AgentInput(shifted, [None] * 4, lidars))
+    np.testing.assert_array_equal(g["lidar_feature"].numpy(), hist)
+    # it loads both sweeps, and a missing one is named
+    assert CoPhyFeatureBuilder(two).sensor_config().get_sensors_at_iteration(2) == ["lidar_pc"]
+    with pytest.raises(ValueError, match="1 back"):
+        CoPhyFeatureBuilder(two).compute_features(
+            nav.AgentInput([status(p) for p in poses], [None] * 4, [nav.Lidar()] * 3 + [sweep(wall)])
+        )
+    with pytest.raises(ValueError, match="lidar_history_frames must be 1..num_history_frames"):
+        cfg.replace(lidar_history_frames=5)

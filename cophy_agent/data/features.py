@@ -10,6 +10,7 @@ import torch
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.geometry import global_to_local, points_local_to_global
 
 # layout of ``status_feature`` (8,): driving command one-hot, velocity (vx, vy), acceleration (ax, ay)
 STATUS_COMMAND = slice(0, 4)
@@ -23,10 +24,12 @@ def status_velocity(status: torch.Tensor) -> torch.Tensor:
 
 
 class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
-    """Builds ``camera_feature`` (3, 256, 1024), ``lidar_feature`` (1, 256, 256) and ``status_feature`` (8,).
+    """Builds ``camera_feature`` (3, 256, 1024), ``lidar_feature`` (F, 256, 256) (F = ``lidar_history_frames``,
+    channel 0 the current sweep) and ``status_feature`` (8,).
 
     Works on NAVSIM's ``AgentInput`` and on the stand-in (duck-typed: it reads
-    ``ego_statuses``, ``cameras`` and ``lidars`` of the last history frame).
+    ``ego_statuses``, ``cameras`` and ``lidars``: the last history frame, and the
+    ``lidar_history_frames - 1`` frames before it for LiDAR).
     A modality switched off in the config (``use_camera`` / ``use_lidar``) is
     not built; a switched-on modality with missing data raises ``ValueError``.
     """
@@ -38,16 +41,18 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
         return "cophy_feature"
 
     def sensor_config(self):
-        """The sensors these features read: the stitched cameras and/or LiDAR, current frame only."""
+        """The sensors these features read: the stitched cameras (current frame) and/or LiDAR (the last
+        ``lidar_history_frames`` frames)."""
         cfg = self._config
         current = [cfg.num_history_frames - 1]
+        sweeps = list(range(cfg.num_history_frames - cfg.lidar_history_frames, cfg.num_history_frames))
         flags = {
             name: False for name in ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0")
         }
         if cfg.use_camera:
             for name in cfg.stitched_cameras:
                 flags[name] = current
-        return nav.SensorConfig(**flags, lidar_pc=current if cfg.use_lidar else False)
+        return nav.SensorConfig(**flags, lidar_pc=sweeps if cfg.use_lidar else False)
 
     def compute_features(self, agent_input) -> Dict[str, torch.Tensor]:
         if not agent_input.ego_statuses:
@@ -56,7 +61,7 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
         if self._config.use_camera:
             features["camera_feature"] = self.camera_feature(agent_input.cameras[-1])
         if self._config.use_lidar:
-            features["lidar_feature"] = self.lidar_feature(agent_input.lidars[-1])
+            features["lidar_feature"] = self.lidar_sweeps(agent_input)
         return features
 
     # ------------------------------------------------------------------ status
@@ -105,23 +110,44 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
         return torch.from_numpy(np.ascontiguousarray(stitched.transpose(2, 0, 1))).float().div_(255.0)
 
     # ------------------------------------------------------------------ lidar
-    def lidar_feature(self, lidar) -> torch.Tensor:
-        """Histogram of points above the split height over x, y in +-32 m -> (1, 256, 256), rows = x, cols = y."""
+    def lidar_sweeps(self, agent_input) -> torch.Tensor:
+        """The last ``lidar_history_frames`` sweeps as histograms in the current ego frame -> (F, 256, 256),
+        channel 0 the current sweep.  An older sweep is moved by its frame's ego pose relative to the current one
+        (NAVSIM's AgentInput poses are already local; the relative pose is taken either way)."""
+        frames = self._config.lidar_history_frames
+        if len(agent_input.lidars) < frames or len(agent_input.ego_statuses) < frames:
+            raise ValueError(
+                f"lidar_history_frames={frames} needs {frames} history frames of lidars and ego_statuses, the "
+                f"AgentInput has {len(agent_input.lidars)} and {len(agent_input.ego_statuses)}"
+            )
+        current = np.asarray(agent_input.ego_statuses[-1].ego_pose, dtype=np.float64)
+        channels = [self.lidar_feature(agent_input.lidars[-1])]
+        for back in range(1, frames):
+            pose = np.asarray(agent_input.ego_statuses[-1 - back].ego_pose, dtype=np.float64)
+            channels.append(self.lidar_feature(agent_input.lidars[-1 - back], global_to_local(pose, current), back))
+        return torch.cat(channels, dim=0)
+
+    def lidar_feature(self, lidar, pose=None, back: int = 0) -> torch.Tensor:
+        """Histogram of points above the split height over x, y in +-32 m -> (1, 256, 256), rows = x, cols = y.
+        ``pose`` (x, y, heading): the sweep's ego frame in the current one (None: it is the current sweep)."""
         cfg = self._config
         pc = None if lidar is None else lidar.lidar_pc
+        frame = "the current frame" if back == 0 else f"the frame {back} back (lidar_history_frames)"
         if pc is None:
             raise ValueError(
-                "lidar_pc of the current frame is not loaded: load it in the SensorConfig "
+                f"lidar_pc of {frame} is not loaded: load it in the SensorConfig "
                 "or set use_lidar=False to run without LiDAR"
             )
         pc = np.asarray(pc)
         if pc.ndim != 2 or pc.shape[0] != 6:
             raise ValueError(f"lidar_pc must have shape (6, n) (x, y, z, intensity, ring, id), got {pc.shape}")
         if pc.shape[1] == 0:
-            raise ValueError("lidar_pc of the current frame is empty (0 points)")
+            raise ValueError(f"lidar_pc of {frame} is empty (0 points)")
         xyz = pc[:3].T.astype(np.float64)
         if not np.all(np.isfinite(xyz)):
             raise ValueError(f"lidar_pc contains {int(np.sum(~np.isfinite(xyz)))} NaN or inf coordinates")
+        if pose is not None:
+            xyz = np.concatenate([points_local_to_global(xyz[:, :2], pose), xyz[:, 2:]], axis=1)
         xyz = xyz[xyz[:, 2] < cfg.lidar_max_height]
         above = xyz[xyz[:, 2] > cfg.lidar_split_height]
         rows, cols = cfg.lidar_hw

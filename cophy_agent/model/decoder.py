@@ -36,7 +36,7 @@ class SpatialDecoder(nn.Module):
         if cfg.decoder_lidar_skip:
             c = cfg.decoder_skip_channels
             self.skip_stem = nn.Sequential(
-                nn.Conv2d(1, c, 3, stride=2, padding=1),
+                nn.Conv2d(cfg.lidar_history_frames, c, 3, stride=2, padding=1),
                 nn.BatchNorm2d(c),
                 nn.ReLU(inplace=True),
                 nn.Conv2d(c, c, 3, stride=2, padding=1),
@@ -47,12 +47,12 @@ class SpatialDecoder(nn.Module):
             self.skip_proj = nn.Conv2d(c, cfg.decoder_channels[self.skip_stage], 1)
 
     def skip_features(self, lidar_feature: torch.Tensor) -> Optional[torch.Tensor]:
-        """The per-scene skip (B, c, H/4, W/4) from ``lidar_feature`` (B, 1, 256, 256) (its forward half is the BEV
+        """The per-scene skip (B, c, H/4, W/4) from ``lidar_feature`` (B, F, 256, 256) (its forward half is the BEV
         map's grid), or None without ``decoder_lidar_skip``."""
         if self.skip_stage is None:
             return None
         rows = lidar_feature.shape[-2]
-        return self.skip_stem(lidar_feature[:, :, rows // 2 :])  # x >= 0: (B, 1, 128, 256) -> (B, c, 32, 64)
+        return self.skip_stem(lidar_feature[:, :, rows // 2 :])  # x >= 0: (B, F, 128, 256) -> (B, c, 32, 64)
 
     def forward(self, tokens: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
         """tokens (B', G*G, d) [, skip (B', c, H/4, W/4) with ``decoder_lidar_skip``] -> logits (B', classes, 128,

@@ -39,7 +39,7 @@ class BEVEncoder(nn.Module):
             self.image_pos = nn.Parameter(torch.randn(1, n_img, d) * 0.02)
         if cfg.use_lidar:
             self.lidar_backbone = make_backbone(
-                cfg.lidar_backbone, 1, cfg.backbone_pretrained, cfg.backbone_weights_dir
+                cfg.lidar_backbone, cfg.lidar_history_frames, cfg.backbone_pretrained, cfg.backbone_weights_dir
             )
             self.lidar_proj = nn.Conv2d(feature_channels(self.lidar_backbone), d, 1)
         else:

@@ -46,10 +46,16 @@ def prior_dir(data_dir: str, cfg: CoPhyConfig) -> str:
 
 
 def cache_dir_for(data_dir: str, cfg: CoPhyConfig) -> str:
-    """``<data>/cache``, or ``<data>/cache_K<K>`` when the world model has another number of steps than the
-    default (the targets hold one future map per step)."""
-    default = CoPhyConfig.__dataclass_fields__["wm_steps"].default
-    return os.path.join(data_dir, "cache" if cfg.wm_steps == default else f"cache_K{cfg.wm_steps}")
+    """``<data>/cache``, with ``_K<K>`` when the world model has another number of steps than the default (the
+    targets hold one future map per step) and ``_L<F>`` with another ``lidar_history_frames`` (the LiDAR feature
+    holds one histogram per sweep)."""
+    defaults = CoPhyConfig.__dataclass_fields__
+    name = "cache"
+    if cfg.wm_steps != defaults["wm_steps"].default:
+        name += f"_K{cfg.wm_steps}"
+    if cfg.lidar_history_frames != defaults["lidar_history_frames"].default:
+        name += f"_L{cfg.lidar_history_frames}"
+    return os.path.join(data_dir, name)
 
 
 def prepare(data: SyntheticDataset, cfg: CoPhyConfig, splits: Sequence[str], progress: bool = True) -> Dict:

@@ -52,6 +52,10 @@ config:
   lidar_hist_max_per_pixel: 5
   lidar_split_height: 0.2  # points above it form the histogram
   lidar_max_height: 100.0
+  # LiDAR sweeps in lidar_feature, one histogram channel each: channel 0 the current sweep, channel i the sweep
+  # i frames (0.5 s each) back, moved into the current ego frame by AgentInput's ego poses.  One sweep cannot
+  # tell a parked car from a moving one; two let the world model see motion.  Paper / TransFuser: 1
+  lidar_history_frames: 1
 
   # ---- ego status feature
   status_dim: 8  # driving command (4) + velocity (2) + acceleration (2)
