@@ -173,10 +173,13 @@ class CoPhyConfig:
     refiner_offset_norm: Tuple[float, float, float] = (2.0, 1.0, 0.1)
     selection_threshold: float = 0.5  # psi: candidates with s_co >= psi are eligible
     # safety check at selection (also with a command): walk the first safety_top_k candidates of the selection's
-    # order and take the first whose imagined hazard (soft collision on its imagined maps, soft off-road on the
-    # current map) is below safety_threshold, else the least hazardous.  0: off (the paper's plain argmax)
+    # order and take the first that is imagined safe: soft collision score on its imagined maps below
+    # safety_collision_threshold and soft off-road score on the decoded current map below
+    # safety_offroad_threshold; where none is, the least hazardous (the larger of the two scores over its
+    # threshold).  `cophy train` calibrates both thresholds on validation (selection.json).  0: off (the paper)
     safety_top_k: int = 0
-    safety_threshold: float = 0.5
+    safety_collision_threshold: float = 0.5
+    safety_offroad_threshold: float = 0.5
     decode_imagined: bool = True  # decode the selected candidate's imagined maps at inference
 
     # ---- losses (L_IL = sum of weighted terms) -----------------------------------
@@ -422,6 +425,9 @@ class CoPhyConfig:
                 f"{upsampled}, but bev_pixel_height is {self.bev_pixel_height}; use "
                 f"log2({self.bev_pixel_height} / {self.bev_grid // 2}) stages"
             )
+        for name in ("safety_collision_threshold", "safety_offroad_threshold"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1] (a soft score's threshold), got {getattr(self, name)}")
         if self.bev_obstacle_loss_weight <= 0:
             raise ValueError(f"bev_obstacle_loss_weight must be > 0, got {self.bev_obstacle_loss_weight}")
         if not 1 <= self.lidar_history_frames <= self.num_history_frames:

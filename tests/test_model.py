@@ -455,7 +455,8 @@ def test_safety_check_moves_the_choice_off_an_imagined_collision(batch):
         bias.zero_()
         bias[vehicle] = 50.0  # every decoded pixel is a vehicle: every candidate is an imagined collision
         out = agent(features)
-    assert out["safety_hazard"].shape == (2, 4) and torch.all(out["safety_hazard"] > 0.99)
+    # every score ~1 over a threshold of 0.5: a hazard of ~2 (unsafe is >= 1)
+    assert out["safety_hazard"].shape == (2, 4) and torch.all(out["safety_hazard"] > 1.98)
     # nothing safe: the least hazardous of the first four in order (all tie at 1.0 -> the first, plain's choice)
     torch.testing.assert_close(out["selected_index"], base["selected_index"])
     # the plain choice imagined colliding, the next in order clear: the next one is taken
@@ -463,7 +464,7 @@ def test_safety_check_moves_the_choice_off_an_imagined_collision(batch):
 
     def hazard(encoded, plan, index):
         seen["index"] = index
-        return torch.tensor([[0.9, 0.1, 0.0, 0.0]]).expand(index.shape[0], -1)
+        return torch.tensor([[1.8, 0.2, 0.0, 0.0]]).expand(index.shape[0], -1)  # over / under its thresholds
 
     agent.model.imagined_hazard = hazard
     with torch.no_grad():
@@ -471,3 +472,40 @@ def test_safety_check_moves_the_choice_off_an_imagined_collision(batch):
     assert torch.equal(seen["index"][:, 0], base["selected_index"])
     torch.testing.assert_close(moved["selected_index"], seen["index"][:, 1])
     assert not torch.equal(moved["selected_index"], base["selected_index"])
+
+
+def test_the_hazard_is_each_score_over_its_threshold_and_youden_picks_the_separating_cut(batch):
+    from cophy_agent.training.calibrate import apply_selection, youden_threshold
+
+    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=4)
+    agent = CoPhyAgent(cfg).eval()
+    apply_selection(agent, {"safety_collision_threshold": 0.2, "safety_offroad_threshold": 0.8})
+    assert agent.model.cfg.safety_collision_threshold == 0.2 and agent.config.safety_offroad_threshold == 0.8
+    collision, offroad = torch.tensor([[0.1, 0.3]]), torch.tensor([[0.7, 0.1]])
+    agent.model.imagined_scores = lambda encoded, plan, index: (collision, offroad)
+    hazard = agent.model.imagined_hazard({}, {}, torch.zeros(1, 2, dtype=torch.long))
+    # candidate 0: max(0.1 / 0.2, 0.7 / 0.8) = 0.875 (safe); candidate 1: max(1.5, 0.125) = 1.5 (collides)
+    torch.testing.assert_close(hazard, torch.tensor([[0.875, 1.5]]))
+    labels = np.array([0, 0, 0, 1, 1], dtype=bool)
+    assert youden_threshold(labels, np.array([0.10, 0.12, 0.15, 0.22, 0.25])) == pytest.approx(0.22)
+    assert youden_threshold(np.zeros(4, dtype=bool), np.arange(4.0)) is None  # one class: no cut
+    with pytest.raises(ValueError, match="safety_collision_threshold"):
+        CoPhyConfig(safety_collision_threshold=0.0)
+
+
+def test_safety_calibration_reads_the_first_k_candidates_of_every_scene(batch):
+    from cophy_agent.training.calibrate import calibrate_safety
+
+    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=3)
+    agent = CoPhyAgent(cfg).eval()
+    feats, targs = batch["features"], batch["targets"]
+    dataset = [
+        ({k: v[i] for k, v in feats.items()}, {k: v[i] for k, v in targs.items() if torch.is_tensor(v)})
+        for i in range(4)
+    ]
+    out = calibrate_safety(agent, dataset, batch_size=2)
+    assert out["safety_samples"] == 4 * 3
+    for field in ("safety_collision_threshold", "safety_offroad_threshold"):
+        assert 0.0 < out[field] <= 1.0
+        if not out[f"{field}_calibrated"]:  # one ground-truth class only: the config's value stays
+            assert out[field] == getattr(cfg, field)

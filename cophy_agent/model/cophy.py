@@ -111,16 +111,23 @@ class CoPhyModel(nn.Module):
         logits = self.decoder(picked.flatten(0, index.dim()), skip)
         return logits.unflatten(0, (*lead, steps))
 
-    def imagined_hazard(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor) -> torch.Tensor:
-        """The imagined hazard (B, k) of candidates ``index`` (B, k): the larger of the soft collision score on
-        their decoded imagined maps and the soft off-road score on the decoded current map (``rl.rewards``)."""
+    def imagined_scores(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor):
+        """The soft collision score on the imagined maps and the soft off-road score on the decoded current map
+        (``rl.rewards``) of candidates ``index`` (B, k) -> two (B, k) tensors in [0, 1]."""
         cands = plan["candidates"]
         traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
         future = self.decode_candidates(plan["wm_states"], index, encoded.get("bev_skip")).softmax(
             dim=3
         )  # (B, k, K, C, H, W)
         current = encoded["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
-        return torch.maximum(collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg))
+        return collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg)
+
+    def imagined_hazard(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor) -> torch.Tensor:
+        """The imagined hazard (B, k) of candidates ``index`` (B, k): the larger of the collision and off-road
+        scores, each over its threshold (``safety_*_threshold``): below 1 is imagined safe."""
+        collision, offroad = self.imagined_scores(encoded, plan, index)
+        cfg = self.cfg
+        return torch.maximum(collision / cfg.safety_collision_threshold, offroad / cfg.safety_offroad_threshold)
 
     def forward(
         self,
@@ -144,7 +151,7 @@ class CoPhyModel(nn.Module):
         if self.cfg.safety_top_k > 0:  # the first of the top-k whose imagined hazard is low
             top = order.topk(min(self.cfg.safety_top_k, order.shape[1]), dim=1).indices  # (B, k)
             extra["safety_hazard"] = self.imagined_hazard(encoded, out, top)  # (B, k)
-            index = first_safe(top, extra["safety_hazard"], self.cfg.safety_threshold)
+            index = first_safe(top, extra["safety_hazard"], 1.0)
         else:
             index = order.argmax(dim=1)
         rows = torch.arange(index.shape[0], device=index.device)

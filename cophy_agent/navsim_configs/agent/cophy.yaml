@@ -154,10 +154,13 @@ config:
   refiner_offset_norm: [2.0, 1.0, 0.1]
   selection_threshold: 0.5  # psi: candidates with s_co >= psi are eligible
   # safety check at selection (also with a command): walk the first safety_top_k candidates of the selection's
-  # order and take the first whose imagined hazard (soft collision on its imagined maps, soft off-road on the
-  # current map) is below safety_threshold, else the least hazardous.  0: off (the paper's plain argmax)
+  # order and take the first that is imagined safe: soft collision score on its imagined maps below
+  # safety_collision_threshold and soft off-road score on the decoded current map below
+  # safety_offroad_threshold; where none is, the least hazardous (the larger of the two scores over its
+  # threshold).  `cophy train` calibrates both thresholds on validation (selection.json).  0: off (the paper)
   safety_top_k: 0
-  safety_threshold: 0.5
+  safety_collision_threshold: 0.5
+  safety_offroad_threshold: 0.5
   decode_imagined: true  # decode the selected candidate's imagined maps at inference
 
   # ---- losses (L_IL = sum of weighted terms)
