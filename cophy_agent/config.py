@@ -194,10 +194,6 @@ class CoPhyConfig:
     co_temperature: float = 0.1  # epsilon of the InfoNCE cognitive loss
     co_num_negatives: int = 5  # farthest candidates used as negatives
     focal_gamma: float = 2.0
-    # focal-loss weight of the pixels whose target is an obstacle class (reward_obstacle_classes) or the ego box,
-    # in L_WM and the current-map loss (other pixels 1; normalised like cross-entropy's class weights): agents
-    # cover ~1 % of the map, so an unweighted loss learns road.  Paper: 1 (unweighted)
-    bev_obstacle_loss_weight: float = 1.0
     wm_loss_steps: str = "all"  # all: supervise every imagined step of candidate j | last: B_K only (paper)
     w_traj: float = 1.0
     w_kin: float = 1.0  # L_kin = L1(T_kin, T_expert), with refiner_kinematic_prior
@@ -428,8 +424,6 @@ class CoPhyConfig:
         for name in ("safety_collision_threshold", "safety_offroad_threshold"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in (0, 1] (a soft score's threshold), got {getattr(self, name)}")
-        if self.bev_obstacle_loss_weight <= 0:
-            raise ValueError(f"bev_obstacle_loss_weight must be > 0, got {self.bev_obstacle_loss_weight}")
         if not 1 <= self.lidar_history_frames <= self.num_history_frames:
             raise ValueError(
                 f"lidar_history_frames must be 1..num_history_frames ({self.num_history_frames}), "

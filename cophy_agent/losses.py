@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, Optional
+from typing import Dict
 
 import torch
 import torch.nn.functional as F
@@ -10,30 +10,11 @@ import torch.nn.functional as F
 from cophy_agent.config import CoPhyConfig
 
 
-def focal_loss(
-    logits: torch.Tensor, target: torch.Tensor, gamma: float, class_weight: Optional[torch.Tensor] = None
-) -> torch.Tensor:
-    """Multi-class focal loss; logits (B, C, H, W), target (B, H, W) class ids.  With ``class_weight`` (C,) each
-    pixel's term is weighted by its target class's weight and the sum is divided by the weights' sum (the
-    convention of ``F.cross_entropy(weight=...)``)."""
+def focal_loss(logits: torch.Tensor, target: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Multi-class focal loss; logits (B, C, H, W), target (B, H, W) class ids."""
     logp = F.log_softmax(logits, dim=1)
     logp_t = logp.gather(1, target.long()[:, None]).squeeze(1)  # (B, H, W)
-    term = -((1.0 - logp_t.exp()) ** gamma) * logp_t
-    if class_weight is None:
-        return term.mean()
-    w = class_weight.to(term)[target.long()]  # (B, H, W)
-    return (w * term).sum() / w.sum()
-
-
-def bev_class_weights(cfg: CoPhyConfig) -> Optional[torch.Tensor]:
-    """The BEV losses' class weights (C,): ``bev_obstacle_loss_weight`` on the obstacle classes and the ego box,
-    1 elsewhere; None when that weight is 1 (unweighted, the paper's focal loss)."""
-    if cfg.bev_obstacle_loss_weight == 1.0:
-        return None
-    weight = torch.ones(cfg.num_bev_classes)
-    for name in tuple(cfg.reward_obstacle_classes) + ("ego",):
-        weight[cfg.bev_class_ids[name]] = cfg.bev_obstacle_loss_weight
-    return weight
+    return (-((1.0 - logp_t.exp()) ** gamma) * logp_t).mean()
 
 
 def trajectory_distance(candidates: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
@@ -118,12 +99,10 @@ def il_losses(
     )
     if cfg.wm_loss_steps == "last":
         imagined, wm_target = imagined[:, -1:], wm_target[:, -1:]
-    weight = bev_class_weights(cfg)
-    l_wm = focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma, weight)
+    l_wm = focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma)
 
     # current-map auxiliary loss on the decoded B0
-    current_map = targets["bev_semantic_map"].to(candidates.device)
-    l_map = focal_loss(encoded["bev_semantic_map"], current_map, cfg.focal_gamma, weight)
+    l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device), cfg.focal_gamma)
 
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
     if "kinematic_trajectory" in plan:  # L_kin: the refiner's kinematic prior regresses the expert

@@ -14,7 +14,7 @@ from cophy_agent.agent import CoPhyAgent, load_agent_state, warmup_cosine
 from cophy_agent.baseline_agents import ConstantVelocityAgent, EgoStatusMLPAgent, TransFuserStyleAgent
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
-from cophy_agent.losses import bev_class_weights, ego_box_mask, focal_loss, world_model_targets
+from cophy_agent.losses import ego_box_mask, focal_loss, world_model_targets
 from cophy_agent.model.selection import hierarchical_select
 from cophy_agent.model.trajectory import kinematic_rollout
 
@@ -263,30 +263,6 @@ def test_focal_loss_reduces_to_cross_entropy_at_gamma_zero():
     target = torch.randint(0, 8, (2, 4, 5))
     torch.testing.assert_close(focal_loss(logits, target, 0.0), torch.nn.functional.cross_entropy(logits, target))
     assert focal_loss(logits, target, 2.0) < focal_loss(logits, target, 0.0)
-
-
-def test_obstacle_weight_scales_the_obstacle_pixels_like_cross_entropy_class_weights():
-    cfg = CoPhyConfig(bev_obstacle_loss_weight=10.0)
-    weight = bev_class_weights(cfg)
-    ids = cfg.bev_class_ids
-    assert weight[ids["vehicle"]] == 10.0 and weight[ids["ego"]] == 10.0 and weight[ids["road"]] == 1.0
-    assert bev_class_weights(CoPhyConfig()) is None  # the paper's unweighted loss
-    logits = torch.randn(2, cfg.num_bev_classes, 4, 5)
-    target = torch.randint(0, cfg.num_bev_classes, (2, 4, 5))
-    torch.testing.assert_close(
-        focal_loss(logits, target, 0.0, weight), torch.nn.functional.cross_entropy(logits, target, weight=weight)
-    )
-    # a map of road with one vehicle pixel: the weighted loss is driven by that pixel far more
-    target = torch.full((1, 4, 5), ids["road"])
-    target[0, 2, 2] = ids["vehicle"]
-    logits = torch.zeros(1, cfg.num_bev_classes, 4, 5, requires_grad=True)
-    for w, share in ((None, 0.1), (weight, 0.3)):
-        logits.grad = None
-        focal_loss(logits, target, 2.0, w).backward()
-        g = logits.grad.abs().sum(dim=1)[0]
-        assert (g[2, 2] / g.sum() > share) == (w is not None)
-    with pytest.raises(ValueError, match="bev_obstacle_loss_weight"):
-        CoPhyConfig(bev_obstacle_loss_weight=0.0)
 
 
 def test_warmup_then_cosine_schedule():

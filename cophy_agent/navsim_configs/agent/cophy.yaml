@@ -175,10 +175,6 @@ config:
   co_temperature: 0.1  # epsilon of the InfoNCE cognitive loss
   co_num_negatives: 5  # farthest candidates used as negatives
   focal_gamma: 2.0
-  # focal-loss weight of the pixels whose target is an obstacle class (reward_obstacle_classes) or the ego box,
-  # in L_WM and the current-map loss (other pixels 1; normalised like cross-entropy's class weights): agents
-  # cover ~1 % of the map, so an unweighted loss learns road.  Paper: 1 (unweighted)
-  bev_obstacle_loss_weight: 1.0
   wm_loss_steps: "all"  # all: supervise every imagined step of candidate j | last: B_K only (paper)
   w_traj: 1.0
   w_kin: 1.0  # L_kin = L1(T_kin, T_expert), with refiner_kinematic_prior
