@@ -176,7 +176,8 @@ class CoPhyConfig:
     # order and take the first that is imagined safe: soft collision score on its imagined maps below
     # safety_collision_threshold and soft off-road score on the decoded current map below
     # safety_offroad_threshold; where none is, the least hazardous (the larger of the two scores over its
-    # threshold).  `cophy train` calibrates both thresholds on validation (selection.json).  0: off (the paper)
+    # threshold).  0: off (the paper).  The tiny decoder's collision scores lie in 0.1-0.3, so at 0.5 the check
+    # acts on off-road only (a cut calibrated on validation cost more than it gave: docs/results.md)
     safety_top_k: int = 0
     safety_collision_threshold: float = 0.5
     safety_offroad_threshold: float = 0.5
@@ -337,6 +338,11 @@ class CoPhyConfig:
             kinematic_gate_init=(5.0, -3.0),
             score_kinematic_offset=True,
             phy_sigma=0.5,
+            # foresight (docs/results.md, "The world model's foresight, measured"): the decoder reads the forward
+            # LiDAR histogram beside the 8 m tokens, and selection passes over the first of its top 8 candidates
+            # that are imagined to collide or leave the road
+            decoder_lidar_skip=True,
+            safety_top_k=8,
         )
         values.update(overrides)
         return cls(**values)

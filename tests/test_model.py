@@ -450,8 +450,8 @@ def test_safety_check_moves_the_choice_off_an_imagined_collision(batch):
     assert not torch.equal(moved["selected_index"], base["selected_index"])
 
 
-def test_the_hazard_is_each_score_over_its_threshold_and_youden_picks_the_separating_cut(batch):
-    from cophy_agent.training.calibrate import apply_selection, youden_threshold
+def test_the_hazard_is_each_score_over_its_threshold(batch):
+    from cophy_agent.training.calibrate import apply_selection
 
     cfg = small_config(vocab_path=batch["vocab"], safety_top_k=4)
     agent = CoPhyAgent(cfg).eval()
@@ -462,26 +462,5 @@ def test_the_hazard_is_each_score_over_its_threshold_and_youden_picks_the_separa
     hazard = agent.model.imagined_hazard({}, {}, torch.zeros(1, 2, dtype=torch.long))
     # candidate 0: max(0.1 / 0.2, 0.7 / 0.8) = 0.875 (safe); candidate 1: max(1.5, 0.125) = 1.5 (collides)
     torch.testing.assert_close(hazard, torch.tensor([[0.875, 1.5]]))
-    labels = np.array([0, 0, 0, 1, 1], dtype=bool)
-    assert youden_threshold(labels, np.array([0.10, 0.12, 0.15, 0.22, 0.25])) == pytest.approx(0.22)
-    assert youden_threshold(np.zeros(4, dtype=bool), np.arange(4.0)) is None  # one class: no cut
     with pytest.raises(ValueError, match="safety_collision_threshold"):
         CoPhyConfig(safety_collision_threshold=0.0)
-
-
-def test_safety_calibration_reads_the_first_k_candidates_of_every_scene(batch):
-    from cophy_agent.training.calibrate import calibrate_safety
-
-    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=3)
-    agent = CoPhyAgent(cfg).eval()
-    feats, targs = batch["features"], batch["targets"]
-    dataset = [
-        ({k: v[i] for k, v in feats.items()}, {k: v[i] for k, v in targs.items() if torch.is_tensor(v)})
-        for i in range(4)
-    ]
-    out = calibrate_safety(agent, dataset, batch_size=2)
-    assert out["safety_samples"] == 4 * 3
-    for field in ("safety_collision_threshold", "safety_offroad_threshold"):
-        assert 0.0 < out[field] <= 1.0
-        if not out[f"{field}_calibrated"]:  # one ground-truth class only: the config's value stays
-            assert out[field] == getattr(cfg, field)

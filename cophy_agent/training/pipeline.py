@@ -32,7 +32,6 @@ from cophy_agent.synthetic.storage import SyntheticDataset
 from cophy_agent.training.calibrate import (
     SELECTION_FIELDS,
     apply_selection,
-    calibrate_safety,
     calibrate_threshold,
     save_selection,
 )
@@ -158,9 +157,6 @@ def train_planner(
     if kind == "cophy" and val_set is not None and calibrate:
         selection = calibrate_threshold(agent, val_set)
         apply_selection(agent, selection)
-        if cfg.safety_top_k > 0:  # the safety check's thresholds, with the calibrated psi's order
-            selection.update(calibrate_safety(agent, val_set))
-            apply_selection(agent, selection)
         save_selection(out_dir, selection)
         info["selection"] = selection
     info["agent"] = agent

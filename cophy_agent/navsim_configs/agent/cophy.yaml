@@ -157,7 +157,8 @@ config:
   # order and take the first that is imagined safe: soft collision score on its imagined maps below
   # safety_collision_threshold and soft off-road score on the decoded current map below
   # safety_offroad_threshold; where none is, the least hazardous (the larger of the two scores over its
-  # threshold).  `cophy train` calibrates both thresholds on validation (selection.json).  0: off (the paper)
+  # threshold).  0: off (the paper).  The tiny decoder's collision scores lie in 0.1-0.3, so at 0.5 the check
+  # acts on off-road only (a cut calibrated on validation cost more than it gave: docs/results.md)
   safety_top_k: 0
   safety_collision_threshold: 0.5
   safety_offroad_threshold: 0.5

@@ -28,3 +28,6 @@ config:
   kinematic_gate_init: [5.0, -3.0]
   score_kinematic_offset: true
   phy_sigma: 0.5
+  # foresight (docs/results.md): the decoder reads the forward LiDAR histogram; selection skips imagined hazards
+  decoder_lidar_skip: true
+  safety_top_k: 8
