@@ -239,7 +239,8 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
                 "CoPhy training needs the target 'cognitive_prior' (the teacher's C): give the agent a "
                 "prior_store (see `cophy priors`), as `cophy train` does for the synthetic world"
             )
-        prior = targets["cognitive_prior"].to(predictions["bev_tokens"])
+        # fp32 whatever autocast made of the network's outputs: C is the teacher's vector, not an activation
+        prior = targets["cognitive_prior"].to(predictions["bev_tokens"].device).float()
         cond = self.planner_condition(prior, predictions["cognitive_vector"])
         plan = self.model.plan(predictions, cond)
         losses = il_losses(self._config, self.model, predictions, plan, targets, prior)
@@ -253,7 +254,7 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
             from cophy_agent.rl.grpo import GRPOTrainer
 
             self._grpo = GRPOTrainer(self._config)
-        encoded = {**predictions, "velocity": status_velocity(features["status_feature"]).to(prior)}
+        encoded = {**predictions, "velocity": status_velocity(features["status_feature"]).to(prior)}  # fp32
         loss, terms = self._grpo.loss(self.model, encoded, plan, losses["loss"], cond, prior, training=self.training)
         self.last_loss_terms.update(terms)
         return loss

@@ -11,8 +11,9 @@ from cophy_agent.config import CoPhyConfig
 
 
 def focal_loss(logits: torch.Tensor, target: torch.Tensor, gamma: float) -> torch.Tensor:
-    """Multi-class focal loss; logits (B, C, H, W), target (B, H, W) class ids."""
-    logp = F.log_softmax(logits, dim=1)
+    """Multi-class focal loss; logits (B, C, H, W), target (B, H, W) class ids.  Computed in fp32 whatever the
+    logits' dtype: under CPU bf16 autocast log_softmax stays in bf16 (3 significant digits)."""
+    logp = F.log_softmax(logits.float(), dim=1)
     logp_t = logp.gather(1, target.long()[:, None]).squeeze(1)  # (B, H, W)
     return (-((1.0 - logp_t.exp()) ** gamma) * logp_t).mean()
 
@@ -57,9 +58,13 @@ def world_model_targets(future_maps: torch.Tensor, candidate: torch.Tensor, cfg:
 def il_losses(
     cfg: CoPhyConfig, model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict, prior: torch.Tensor
 ) -> Dict[str, torch.Tensor]:
-    """All IL terms and their weighted sum ``loss``.  ``plan`` was computed with C = ``prior``."""
-    expert = targets["trajectory"].to(plan["candidates"])  # (B, T, 3)
-    candidates = plan["candidates"]  # (B, N, T, 3)
+    """All IL terms and their weighted sum ``loss``.  ``plan`` was computed with C = ``prior``.
+
+    Every term is computed in fp32 from the network's outputs (which autocast may give in bf16 / fp16): the
+    logits are cast before log-softmax, the trajectories before distances and the ego-box raster."""
+    candidates = plan["candidates"].float()  # (B, N, T, 3)
+    expert = targets["trajectory"].to(candidates)  # (B, T, 3)
+    prior = prior.float()
     b, n = candidates.shape[:2]
     rows = torch.arange(b, device=candidates.device)
 
@@ -74,16 +79,16 @@ def il_losses(
             l_traj = 0.5 * (l_traj + F.l1_loss(candidates[rows, selected], expert))
 
     # L_distill = 1 - cos(BE(B0), C)
-    l_distill = (1.0 - F.cosine_similarity(encoded["cognitive_vector"], prior, dim=-1)).mean()
+    l_distill = (1.0 - F.cosine_similarity(encoded["cognitive_vector"].float(), prior, dim=-1)).mean()
 
     # L_phy: soft cross-entropy to softmax(-d / sigma)
     dist = trajectory_distance(candidates.detach(), expert)  # (B, N)
     target_phy = F.softmax(-dist / cfg.phy_sigma, dim=-1)
-    l_phy = -(target_phy * F.log_softmax(plan["s_phy_logits"], dim=-1)).sum(-1).mean()
+    l_phy = -(target_phy * F.log_softmax(plan["s_phy_logits"].float(), dim=-1)).sum(-1).mean()
 
     # L_co: InfoNCE, expert positive, the farthest candidates negative
     scorer = model.cognitive_scorer
-    anchor = scorer.embed_cognition(prior)  # (B, P)
+    anchor = scorer.embed_cognition(prior)  # (B, P), fp32
     far = dist.topk(cfg.co_num_negatives, dim=1).indices  # (B, n_neg)
     scored = candidates if cfg.score_gradient_to_refiner else candidates.detach()
     negatives = scored[rows[:, None], far]  # (B, n_neg, T, 3)
@@ -106,7 +111,7 @@ def il_losses(
 
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
     if "kinematic_trajectory" in plan:  # L_kin: the refiner's kinematic prior regresses the expert
-        terms["kin"] = F.l1_loss(plan["kinematic_trajectory"], expert)
+        terms["kin"] = F.l1_loss(plan["kinematic_trajectory"].float(), expert)
     weights = {
         "traj": cfg.w_traj,
         "distill": cfg.w_distill,

@@ -41,7 +41,10 @@ def flatten_trajectory(traj: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
 
 
 class CognitiveScorer(nn.Module):
-    """s_co = cos(MLP_t(T), MLP_c(C)) for trajectories (B, N, T, 3) and C (B, cognitive_dim) -> (B, N)."""
+    """s_co = cos(MLP_t(T), MLP_c(C)) for trajectories (B, N, T, 3) and C (B, cognitive_dim) -> (B, N).
+
+    The embeddings are normalised in fp32 whatever autocast gave the MLPs: s_co is compared with the
+    selection threshold psi, is the cognitive reward R_co and, over the temperature, the logits of L_co."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
@@ -50,10 +53,10 @@ class CognitiveScorer(nn.Module):
         self.mlp_c = mlp([cfg.cognitive_dim, cfg.d_model, cfg.cognitive_proj_dim])
 
     def embed_trajectories(self, traj: torch.Tensor) -> torch.Tensor:
-        return F.normalize(self.mlp_t(flatten_trajectory(traj, self.cfg)), dim=-1)  # (B, N, P)
+        return F.normalize(self.mlp_t(flatten_trajectory(traj, self.cfg)).float(), dim=-1)  # (B, N, P)
 
     def embed_cognition(self, c: torch.Tensor) -> torch.Tensor:
-        return F.normalize(self.mlp_c(c), dim=-1)  # (B, P)
+        return F.normalize(self.mlp_c(c).float(), dim=-1)  # (B, P)
 
     def forward(self, traj: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         return (self.embed_trajectories(traj) * self.embed_cognition(c)[:, None]).sum(-1)  # (B, N)

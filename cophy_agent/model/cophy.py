@@ -95,7 +95,7 @@ class CoPhyModel(nn.Module):
             "wm_states": maps,  # K x (B, N, T, d)
             "wm_egos": egos,  # K x (B, N, d)
             "s_phy_logits": s_phy_logits,
-            "s_phy": F.softmax(s_phy_logits, dim=-1),
+            "s_phy": F.softmax(s_phy_logits.float(), dim=-1),  # fp32 under autocast: selection compares them
             "s_co": self.cognitive_scorer(scored, c),
         }
 
@@ -115,11 +115,10 @@ class CoPhyModel(nn.Module):
         """The imagined hazard (B, k) of candidates ``index`` (B, k): the larger of the soft collision score on
         their decoded imagined maps and the soft off-road score on the decoded current map (``rl.rewards``)."""
         cands = plan["candidates"]
-        traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
-        future = self.decode_candidates(plan["wm_states"], index, encoded.get("bev_skip")).softmax(
-            dim=3
-        )  # (B, k, K, C, H, W)
-        current = encoded["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
+        traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:])).float()  # (B, k, T, 3)
+        # probabilities in fp32 under autocast (the hazard is compared with safety_threshold)
+        future = self.decode_candidates(plan["wm_states"], index, encoded.get("bev_skip")).float().softmax(dim=3)
+        current = encoded["bev_semantic_map"].float().softmax(dim=1)  # (B, C, H, W)
         return torch.maximum(collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg))
 
     def forward(
@@ -131,7 +130,7 @@ class CoPhyModel(nn.Module):
         """Inference: C = ``c`` (an encoded command) or BE(B0); returns the selected trajectory (B, T, 3)
         plus candidates, scores and (optionally) the selected candidate's imagined maps."""
         encoded = self.encode(features)
-        cond = encoded["cognitive_vector"] if c is None else c.to(encoded["cognitive_vector"])
+        cond = encoded["cognitive_vector"] if c is None else c.to(encoded["cognitive_vector"].device).float()
         if cond.shape[0] == 1 and encoded["bev_tokens"].shape[0] > 1:
             cond = cond.expand(encoded["bev_tokens"].shape[0], -1)
         out = self.plan(encoded, cond)

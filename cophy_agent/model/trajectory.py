@@ -130,6 +130,11 @@ class Refiner(nn.Module):
         return base + offsets  # (B, N, T, 3)
 
 
+def full_precision(device: torch.device):
+    """A context with autocast off on ``device`` (fp32 arithmetic inside a mixed-precision step)."""
+    return torch.autocast(device_type=device.type, enabled=False)
+
+
 class GaussianWaypointPolicy(nn.Module):
     """The RL stage's stochastic refiner: a Gaussian over waypoint offsets around a refined candidate.
 
@@ -140,6 +145,8 @@ class GaussianWaypointPolicy(nn.Module):
     log-probabilities, ratios and entropy are those of the diagonal Gaussian over eta.
     The std is state-independent, one value per pose and coordinate (T, 3), learned (``rl_learn_std``) and
     bounded: log_std = lo + (hi - lo) * (tanh(raw) + 1) / 2 with lo, hi = ``rl_log_std_min / max``.
+    Samples and log-probabilities are fp32 with autocast off: they enter exp(log-ratio) (GRPO's ratio), and
+    the mixing matmuls would otherwise run in fp16 / bf16 under mixed precision.
     """
 
     def __init__(self, cfg: CoPhyConfig):
@@ -161,14 +168,17 @@ class GaussianWaypointPolicy(nn.Module):
 
     def sample(self, mean: torch.Tensor, num: int, generator=None) -> torch.Tensor:
         """``num`` samples around mean (B, T, 3) -> (B, num, T, 3)."""
-        std = self.log_std().exp()
-        eta = torch.randn((mean.shape[0], num) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
-        return mean[:, None] + torch.einsum("ts,bgsc->bgtc", self.mix, eta * std)
+        mean = mean.float()
+        with full_precision(mean.device):
+            std = self.log_std().exp()
+            eta = torch.randn((mean.shape[0], num) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
+            return mean[:, None] + torch.einsum("ts,bgsc->bgtc", self.mix, eta * std)
 
     def log_prob(self, mean: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
         """log pi(samples | mean): mean (B, T, 3), samples (B, G, T, 3) -> (B, G) (summed over T and xyh)."""
-        eta = torch.einsum("ts,bgsc->bgtc", self.unmix, samples - mean[:, None])
-        return Normal(torch.zeros_like(eta), self.log_std().exp().expand_as(eta)).log_prob(eta).sum(dim=(-1, -2))
+        with full_precision(mean.device):
+            eta = torch.einsum("ts,bgsc->bgtc", self.unmix, samples.float() - mean.float()[:, None])
+            return Normal(torch.zeros_like(eta), self.log_std().exp().expand_as(eta)).log_prob(eta).sum(dim=(-1, -2))
 
     def entropy(self) -> torch.Tensor:
         """Entropy of one trajectory sample (scalar; the std does not depend on the state; log det A = 0)."""

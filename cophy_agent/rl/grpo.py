@@ -9,6 +9,10 @@ One training step (``GRPOTrainer.loss``), with everything but the refiner frozen
    their old log-probabilities frozen at sampling time (PPO's E epochs per batch, expressed so that every
    optimiser step is one Lightning step and NAVSIM's own ``AgentLightningModule`` can run the stage);
 3. loss = -(PPO-clip surrogate, averaged over the groups) - entropy_coef * H + il_coef * L_IL (expert anchor).
+
+Under mixed precision (NAVSIM's default trainer: ``precision: 16-mixed``) the networks run in fp16 / bf16 but
+the imagined probabilities, the rewards, the advantages, the log-probabilities and the ratios are fp32: a
+log-ratio of 11 overflows exp() in fp16, and bf16 rewards (3 significant digits) would quantise the advantages.
 """
 
 from __future__ import annotations
@@ -26,14 +30,17 @@ from cophy_agent.rl.rewards import COMPONENTS, cognitive_reward, physical_reward
 
 def group_advantages(rewards: torch.Tensor, eps: float) -> torch.Tensor:
     """A_i = (R_i - mean_group) / (std_group + eps): rewards (B, G) -> (B, G); equal rewards give 0."""
+    rewards = rewards.float()
     mean = rewards.mean(dim=1, keepdim=True)
     std = rewards.std(dim=1, keepdim=True, unbiased=False)
     return (rewards - mean) / (std + eps)
 
 
 def clipped_surrogate(logp_new: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor, clip: float):
-    """PPO-clip objective mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A)) and its statistics; inputs (B, G)."""
-    log_ratio = logp_new - logp_old
+    """PPO-clip objective mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A)) and its statistics; inputs (B, G).
+    In fp32 whatever the inputs' dtype (exp of a log-ratio above 11 is inf in fp16)."""
+    log_ratio = logp_new.float() - logp_old.float()
+    adv = adv.float()
     ratio = log_ratio.exp()
     objective = torch.minimum(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
     with torch.no_grad():
@@ -55,7 +62,7 @@ def imagined_probabilities(model, wm_states, skip=None, chunk: int = 256) -> tor
     probs = []
     for i in range(0, len(flat), chunk):
         rows_skip = None if skip is None else skip[scene[i : i + chunk]]
-        probs.append(F.softmax(model.decoder(flat[i : i + chunk], rows_skip), dim=1))
+        probs.append(F.softmax(model.decoder(flat[i : i + chunk], rows_skip).float(), dim=1))  # fp32 under autocast
     return torch.cat(probs).unflatten(0, (b, s, k))
 
 
@@ -64,10 +71,11 @@ def rewards_from_states(model, encoded: Dict, wm_states, traj: torch.Tensor, co_
     """Score trajectories (B, S, T, 3) on the decoded imagined maps of their WM states K x (B, S, T_tok, d).
 
     ``co_cond`` is the C of the cognitive reward.  Returns the reward components (B, S), ``co`` and the total
-    ``reward``."""
+    ``reward``, all fp32."""
+    traj = traj.float()
     future = imagined_probabilities(model, wm_states, encoded.get("bev_skip"))
-    current = F.softmax(encoded["bev_semantic_map"], dim=1)
-    out = physical_rewards(traj, current, future, encoded["velocity"], cfg)
+    current = F.softmax(encoded["bev_semantic_map"].float(), dim=1)
+    out = physical_rewards(traj, current, future, encoded["velocity"].float(), cfg)
     out["co"] = cognitive_reward(model.cognitive_scorer, traj, co_cond)
     out["reward"] = total_reward(out, out["co"], cfg)
     return out
