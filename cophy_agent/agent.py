@@ -84,9 +84,9 @@ class TrainableAgentMixin:
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": interval}}
 
     def get_training_callbacks(self) -> list:
-        from cophy_agent.training.callbacks import LossTermsLogger
+        from cophy_agent.training.callbacks import DistinctRankSeeds, LossTermsLogger
 
-        return [LossTermsLogger()]
+        return [LossTermsLogger(), DistinctRankSeeds()]
 
 
 class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):

@@ -8,14 +8,17 @@ look for unused parameters), the processes must stay in sync and draw different 
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
+import pytorch_lightning as pl
 import torch
 
 from cophy_agent.agent import CoPhyAgent
 from cophy_agent.losses import focal_loss, il_losses
 from cophy_agent.rl.grpo import clipped_surrogate, group_advantages, imagined_rewards
+from cophy_agent.training.callbacks import rank_seed
 
 from .conftest import small_config
 
@@ -81,3 +84,87 @@ def test_il_losses_scores_and_policy_are_fp32_under_bf16_autocast(batch):
         rewards = imagined_rewards(agent.model, encoded, prior, prior, samples[:, :3], agent.config)
     for name, value in rewards.items():
         assert value.dtype == torch.float32, name
+
+
+def test_rank_seeds_differ_and_rank_zero_keeps_the_seed():
+    assert rank_seed(7, 0) == 7
+    assert len({rank_seed(7, r) for r in range(8)}) == 8
+    assert all(0 <= rank_seed(2**63 - 1, r) < 2**63 for r in range(4))
+
+
+# ----------------------------------------------------------------------------- 2 processes, gloo
+class _Recorder(pl.Callback):
+    """Writes what each process saw to ``folder/rank{r}.json`` (runs after DistinctRankSeeds)."""
+
+    def __init__(self, folder: str):
+        self.folder = folder
+        self.noise = None
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        if self.noise is None:
+            state = torch.get_rng_state()  # peek at the stream GRPO, dropout and L_IL's sampling draw from
+            self.noise = torch.rand(4).tolist()
+            torch.set_rng_state(state)
+
+    def on_train_end(self, trainer, pl_module):
+        agent = pl_module.agent
+        record = {
+            "noise": self.noise,
+            "checksum": float(sum(p.detach().double().sum() for p in agent.parameters())),
+            "terms": agent.last_loss_terms,
+            "metrics": {k: float(v) for k, v in trainer.callback_metrics.items() if "loss_traj" in k},
+            "steps": trainer.global_step,
+        }
+        with open(f"{self.folder}/rank{trainer.global_rank}.json", "w") as f:
+            json.dump(record, f)
+
+
+@pytest.mark.parametrize("stage", ["il", "rl"])
+def test_two_process_ddp_in_bf16_keeps_the_processes_in_sync(batch, tmp_path, stage):
+    """Lightning's DDP (ddp_spawn: the same DDP wrapper as NAVSIM's ``ddp``, started in-process), 2 CPU
+    processes over gloo, bf16-mixed, one epoch of 2 steps; the RL stage from an IL checkpoint."""
+    from cophy_agent.training.lightning_module import AgentLightningModule
+
+    il = _agent(batch)
+    if stage == "il":
+        agent = il
+    else:
+        ckpt = str(tmp_path / "il.ckpt")
+        torch.save({"state_dict": {f"agent.{k}": v for k, v in il.state_dict().items()}}, ckpt)
+        agent = _agent(batch, stage="rl", rl_init_checkpoint=ckpt, vocab_path="", rl_group_size=4, rl_lr=1e-2)
+    before = {n: p.detach().clone() for n, p in agent.named_parameters()}
+    features, targets = batch["features"], batch["targets"]
+    samples = [({k: v[i] for k, v in features.items()}, {k: v[i] for k, v in targets.items()}) for i in range(8)]
+    loader = torch.utils.data.DataLoader(samples, batch_size=2)  # 8 samples / (2 processes x 2) = 2 steps
+    pl.seed_everything(0)  # every process starts from seed 0, as in NAVSIM's run_training.py
+    trainer = pl.Trainer(
+        accelerator="cpu",
+        devices=2,
+        strategy="ddp_spawn",
+        precision="bf16-mixed",
+        max_epochs=1,
+        limit_val_batches=0,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=agent.get_training_callbacks() + [_Recorder(str(tmp_path))],
+    )
+    trainer.fit(AgentLightningModule(agent), loader)  # a parameter without gradient fails the 2nd step here
+    ranks = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)]
+    assert [r["steps"] for r in ranks] == [2, 2]
+    assert ranks[0]["checksum"] == ranks[1]["checksum"]  # gradients averaged: the same parameters everywhere
+    assert ranks[0]["noise"] != ranks[1]["noise"]  # DistinctRankSeeds: each process its own noise
+    for r in ranks:
+        assert r["terms"] and all(math.isfinite(v) for v in r["terms"].values()), r["terms"]
+    # the logged epoch means are averaged over the processes (sync_dist), so both report the same value
+    assert ranks[0]["metrics"]["train/loss_traj_epoch"] == ranks[1]["metrics"]["train/loss_traj_epoch"]
+    assert ranks[0]["terms"]["loss_traj"] != ranks[1]["terms"]["loss_traj"]  # ... of different data
+    # ddp_spawn copies rank 0's weights back: training moved them (only the refiner in the RL stage)
+    changed = {n for n, p in agent.named_parameters() if not torch.equal(p.detach(), before[n])}
+    assert changed
+    if stage == "rl":
+        assert all(n.startswith("model.refiner.") for n in changed), sorted(changed)[:3]
+        assert ranks[0]["terms"]["rl_groups"] == 2.0  # the second step replayed the first batch's group
+    else:
+        assert any(n.startswith("model.encoder.") for n in changed)

@@ -13,6 +13,8 @@ One training step (``GRPOTrainer.loss``), with everything but the refiner frozen
 Under mixed precision (NAVSIM's default trainer: ``precision: 16-mixed``) the networks run in fp16 / bf16 but
 the imagined probabilities, the rewards, the advantages, the log-probabilities and the ratios are fp32: a
 log-ratio of 11 overflows exp() in fp16, and bf16 rewards (3 significant digits) would quantise the advantages.
+Under DDP every process keeps the FIFO of its own batches (the groups are per scene, so nothing is gathered);
+``cophy_agent.training.callbacks.DistinctRankSeeds`` gives each process its own sampling noise.
 """
 
 from __future__ import annotations

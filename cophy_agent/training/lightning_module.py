@@ -29,6 +29,7 @@ class AgentLightningModule(pl.LightningModule):
             on_epoch=True,
             prog_bar=True,
             batch_size=len(next(iter(features.values()))),
+            sync_dist=self.trainer.world_size > 1,  # under DDP: the mean over the processes
         )
         return loss
 
