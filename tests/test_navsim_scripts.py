@@ -3,7 +3,8 @@
 Without NAVSIM: the lane graph, routes and PCD encoding of the export, and the packaged configs as plain YAML.
 With NAVSIM (v1.1 or main; skipped with a reason otherwise): NAVSIM's ``SceneLoader`` reads the export and our
 builders give the same features / targets as on the in-memory scenes; the Hydra search-path plugin resolves
-``agent=cophy``; ``run_training.py`` trains the tiny CoPhy for one epoch on a CPU; NAVSIM's PDM scorer gives a
+``agent=cophy``; ``run_training.py`` trains the tiny CoPhy for one epoch on a CPU, and with NAVSIM's default trainer
+(DDP over 2 CPU processes, bf16-mixed, dataloader workers) for both stages; NAVSIM's PDM scorer gives a
 score for every test token (and the logged human trajectory scores high, which checks the exported map); the
 submission script writes a pickle with a trajectory per token.
 """
@@ -303,6 +304,56 @@ def test_train_rl_runs_grpo_on_the_refiner_only(export, checkpoint):
     assert set(il) == set(rl)
     changed = {k for k in il if not torch.equal(il[k], rl[k])}
     assert changed and all(k.startswith("agent.model.refiner.") for k in changed), sorted(changed)[:5]
+
+
+def _default_trainer_on_cpu(export, agent: str, experiment: str, *extra: str):
+    """NAVSIM's run_training.py with its default trainer (strategy ddp, mixed precision, dataloader workers),
+    on a CPU: 2 DDP processes (gloo), bf16-mixed, 2 workers each, from the feature cache of ``checkpoint``."""
+    res = _run(
+        [
+            sys.executable,
+            str(_navsim_root() / "navsim" / "planning" / "script" / "run_training.py"),
+            f"agent={agent}",
+            "train_test_split=synthetic_trainval",
+            f"experiment_name={experiment}",
+            f"cache_path={export['root'] / 'exp' / 'training_cache_synthetic_trainval'}",
+            "use_cache_without_dataset=true",  # cached once: DDP processes must not write the cache
+            "force_cache_computation=false",
+            *ox.log_overrides(str(export["data"])).split(),
+            "trainer.params.accelerator=cpu",
+            "+trainer.params.devices=2",
+            "trainer.params.strategy=ddp",
+            "trainer.params.precision=bf16-mixed",
+            "dataloader.params.num_workers=2",
+            "dataloader.params.batch_size=1",
+            "trainer.params.max_epochs=1",
+            *extra,
+        ],
+        export["env"],
+    )
+    assert "MEMBER: 2/2" in res.stdout + res.stderr  # two processes, not a fallback to one
+    found = glob.glob(str(export["root"] / "exp" / experiment / "**" / "*.ckpt"), recursive=True)
+    # 3 training scenes over 2 processes (padded to 2 each) at batch 1: 2 optimiser steps, which DDP needs to
+    # notice a trainable parameter without gradient (it fails at the start of the second step)
+    assert [os.path.basename(f) for f in found] == ["epoch=0-step=2.ckpt"], found
+    return found[0]
+
+
+@needs_navsim
+def test_navsims_default_trainer_ddp_bf16_workers_il_rl_and_score(export, checkpoint):
+    """The IL and RL stages under DDP + bf16-mixed + workers; the RL checkpoint loads and scores."""
+    il = _default_trainer_on_cpu(export, "cophy_tiny", "il_ddp")
+    rl = _default_trainer_on_cpu(export, "cophy_tiny_rl", "rl_ddp", f"agent.config.rl_init_checkpoint='{il}'")
+    before = torch.load(il, map_location="cpu", weights_only=False)["state_dict"]
+    after = torch.load(rl, map_location="cpu", weights_only=False)["state_dict"]
+    assert set(before) == set(after) and all(torch.isfinite(v).all() for v in after.values() if v.is_floating_point())
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert changed and all(k.startswith("agent.model.refiner.") for k in changed), sorted(changed)[:5]
+    script = "scripts/eval_pdms_v1.sh" if _is_v1() else "scripts/eval_epdms_v2.sh"
+    _run(["bash", script], dict(export["env"], SPLIT="synthetic_test", CHECKPOINT=rl, EXPERIMENT="rl_ddp_score"))
+    rows = _scores(export, "rl_ddp_score")
+    for token in export["summary"]["tokens"]["test"]:
+        assert bool(rows[token]["valid"]) and 0.0 <= float(rows[token]["score"]) <= 1.0
 
 
 def _scores(export, experiment: str) -> dict:
