@@ -22,14 +22,28 @@ from cophy_agent.training.callbacks import rank_seed
 
 from .conftest import small_config
 
-BF16 = dict(device_type="cpu", dtype=torch.bfloat16)
+
+def _cpu_autocast_supports(dtype) -> bool:
+    with torch.autocast("cpu", dtype=dtype):  # torch < 2.1 warns and turns CPU autocast off for fp16
+        return torch.nn.functional.linear(torch.ones(1, 2), torch.ones(3, 2)).dtype == dtype
 
 
-def test_focal_loss_is_fp32_under_bf16_autocast():
-    logits = (torch.randn(4, 7, 16, 16) * 6).to(torch.bfloat16)
+# fp16 is what NAVSIM's default (16-mixed) gives on a GPU; on a CPU Lightning turns it into bf16-mixed
+HALF = [
+    torch.bfloat16,
+    pytest.param(
+        torch.float16,
+        marks=pytest.mark.skipif(not _cpu_autocast_supports(torch.float16), reason="no fp16 CPU autocast here"),
+    ),
+]
+
+
+@pytest.mark.parametrize("dtype", HALF)
+def test_focal_loss_is_fp32_under_autocast(dtype):
+    logits = (torch.randn(4, 7, 16, 16) * 6).to(dtype)
     target = torch.randint(0, 7, (4, 16, 16))
     exact = focal_loss(logits.float(), target, 2.0)
-    with torch.autocast(**BF16):
+    with torch.autocast("cpu", dtype=dtype):
         mixed = focal_loss(logits, target, 2.0)
     # log_softmax in bf16 (what CPU autocast leaves it in) is off by ~1e-3 of the loss
     assert mixed.dtype == torch.float32 and torch.isfinite(mixed)
@@ -52,15 +66,17 @@ def _agent(batch, **overrides):
     return CoPhyAgent(cfg.replace(**overrides))
 
 
-def test_il_losses_scores_and_policy_are_fp32_under_bf16_autocast(batch):
+@pytest.mark.parametrize("dtype", HALF)
+def test_il_losses_scores_and_policy_are_fp32_under_autocast(batch, dtype):
     agent = _agent(batch).train()
     features, targets = batch["features"], batch["targets"]
     prior = targets["cognitive_prior"].float()
-    with torch.autocast(**BF16):
+    autocast = dict(device_type="cpu", dtype=dtype)
+    with torch.autocast(**autocast):
         encoded = agent.forward(features)
         plan = agent.model.plan(encoded, agent.planner_condition(prior, encoded["cognitive_vector"]))
         losses = il_losses(agent.config, agent.model, encoded, plan, targets, prior)
-    assert encoded["bev_semantic_map"].dtype == torch.bfloat16  # autocast is on: the network runs in bf16 ...
+    assert encoded["bev_semantic_map"].dtype == dtype  # autocast is on: the network runs in half precision ...
     for name, value in losses.items():  # ... its losses do not
         assert value.dtype == torch.float32 and torch.isfinite(value), name
     assert plan["s_phy"].dtype == plan["s_co"].dtype == torch.float32  # what selection compares with psi
@@ -72,14 +88,14 @@ def test_il_losses_scores_and_policy_are_fp32_under_bf16_autocast(batch):
     mean = plan["candidates"][:, 0].detach()
     samples = policy.sample(mean, 6, generator=torch.Generator().manual_seed(0))
     exact = policy.log_prob(mean, samples)
-    with torch.autocast(**BF16):
-        assert policy.sample(mean.to(torch.bfloat16), 6).dtype == torch.float32
+    with torch.autocast(**autocast):
+        assert policy.sample(mean.to(dtype), 6).dtype == torch.float32
         mixed = policy.log_prob(mean, samples)
     assert mixed.dtype == torch.float32
     torch.testing.assert_close(mixed, exact, rtol=1e-6, atol=1e-5)
 
     # the rewards of GRPO's rollouts: fp32 (bf16 rewards quantise the advantages)
-    with torch.no_grad(), torch.autocast(**BF16):
+    with torch.no_grad(), torch.autocast(**autocast):
         encoded = dict(agent.model.encode(features), velocity=torch.zeros(len(prior), 2))
         rewards = imagined_rewards(agent.model, encoded, prior, prior, samples[:, :3], agent.config)
     for name, value in rewards.items():
