@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Optional
 
@@ -131,7 +132,10 @@ class Refiner(nn.Module):
 
 
 def full_precision(device: torch.device):
-    """A context with autocast off on ``device`` (fp32 arithmetic inside a mixed-precision step)."""
+    """A context with autocast off on ``device`` (fp32 arithmetic inside a mixed-precision step); a no-op on
+    device types that autocast does not know (it refuses them even to be turned off)."""
+    if device.type not in ("cpu", "cuda"):
+        return contextlib.nullcontext()
     return torch.autocast(device_type=device.type, enabled=False)
 
 
