@@ -71,6 +71,10 @@ class CoPhyConfig:
     lidar_hist_max_per_pixel: int = 5
     lidar_split_height: float = 0.2  # points above it form the histogram
     lidar_max_height: float = 100.0
+    # LiDAR sweeps in lidar_feature, one histogram channel each: channel 0 the current sweep, channel i the sweep
+    # i frames (0.5 s each) back, moved into the current ego frame by AgentInput's ego poses.  One sweep cannot
+    # tell a parked car from a moving one; two let the world model see motion.  Paper / TransFuser: 1
+    lidar_history_frames: int = 1
 
     # ---- ego status feature --------------------------------------------------
     status_dim: int = 8  # driving command (4) + velocity (2) + acceleration (2)
@@ -169,10 +173,13 @@ class CoPhyConfig:
     refiner_offset_norm: Tuple[float, float, float] = (2.0, 1.0, 0.1)
     selection_threshold: float = 0.5  # psi: candidates with s_co >= psi are eligible
     # safety check at selection (also with a command): walk the first safety_top_k candidates of the selection's
-    # order and take the first whose imagined hazard (soft collision on its imagined maps, soft off-road on the
-    # current map) is below safety_threshold, else the least hazardous.  0: off (the paper's plain argmax)
+    # order and take the first that is imagined safe: soft collision score on its imagined maps below
+    # safety_collision_threshold and soft off-road score on the decoded current map below
+    # safety_offroad_threshold; where none is, the least hazardous (the larger of the two scores over its
+    # threshold).  `cophy train` calibrates both thresholds on validation (selection.json).  0: off (the paper)
     safety_top_k: int = 0
-    safety_threshold: float = 0.5
+    safety_collision_threshold: float = 0.5
+    safety_offroad_threshold: float = 0.5
     decode_imagined: bool = True  # decode the selected candidate's imagined maps at inference
 
     # ---- losses (L_IL = sum of weighted terms) -----------------------------------
@@ -413,6 +420,14 @@ class CoPhyConfig:
                 f"decoder_channels has {len(self.decoder_channels)} x2 stages: {self.bev_grid // 2} rows -> "
                 f"{upsampled}, but bev_pixel_height is {self.bev_pixel_height}; use "
                 f"log2({self.bev_pixel_height} / {self.bev_grid // 2}) stages"
+            )
+        for name in ("safety_collision_threshold", "safety_offroad_threshold"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1] (a soft score's threshold), got {getattr(self, name)}")
+        if not 1 <= self.lidar_history_frames <= self.num_history_frames:
+            raise ValueError(
+                f"lidar_history_frames must be 1..num_history_frames ({self.num_history_frames}), "
+                f"got {self.lidar_history_frames}"
             )
         if self.decoder_lidar_skip:
             if not self.use_lidar:

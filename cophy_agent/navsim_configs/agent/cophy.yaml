@@ -52,6 +52,10 @@ config:
   lidar_hist_max_per_pixel: 5
   lidar_split_height: 0.2  # points above it form the histogram
   lidar_max_height: 100.0
+  # LiDAR sweeps in lidar_feature, one histogram channel each: channel 0 the current sweep, channel i the sweep
+  # i frames (0.5 s each) back, moved into the current ego frame by AgentInput's ego poses.  One sweep cannot
+  # tell a parked car from a moving one; two let the world model see motion.  Paper / TransFuser: 1
+  lidar_history_frames: 1
 
   # ---- ego status feature
   status_dim: 8  # driving command (4) + velocity (2) + acceleration (2)
@@ -150,10 +154,13 @@ config:
   refiner_offset_norm: [2.0, 1.0, 0.1]
   selection_threshold: 0.5  # psi: candidates with s_co >= psi are eligible
   # safety check at selection (also with a command): walk the first safety_top_k candidates of the selection's
-  # order and take the first whose imagined hazard (soft collision on its imagined maps, soft off-road on the
-  # current map) is below safety_threshold, else the least hazardous.  0: off (the paper's plain argmax)
+  # order and take the first that is imagined safe: soft collision score on its imagined maps below
+  # safety_collision_threshold and soft off-road score on the decoded current map below
+  # safety_offroad_threshold; where none is, the least hazardous (the larger of the two scores over its
+  # threshold).  `cophy train` calibrates both thresholds on validation (selection.json).  0: off (the paper)
   safety_top_k: 0
-  safety_threshold: 0.5
+  safety_collision_threshold: 0.5
+  safety_offroad_threshold: 0.5
   decode_imagined: true  # decode the selected candidate's imagined maps at inference
 
   # ---- losses (L_IL = sum of weighted terms)
