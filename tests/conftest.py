@@ -130,6 +130,8 @@ def small_config(**kw) -> CoPhyConfig:
         kinematic_gate_init=CoPhyConfig.kinematic_gate_init,
         score_kinematic_offset=False,
         phy_sigma=CoPhyConfig.phy_sigma,
+        decoder_lidar_skip=False,
+        safety_top_k=0,
     )
     values.update(kw)
     return CoPhyConfig.tiny(**values)
