@@ -22,7 +22,7 @@ import torch
 from cophy_agent.baseline_agents import TransFuserStyleAgent
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.cophy import CoPhyModel
-from cophy_agent.model.selection import hierarchical_select
+from cophy_agent.model.selection import preference, threshold_eligible
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -35,6 +35,9 @@ def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
     enc_bev, enc_status = model.encoder(features)  # (B, G*G, d), (B, d)
     c = model.tokenizer(enc_bev)  # (B, cognitive_dim)
     encoded = {"bev_tokens": enc_bev, "status_token": enc_status, "ego_status": features["status_feature"]}
+    if model.cfg.decoder_lidar_skip:  # the decoder's per-scene LiDAR input (B, c, H/4, W/4)
+        encoded["bev_skip"] = model.decoder.skip_features(features["lidar_feature"])
+    encoded["bev_semantic_map"] = model.decoder(enc_bev, encoded.get("bev_skip"))  # (B, classes, H, W)
     kinematic = model.kinematic_prior(encoded)  # T_kin (B, T, 3) or None
     cands = model.refine(encoded, c, kinematic)  # (B, N, T, 3)
     e0 = model.traj_encoder(cands)  # (B, N, d): shared by the WM and the physical score, as in plan()
@@ -42,7 +45,9 @@ def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
     offset = model.kinematic_offset(cands, kinematic)  # (B, N, T, 3) or None
     s_phy_logits = model.physical_head(maps, egos, enc_status, e0, offset)  # (B, N)
     s_co = model.cognitive_scorer(cands, c)  # (B, N)
-    index = hierarchical_select(s_phy_logits.softmax(-1), s_co, model.cfg.selection_threshold)  # (B,)
+    order = preference(s_phy_logits.softmax(-1), threshold_eligible(s_co, model.cfg.selection_threshold))  # (B, N)
+    index = order.argmax(dim=1)  # (B,): the selection without the safety check
+    top = order.topk(min(max(model.cfg.safety_top_k, 1), order.shape[1]), dim=1).indices  # (B, k), the check's
     return {
         "enc_bev": enc_bev,
         "enc_status": enc_status,
@@ -56,6 +61,7 @@ def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
         "s_phy_logits": s_phy_logits,
         "s_co": s_co,
         "index": index,
+        "top": top,
     }
 
 
@@ -63,7 +69,8 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
     """Seconds per module of one CoPhy forward (each stage timed on the previous stage's cached outputs)."""
     st = stages(model, features)
     bev, c, encoded, maps = st["enc_bev"], st["c"], st["encoded"], st["maps"]
-    return {
+    skip = encoded.get("bev_skip")
+    out = {
         "encoder": timed(lambda: model.encoder(features), repeats),
         "BE": timed(lambda: model.tokenizer(bev), repeats),
         "refiner (+TE)": timed(lambda: model.refine(encoded, c, model.kinematic_prior(encoded)), repeats),
@@ -72,9 +79,17 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
             lambda: model.physical_head(maps, st["egos"], st["enc_status"], st["e0"], st["offset"]), repeats
         ),
         "cognitive score": timed(lambda: model.cognitive_scorer(st["cands"], c), repeats),
-        "current-map decoder": timed(lambda: model.decoder(bev), repeats),
-        "imagined-map decoder (selected)": timed(lambda: model.decode_candidates(maps, st["index"]), repeats),
+        "current-map decoder": timed(lambda: model.decoder(bev, skip), repeats),
+        "imagined-map decoder (selected)": timed(lambda: model.decode_candidates(maps, st["index"], skip), repeats),
     }
+    if skip is not None:
+        out["decoder LiDAR skip"] = timed(lambda: model.decoder.skip_features(features["lidar_feature"]), repeats)
+    if model.cfg.safety_top_k > 0:
+        plan = {"candidates": st["cands"], "wm_states": maps}
+        out[f"safety check (top {st['top'].shape[1]})"] = timed(
+            lambda: model.imagined_hazard(encoded, plan, st["top"]), repeats
+        )
+    return out
 
 
 def main() -> None:

@@ -43,6 +43,10 @@ def test_latency_stages_reproduce_plan(cfg):
     torch.testing.assert_close(st["s_co"], plan["s_co"])
     assert set(times) >= {"encoder", "world model (+TE)", "physical score"}
     assert all(t > 0 for t in times.values())
+    # the tiny preset's decoder skip and safety check are timed, and the current map is the plan's
+    assert ("decoder LiDAR skip" in times) == cfg.decoder_lidar_skip
+    assert any(k.startswith("safety check") for k in times) == (cfg.safety_top_k > 0)
+    torch.testing.assert_close(st["encoded"]["bev_semantic_map"], model.encode(features)["bev_semantic_map"])
 
 
 def test_profile_labels_every_module_of_the_tiny_forward():
