@@ -184,3 +184,27 @@ def test_two_process_ddp_in_bf16_keeps_the_processes_in_sync(batch, tmp_path, st
         assert ranks[0]["terms"]["rl_groups"] == 2.0  # the second step replayed the first batch's group
     else:
         assert any(n.startswith("model.encoder.") for n in changed)
+
+
+def test_transformer_encoders_run_in_fp32_in_eval_under_cpu_autocast(monkeypatch):
+    """torch 2.0 (NAVSIM's pin) takes the fused inference path under CPU autocast and fails on bf16 inputs
+    against fp32 weights; our encoders leave autocast (fp32 input) for inference, and keep it for training."""
+    from cophy_agent.model.encoder import cpu_autocast_enabled, transformer_encoder
+
+    seen = []
+    inner = torch.nn.TransformerEncoder.forward
+
+    def spy(self, src, *args, **kwargs):
+        seen.append((cpu_autocast_enabled(), src.dtype))
+        return inner(self, src, *args, **kwargs)
+
+    monkeypatch.setattr(torch.nn.TransformerEncoder, "forward", spy)
+    enc = transformer_encoder(small_config(), 1).eval()
+    x = torch.randn(2, 5, small_config().d_model)
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        out = enc(x.bfloat16())
+    assert seen[-1] == (False, torch.float32) and torch.isfinite(out).all()
+    enc.train()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        enc(x)
+    assert seen[-1] == (True, torch.float32)  # training: autocast stays on

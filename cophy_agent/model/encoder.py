@@ -13,11 +13,31 @@ from cophy_agent.model.backbones import feature_channels, make_backbone
 from cophy_agent.model.cognition import mlp
 
 
+def cpu_autocast_enabled() -> bool:
+    """Whether CPU autocast is on (``torch.is_autocast_enabled("cpu")`` from torch 2.4, the older call before)."""
+    try:
+        return torch.is_autocast_enabled("cpu")
+    except TypeError:  # torch < 2.4: no device argument
+        return torch.is_autocast_cpu_enabled()
+
+
+class TransformerEncoder(nn.TransformerEncoder):
+    """``nn.TransformerEncoder`` that runs in fp32 in eval mode under CPU autocast: torch 2.0 (NAVSIM's pin) takes
+    its fused inference path there without checking CPU autocast and fails on bf16 inputs against fp32 weights
+    ("expected scalar type BFloat16 but found Float"); newer torch skips that path under autocast itself."""
+
+    def forward(self, src: torch.Tensor, *args, **kwargs) -> torch.Tensor:
+        if not self.training and src.device.type == "cpu" and cpu_autocast_enabled():
+            with torch.autocast("cpu", enabled=False):
+                return super().forward(src.float(), *args, **kwargs)
+        return super().forward(src, *args, **kwargs)
+
+
 def transformer_encoder(cfg: CoPhyConfig, layers: int) -> nn.TransformerEncoder:
     layer = nn.TransformerEncoderLayer(
         cfg.d_model, cfg.num_heads, cfg.ffn_dim, cfg.dropout, batch_first=True, norm_first=True
     )
-    return nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+    return TransformerEncoder(layer, layers, enable_nested_tensor=False)
 
 
 class BEVEncoder(nn.Module):
