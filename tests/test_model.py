@@ -451,12 +451,10 @@ def test_safety_check_moves_the_choice_off_an_imagined_collision(batch):
 
 
 def test_the_hazard_is_each_score_over_its_threshold(batch):
-    from cophy_agent.training.calibrate import apply_selection
-
-    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=4)
+    cfg = small_config(
+        vocab_path=batch["vocab"], safety_top_k=4, safety_collision_threshold=0.2, safety_offroad_threshold=0.8
+    )
     agent = CoPhyAgent(cfg).eval()
-    apply_selection(agent, {"safety_collision_threshold": 0.2, "safety_offroad_threshold": 0.8})
-    assert agent.model.cfg.safety_collision_threshold == 0.2 and agent.config.safety_offroad_threshold == 0.8
     collision, offroad = torch.tensor([[0.1, 0.3]]), torch.tensor([[0.7, 0.1]])
     agent.model.imagined_scores = lambda encoded, plan, index: (collision, offroad)
     hazard = agent.model.imagined_hazard({}, {}, torch.zeros(1, 2, dtype=torch.long))

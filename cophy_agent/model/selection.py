@@ -30,11 +30,6 @@ def hierarchical_select(s_phy: torch.Tensor, s_co: torch.Tensor, psi: float) -> 
     return preference(s_phy, threshold_eligible(s_co, psi)).argmax(dim=1)
 
 
-def command_select(s_phy: torch.Tensor, s_co: torch.Tensor, k: int) -> torch.Tensor:
-    """s_phy, s_co (B, N) -> indices (B,): argmax s_phy among the top-k candidates by s_co."""
-    return preference(s_phy, command_eligible(s_co, k)).argmax(dim=1)
-
-
 def first_safe(order: torch.Tensor, hazard: torch.Tensor, threshold: float) -> torch.Tensor:
     """order (B, k) candidate indices in preference order, hazard (B, k) -> the first candidate (B,) whose hazard
     is below ``threshold``; the least hazardous one where none is."""

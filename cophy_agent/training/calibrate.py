@@ -1,11 +1,11 @@
-"""Calibrating the selection's thresholds on the validation split (the paper gives no value).
+"""Calibrating the selection threshold psi on the validation split (the paper gives no value).
 
 Candidates with s_co >= psi are eligible and the highest s_phy among them is chosen; psi = -1 keeps every
 candidate (pure physical score).  We pick the psi of a grid with the lowest mean L2 to the expert on
-validation, and write it to ``<run>/selection.json``, which ``load_trained_agent`` applies (with any other
-selection field it holds: ``SELECTION_FIELDS``).  The safety check's thresholds are not calibrated: a cut at
-Youden's J on validation (collision 0.19) cut collisions 0.04 -> 0.02 but raised off-road 0.20 -> 0.24 and
-lowered the proxy PDMS 0.766 -> 0.741 (docs/results.md, "After the fixes").
+validation, and write it to ``<run>/selection.json``, which ``load_trained_agent`` applies.  The safety
+check's thresholds are not calibrated: a cut at Youden's J on validation (collision 0.19) cut collisions
+0.04 -> 0.02 but raised off-road 0.20 -> 0.24 and lowered the proxy PDMS 0.766 -> 0.741 (docs/results.md,
+"After the fixes").
 """
 
 from __future__ import annotations
@@ -48,20 +48,10 @@ def calibrate_threshold(agent, dataset, grid: Sequence[float] = PSI_GRID, batch_
     }
 
 
-SELECTION_FIELDS = ("selection_threshold", "safety_collision_threshold", "safety_offroad_threshold")
-
-
-def apply_selection(agent, selection: Dict) -> None:
-    """Set the calibrated values of ``selection`` (psi and, when present, the safety thresholds) on a built
-    agent (its config and its model share them)."""
-    values = {k: float(selection[k]) for k in SELECTION_FIELDS if k in selection}
-    agent._config = dataclasses.replace(agent._config, **values)
-    agent.model.cfg = agent._config
-
-
 def apply_threshold(agent, psi: float) -> None:
     """Set psi on a built agent (its config and its model share the value)."""
-    apply_selection(agent, {"selection_threshold": psi})
+    agent._config = dataclasses.replace(agent._config, selection_threshold=float(psi))
+    agent.model.cfg = agent._config
 
 
 def save_selection(run_dir: str, result: Dict) -> str:

@@ -29,12 +29,7 @@ from cophy_agent.eval.proxy_score import proxy_scores
 from cophy_agent.eval.rewards_eval import gt_reward_metrics
 from cophy_agent.io_utils import atomic_write_text, read_json
 from cophy_agent.synthetic.storage import SyntheticDataset
-from cophy_agent.training.calibrate import (
-    SELECTION_FIELDS,
-    apply_selection,
-    calibrate_threshold,
-    save_selection,
-)
+from cophy_agent.training.calibrate import apply_threshold, calibrate_threshold, save_selection
 from cophy_agent.training.train import cached_dataset, fit
 
 
@@ -127,8 +122,7 @@ def train_planner(
     if cfg.stage == "rl":  # rollouts select like the IL agent: its calibrated psi
         psi_file = run_selection_file(cfg.rl_init_checkpoint)
         if os.path.isfile(psi_file):
-            calibrated = read_json(psi_file)
-            cfg = cfg.replace(**{k: float(calibrated[k]) for k in SELECTION_FIELDS if k in calibrated})
+            cfg = cfg.replace(selection_threshold=read_json(psi_file)["selection_threshold"])
     atomic_write_text(
         os.path.join(out_dir, "config.json"), json.dumps({"agent": kind, "config": dataclasses.asdict(cfg)}, indent=2)
     )
@@ -156,7 +150,7 @@ def train_planner(
     info["parameters"] = int(sum(p.numel() for p in agent.parameters()))
     if kind == "cophy" and val_set is not None and calibrate:
         selection = calibrate_threshold(agent, val_set)
-        apply_selection(agent, selection)
+        apply_threshold(agent, selection["selection_threshold"])
         save_selection(out_dir, selection)
         info["selection"] = selection
     info["agent"] = agent
@@ -174,8 +168,7 @@ def record_train_seconds(out_dir: str, seconds: float) -> float:
 
 
 def run_selection_file(checkpoint_path: str) -> str:
-    """``<run>/selection.json`` (psi and the safety thresholds calibrated on validation) for
-    ``<run>/checkpoints/<name>.ckpt``."""
+    """``<run>/selection.json`` (psi calibrated on validation) for ``<run>/checkpoints/<name>.ckpt``."""
     return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(checkpoint_path))), "selection.json")
 
 
@@ -193,8 +186,8 @@ def load_trained_agent(checkpoint_path: str, kind: Optional[str] = None):
     agent = build_agent(kind, config_from_dict(values), checkpoint_path=checkpoint_path)
     agent.initialize()
     selection = run_selection_file(checkpoint_path)
-    if kind == "cophy" and os.path.isfile(selection):  # calibrated on validation by train_planner
-        apply_selection(agent, read_json(selection))
+    if kind == "cophy" and os.path.isfile(selection):  # psi calibrated on validation by train_planner
+        apply_threshold(agent, read_json(selection)["selection_threshold"])
     return agent
 
 
