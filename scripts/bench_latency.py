@@ -22,7 +22,6 @@ import torch
 from cophy_agent.baseline_agents import TransFuserStyleAgent
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.cophy import CoPhyModel
-from cophy_agent.model.selection import preference, threshold_eligible
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -32,12 +31,8 @@ from bench_common import load_line, random_features, random_prototypes, timed  #
 def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
     """The inputs and outputs of every module of one VLM-free CoPhy forward, computed as ``plan()`` does
     (tests/test_benchmarks.py checks that the scores equal plan()'s)."""
-    enc_bev, enc_status = model.encoder(features)  # (B, G*G, d), (B, d)
-    c = model.tokenizer(enc_bev)  # (B, cognitive_dim)
-    encoded = {"bev_tokens": enc_bev, "status_token": enc_status, "ego_status": features["status_feature"]}
-    if model.cfg.decoder_lidar_skip:  # the decoder's per-scene LiDAR input (B, c, H/4, W/4)
-        encoded["bev_skip"] = model.decoder.skip_features(features["lidar_feature"])
-    encoded["bev_semantic_map"] = model.decoder(enc_bev, encoded.get("bev_skip"))  # (B, classes, H, W)
+    encoded = model.encode(features)  # B0, status token, c_hat, current map (and the decoder's skip)
+    enc_bev, enc_status, c = encoded["bev_tokens"], encoded["status_token"], encoded["cognitive_vector"]
     kinematic = model.kinematic_prior(encoded)  # T_kin (B, T, 3) or None
     cands = model.refine(encoded, c, kinematic)  # (B, N, T, 3)
     e0 = model.traj_encoder(cands)  # (B, N, d): shared by the WM and the physical score, as in plan()
@@ -45,9 +40,10 @@ def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
     offset = model.kinematic_offset(cands, kinematic)  # (B, N, T, 3) or None
     s_phy_logits = model.physical_head(maps, egos, enc_status, e0, offset)  # (B, N)
     s_co = model.cognitive_scorer(cands, c)  # (B, N)
-    order = preference(s_phy_logits.softmax(-1), threshold_eligible(s_co, model.cfg.selection_threshold))  # (B, N)
+    order = model.selection_order({"s_phy": s_phy_logits.softmax(-1), "s_co": s_co})  # (B, N)
     index = order.argmax(dim=1)  # (B,): the selection without the safety check
-    top = order.topk(min(max(model.cfg.safety_top_k, 1), order.shape[1]), dim=1).indices  # (B, k), the check's
+    k = min(model.cfg.safety_top_k, order.shape[1])
+    top = order.topk(k, dim=1).indices if k > 0 else None  # (B, k): the safety check's candidates
     return {
         "enc_bev": enc_bev,
         "enc_status": enc_status,
@@ -83,7 +79,7 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
         "imagined-map decoder (selected)": timed(lambda: model.decode_candidates(maps, st["index"], skip), repeats),
     }
     if skip is not None:
-        out["decoder LiDAR skip"] = timed(lambda: model.decoder.skip_features(features["lidar_feature"]), repeats)
+        out["decoder LiDAR skip"] = timed(lambda: model.decoder.skip_features(features), repeats)
     if model.cfg.safety_top_k > 0:
         plan = {"candidates": st["cands"], "wm_states": maps}
         out[f"safety check (top {st['top'].shape[1]})"] = timed(

@@ -35,7 +35,7 @@ def labelled_forward(model: CoPhyModel, features):
     encoded = {"bev_tokens": bev, "status_token": status, "ego_status": features["status_feature"]}
     if model.cfg.decoder_lidar_skip:
         with record_function("## decoder LiDAR skip"):
-            encoded["bev_skip"] = model.decoder.skip_features(features["lidar_feature"])
+            encoded["bev_skip"] = model.decoder.skip_features(features)
     with record_function("## current-map decoder"):
         encoded["bev_semantic_map"] = model.decoder(bev, encoded.get("bev_skip"))
     with record_function("## refiner (+TE)"):
@@ -48,16 +48,9 @@ def labelled_forward(model: CoPhyModel, features):
         s_phy = model.physical_head(maps, egos, status, e0, model.kinematic_offset(cands, kinematic))
     with record_function("## cognitive score"):
         s_co = model.cognitive_scorer(cands, c)
-    from cophy_agent.model.selection import first_safe, preference, threshold_eligible
-
-    order = preference(s_phy.softmax(-1), threshold_eligible(s_co, model.cfg.selection_threshold))
-    if model.cfg.safety_top_k > 0:
-        with record_function("## safety check"):
-            top = order.topk(min(model.cfg.safety_top_k, order.shape[1]), dim=1).indices
-            plan = {"candidates": cands, "wm_states": maps}
-            index = first_safe(top, model.imagined_hazard(encoded, plan, top), 1.0)
-    else:
-        index = order.argmax(dim=1)
+    plan = {"candidates": cands, "wm_states": maps, "s_phy": s_phy.softmax(-1), "s_co": s_co}
+    with record_function("## selection (+ safety check)"):
+        index, _ = model.select(encoded, plan)
     with record_function("## imagined-map decoder (selected)"):
         model.decode_candidates(maps, index, encoded.get("bev_skip"))
 

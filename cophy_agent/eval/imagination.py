@@ -28,7 +28,7 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from cophy_agent.data.features import status_velocity
-from cophy_agent.eval.rewards_eval import _to, scoring_config
+from cophy_agent.eval.rewards_eval import scoring_config, to_device
 from cophy_agent.losses import world_model_targets
 from cophy_agent.rl.rewards import collision_scores, ground_truth_rewards, offroad_scores, physical_rewards
 
@@ -90,7 +90,7 @@ def imagination_metrics(
     rows: Dict[str, list] = {k: [] for k in ("coll_score", "coll_gt", "off_score", "off_gt", "phy_im", "phy_gt")}
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     for features, targets in tqdm(loader, desc="imagination", unit="batch", disable=not progress):
-        features, targets = _to(features, device), _to(targets, device)
+        features, targets = to_device(features, device), to_device(targets, device)
         out = model(features, decode_imagined=False)
         cands = out["candidates"]  # (B, N, T, 3)
         b, n = cands.shape[:2]

@@ -31,7 +31,8 @@ def scoring_config(cfg: CoPhyConfig) -> CoPhyConfig:
     return cfg.replace(**defaults)
 
 
-def _to(batch: Dict, device) -> Dict:
+def to_device(batch: Dict, device) -> Dict:
+    """A batch dict with its tensors on ``device`` (other values, e.g. tokens, as they are)."""
     return {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
 
 
@@ -49,7 +50,7 @@ def gt_reward_metrics(
     sums: Dict[str, List[np.ndarray]] = {k: [] for k in REWARD_KEYS}
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     for features, targets in tqdm(loader, desc=f"gt rewards ({agent.name()})", unit="batch", disable=not progress):
-        features, targets = _to(features, device), _to(targets, device)
+        features, targets = to_device(features, device), to_device(targets, device)
         if predictions is None:
             traj = agent.forward(features)["trajectory"]
         else:
@@ -91,7 +92,7 @@ def reward_agreement(
     truth: Dict[str, list] = {k: [] for k in ("phy", "nc", "dac")}
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     for features, targets in tqdm(loader, desc="reward agreement", unit="batch", disable=not progress):
-        features, targets = _to(features, device), _to(targets, device)
+        features, targets = to_device(features, device), to_device(targets, device)
         out = model(features, decode_imagined=False)
         b, n = out["candidates"].shape[:2]
         k = min(candidates_per_scene, n)

@@ -53,5 +53,5 @@ class TransFuserStyle(nn.Module):
         pooled, _ = self.attn(self.query.expand(bev.shape[0], -1, -1), bev, bev)
         scale = bev.new_tensor(self.cfg.trajectory_norm)
         traj = self.head(torch.cat([pooled[:, 0], status], dim=-1)).unflatten(-1, (self.cfg.num_poses, 3)) * scale
-        skip = self.decoder.skip_features(features["lidar_feature"]) if self.cfg.decoder_lidar_skip else None
+        skip = self.decoder.skip_features(features)  # None without decoder_lidar_skip
         return {"trajectory": traj, "bev_semantic_map": self.decoder(bev, skip)}

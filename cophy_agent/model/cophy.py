@@ -44,7 +44,7 @@ class CoPhyModel(nn.Module):
         """B0 (B, T, d), status token (B, d), the raw ego status (B, 8), c_hat = BE(B0) (B, c) and the decoded
         current map (B, classes, H, W)."""
         bev, status = self.encoder(features)
-        skip = self.decoder.skip_features(features["lidar_feature"]) if self.cfg.decoder_lidar_skip else None
+        skip = self.decoder.skip_features(features)  # None without decoder_lidar_skip
         out = {} if skip is None else {"bev_skip": skip}  # (B, c, H/4, W/4), the decoder's per-scene input
         return {
             **out,
@@ -128,6 +128,25 @@ class CoPhyModel(nn.Module):
         cfg = self.cfg
         return torch.maximum(collision / cfg.safety_collision_threshold, offroad / cfg.safety_offroad_threshold)
 
+    def selection_order(self, plan: Dict, command: bool = False) -> torch.Tensor:
+        """The selection's order over the candidates (B, N) (``selection.preference``): VLM-free, the candidates
+        with s_co >= psi first; with a command, the ``command_top_k`` best-matching ones; each group by s_phy."""
+        if command:
+            eligible = command_eligible(plan["s_co"], self.cfg.command_top_k)
+        else:
+            eligible = threshold_eligible(plan["s_co"], self.cfg.selection_threshold)
+        return preference(plan["s_phy"], eligible)
+
+    def select(self, encoded: Dict[str, torch.Tensor], plan: Dict, command: bool = False):
+        """The selected candidate (B,) of a plan, and ``safety_hazard`` (B, k) in a dict with ``safety_top_k``:
+        the first of the order's top k whose imagined hazard is below 1, else the least hazardous of them."""
+        order = self.selection_order(plan, command)  # (B, N)
+        if self.cfg.safety_top_k <= 0:
+            return order.argmax(dim=1), {}
+        top = order.topk(min(self.cfg.safety_top_k, order.shape[1]), dim=1).indices  # (B, k)
+        hazard = self.imagined_hazard(encoded, plan, top)  # (B, k)
+        return first_safe(top, hazard, 1.0), {"safety_hazard": hazard}
+
     def forward(
         self,
         features: Dict[str, torch.Tensor],
@@ -141,18 +160,7 @@ class CoPhyModel(nn.Module):
         if cond.shape[0] == 1 and encoded["bev_tokens"].shape[0] > 1:
             cond = cond.expand(encoded["bev_tokens"].shape[0], -1)
         out = self.plan(encoded, cond)
-        if c is None:  # VLM-free: C = BE(B0), hierarchical selection with the calibrated psi
-            eligible = threshold_eligible(out["s_co"], self.cfg.selection_threshold)
-        else:  # a command: the best-matching candidates are eligible, s_phy decides among them
-            eligible = command_eligible(out["s_co"], self.cfg.command_top_k)
-        order = preference(out["s_phy"], eligible)  # (B, N)
-        extra = {}
-        if self.cfg.safety_top_k > 0:  # the first of the top-k whose imagined hazard is low
-            top = order.topk(min(self.cfg.safety_top_k, order.shape[1]), dim=1).indices  # (B, k)
-            extra["safety_hazard"] = self.imagined_hazard(encoded, out, top)  # (B, k)
-            index = first_safe(top, extra["safety_hazard"], 1.0)
-        else:
-            index = order.argmax(dim=1)
+        index, extra = self.select(encoded, out, command=c is not None)
         rows = torch.arange(index.shape[0], device=index.device)
         result = {**encoded, **out, **extra, "selected_index": index, "trajectory": out["candidates"][rows, index]}
         if self.cfg.decode_imagined if decode_imagined is None else decode_imagined:

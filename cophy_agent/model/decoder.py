@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Dict, Optional
 
 import torch
 from torch import nn
@@ -46,13 +46,14 @@ class SpatialDecoder(nn.Module):
             self.skip_stage = cfg.decoder_stage_rows.index(cfg.bev_pixel_height // 4)  # the config checks it exists
             self.skip_proj = nn.Conv2d(c, cfg.decoder_channels[self.skip_stage], 1)
 
-    def skip_features(self, lidar_feature: torch.Tensor) -> Optional[torch.Tensor]:
-        """The per-scene skip (B, c, H/4, W/4) from ``lidar_feature`` (B, F, 256, 256) (its forward half is the BEV
-        map's grid), or None without ``decoder_lidar_skip``."""
+    def skip_features(self, features: Dict[str, torch.Tensor]) -> Optional[torch.Tensor]:
+        """The per-scene skip (B, c, H/4, W/4) from ``features["lidar_feature"]`` (B, F, 256, 256) (its forward half
+        is the BEV map's grid), or None without ``decoder_lidar_skip``."""
         if self.skip_stage is None:
             return None
-        rows = lidar_feature.shape[-2]
-        return self.skip_stem(lidar_feature[:, :, rows // 2 :])  # x >= 0: (B, F, 128, 256) -> (B, c, 32, 64)
+        lidar = features["lidar_feature"]
+        rows = lidar.shape[-2]
+        return self.skip_stem(lidar[:, :, rows // 2 :])  # x >= 0: (B, F, 128, 256) -> (B, c, 32, 64)
 
     def forward(self, tokens: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
         """tokens (B', G*G, d) [, skip (B', c, H/4, W/4) with ``decoder_lidar_skip``] -> logits (B', classes, 128,
@@ -62,7 +63,7 @@ class SpatialDecoder(nn.Module):
         if self.skip_stage is None:
             return self.net(x)
         if skip is None:
-            raise ValueError("decoder_lidar_skip is on: pass skip = SpatialDecoder.skip_features(lidar_feature)")
+            raise ValueError("decoder_lidar_skip is on: pass skip = SpatialDecoder.skip_features(features)")
         for i in range(len(self.cfg.decoder_channels)):
             x = self.net[4 * i : 4 * i + 4](x)
             if i == self.skip_stage:
