@@ -85,9 +85,9 @@ def cmd_synth(args) -> int:
 
 def _builders(cfg):
     from cophy_agent.data.features import CoPhyFeatureBuilder
-    from cophy_agent.data.targets import CoPhyTargetBuilder
+    from cophy_agent.data.targets import cophy_target_builders
 
-    return [CoPhyFeatureBuilder(cfg)], [CoPhyTargetBuilder(cfg)]
+    return [CoPhyFeatureBuilder(cfg)], cophy_target_builders(cfg)
 
 
 def cmd_cache(args) -> int:

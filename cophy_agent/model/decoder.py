@@ -9,6 +9,42 @@ from torch import nn
 
 from cophy_agent.config import CoPhyConfig
 
+MOTION_SPEED_SCALE = 10.0  # m/s: the motion head's raw output times t_k times this is a displacement (m)
+
+
+def forward_splat(features: torch.Tensor, displacement: torch.Tensor, cell_size: float) -> torch.Tensor:
+    """Move every cell of ``features`` (B, c, R, C) by ``displacement`` (B, K, 2, R, C) (x along rows, y along
+    cols, metres) to its nearest cell, summing where cells meet and dropping those that leave the grid ->
+    (B, K, c, R, C).  The features carry the gradient; the displacement (trained by L_motion) does not."""
+    b, c, rows, cols = features.shape
+    k = displacement.shape[1]
+    r = torch.arange(rows, device=features.device).view(1, 1, rows, 1)
+    q = torch.arange(cols, device=features.device).view(1, 1, 1, cols)
+    shift = torch.round(displacement.detach().float() / cell_size).long()  # (B, K, 2, R, C) in cells
+    tr, tq = r + shift[:, :, 0], q + shift[:, :, 1]  # (B, K, R, C)
+    inside = (tr >= 0) & (tr < rows) & (tq >= 0) & (tq < cols)
+    index = (tr.clamp(0, rows - 1) * cols + tq.clamp(0, cols - 1)).flatten(2)  # (B, K, R*C)
+    source = features.flatten(2)[:, None] * inside.flatten(2)[:, :, None].to(features.dtype)  # (B, K, c, R*C)
+    out = torch.zeros_like(source).scatter_add_(3, index[:, :, None].expand(-1, -1, c, -1), source)
+    return out.view(b, k, c, rows, cols)
+
+
+def current_skip(bev_skip: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+    """The skip of the current map (B, c, h, w) from ``bev_skip`` (B, S, c, h, w), or None."""
+    return None if bev_skip is None else bev_skip[:, 0]
+
+
+def imagined_skips(bev_skip: Optional[torch.Tensor], steps: int) -> Optional[torch.Tensor]:
+    """The skips of the K imagined steps (B, K, c, h, w): the moved ones of ``bev_skip`` (B, 1 + K, c, h, w), or
+    the current one for each step (S = 1, without ``decoder_skip_motion``), or None."""
+    if bev_skip is None:
+        return None
+    if bev_skip.shape[1] == 1:
+        return bev_skip.expand(-1, steps, -1, -1, -1)
+    if bev_skip.shape[1] != steps + 1:
+        raise ValueError(f"bev_skip holds {bev_skip.shape[1]} skips, expected 1 or 1 + K = {steps + 1}")
+    return bev_skip[:, 1:]
+
 
 class SpatialDecoder(nn.Module):
     """Takes the forward half of the token grid (rows of x >= 0) and upsamples it x2 per stage to the BEV map.
@@ -18,7 +54,8 @@ class SpatialDecoder(nn.Module):
     4.5 x 2 m vehicle under a footprint, the histogram can.  The skip is per scene (the same for B0 and for every
     candidate's B_k); the world model's tokens still say what moves where and where the ego box goes."""
 
-    def __init__(self, cfg: CoPhyConfig):
+    def __init__(self, cfg: CoPhyConfig, motion: Optional[bool] = None):
+        """``motion`` (default ``cfg.decoder_skip_motion``): the skip's motion head, for the imagined maps."""
         super().__init__()
         self.cfg = cfg
         layers, ch = [], cfg.d_model
@@ -45,15 +82,37 @@ class SpatialDecoder(nn.Module):
             )
             self.skip_stage = cfg.decoder_stage_rows.index(cfg.bev_pixel_height // 4)  # the config checks it exists
             self.skip_proj = nn.Conv2d(c, cfg.decoder_channels[self.skip_stage], 1)
+        self.motion_head: Optional[nn.Module] = None
+        if cfg.decoder_skip_motion if motion is None else motion:
+            c = cfg.decoder_skip_channels
+            layers = []
+            for dilation in (1, 2, 4, 8):  # a receptive field of 31 cells (m): a sweep's motion and beyond
+                layers += [nn.Conv2d(c, c, 3, padding=dilation, dilation=dilation), nn.BatchNorm2d(c), nn.ReLU(True)]
+            layers.append(nn.Conv2d(c, 2 * cfg.wm_steps, 1))
+            nn.init.zeros_(layers[-1].weight)  # nothing moves until L_motion says so
+            nn.init.zeros_(layers[-1].bias)
+            self.motion_head = nn.Sequential(*layers)
+            self.register_buffer("step_times", torch.tensor(cfg.wm_step_times), persistent=False)
 
-    def skip_features(self, features: Dict[str, torch.Tensor]) -> Optional[torch.Tensor]:
-        """The per-scene skip (B, c, H/4, W/4) from ``features["lidar_feature"]`` (B, F, 256, 256) (its forward half
-        is the BEV map's grid), or None without ``decoder_lidar_skip``."""
+    def skip_features(self, features: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+        """The per-scene skips from ``features["lidar_feature"]`` (B, F, 256, 256) (its forward half is the BEV map's
+        grid): ``bev_skip`` (B, S, c, H/4, W/4), S = 1 (the current map and every imagined step read the same one)
+        or, with the motion head, S = 1 + K (now, then moved to t_1 .. t_K), and ``agent_motion`` (B, K, 2, R, C)
+        the predicted displacement (m) of every cell of the whole LiDAR grid; {} without ``decoder_lidar_skip``."""
         if self.skip_stage is None:
-            return None
+            return {}
         lidar = features["lidar_feature"]
         rows = lidar.shape[-2]
-        return self.skip_stem(lidar[:, :, rows // 2 :])  # x >= 0: (B, F, 128, 256) -> (B, c, 32, 64)
+        if self.motion_head is None:
+            return {"bev_skip": self.skip_stem(lidar[:, :, rows // 2 :])[:, None]}  # x >= 0: (B, 1, c, 32, 64)
+        skip = self.skip_stem(lidar)  # the whole grid, behind the ego too: (B, c, 64, 64)
+        raw = self.motion_head(skip)  # (B, 2K, R, C)
+        scale = self.step_times.to(raw.dtype).view(1, -1, 1, 1, 1) * MOTION_SPEED_SCALE
+        motion = raw.unflatten(1, (self.cfg.wm_steps, 2)) * scale  # (B, K, 2, R, C) metres
+        moved = forward_splat(skip, motion, self.cfg.motion_cell_size)  # (B, K, c, R, C)
+        half = skip.shape[-2] // 2
+        both = torch.cat([skip[:, None], moved], dim=1)[:, :, :, half:]  # (B, 1 + K, c, 32, 64): x >= 0
+        return {"bev_skip": both, "agent_motion": motion}
 
     def forward(self, tokens: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
         """tokens (B', G*G, d) [, skip (B', c, H/4, W/4) with ``decoder_lidar_skip``] -> logits (B', classes, 128,
