@@ -12,7 +12,8 @@ from cophy_agent.data.targets import cophy_target_builders
 from cophy_agent.geometry import local_to_global
 from cophy_agent.losses import motion_loss
 from cophy_agent.model.cophy import CoPhyModel
-from cophy_agent.model.decoder import forward_splat, imagined_skips
+from cophy_agent.model.decoder import imagined_skips
+from cophy_agent.model.motion import SkipMotion, forward_splat
 
 from .conftest import make_scene, small_config
 
@@ -124,17 +125,17 @@ def _model(cfg):
 def test_imagined_maps_read_the_skip_moved_by_the_motion_head():
     cfg = small_config(decoder_lidar_skip=True, lidar_history_frames=2, decoder_skip_motion=True)
     model = _model(cfg).eval()
-    head = model.decoder.motion_head[-1]
-    with torch.no_grad():  # every cell moves +8 m in x by t_1 (raw 8 / (t_1 * 10)), stays by t_2
-        head.bias[0] = 8.0 / (cfg.wm_step_times[0] * 10.0)
+    head = model.decoder.motion.head[-1]
+    with torch.no_grad():  # every cell moves at 4 m/s in x: 8 m by t_1 = 2 s, 16 m by t_2
+        head.bias[0] = 0.4  # x 10 m/s
     lidar = torch.zeros(1, 2, 256, 256)
     lidar[0, :, 140:148, 100:108] = 1.0  # an obstacle at x = 3..5 m
-    feats = {"lidar_feature": lidar}
+    feats = {"lidar_feature": lidar, "status_feature": torch.zeros(1, 8)}
     out = model.decoder.skip_features(feats)
     skip = out["bev_skip"]  # (1, 1 + K, c, 32, 64)
     assert skip.shape[:2] == (1, 1 + cfg.wm_steps) and out["agent_motion"].shape[1:3] == (cfg.wm_steps, 2)
     torch.testing.assert_close(skip[0, 1, :, 8:24], skip[0, 0, :, 0:16])  # 8 cells forward at t_1
-    torch.testing.assert_close(skip[0, 2], skip[0, 0])
+    torch.testing.assert_close(skip[0, 2, :, 16:32], skip[0, 0, :, 0:16])  # 16 cells at t_2
     torch.testing.assert_close(imagined_skips(skip, cfg.wm_steps), skip[:, 1:])
 
 
@@ -156,3 +157,25 @@ def test_motion_loss_trains_the_head_and_skips_untracked_cells():
     assert motion.grad[0, 0, 0, 5, 5] < 0 and motion.grad[0, 0, 0, 9, 9] == 0
     with pytest.raises(KeyError, match="AgentMotionTargetBuilder"):
         motion_loss(motion, {}, cfg)
+
+
+def test_block_matching_finds_a_moved_blob_and_leaves_a_static_one():
+    cfg = small_config(decoder_lidar_skip=True, lidar_history_frames=2, decoder_skip_motion=True)
+    motion = SkipMotion(cfg)
+    lidar = torch.zeros(1, 2, 256, 256)
+    # a 4 x 2 m car (16 x 8 pixels) whose points were 3 m further back one sweep (0.5 s) ago: 6 m/s forward
+    lidar[0, 0, 160:176, 40:48] = 0.2
+    lidar[0, 1, 148:164, 40:48] = 0.2
+    # a wall present in both sweeps
+    lidar[0, :, 60:64, 120:200] = 0.2
+    match = motion.matched_velocity(lidar, 64, 64)  # (1, 4, 64, 64)
+    car, wall = (slice(40, 44), slice(10, 12)), (slice(15, 16), slice(30, 50))
+    front = (slice(41, 44), slice(10, 12))  # the rear row also matches a shorter move: block matching's aperture
+    torch.testing.assert_close(match[0, 0][front], torch.full((3, 2), 6.0))
+    assert ((match[0, 0][car] >= 4.0) & (match[0, 0][car] <= 6.0)).all()
+    assert match[0, 1][car].abs().max() == 0
+    assert match[0, :2][(slice(None), *wall)].abs().max() == 0 and (match[0, 3][wall] == 1).all()
+    assert match[0, :, 0:10, 0:10].abs().max() == 0  # empty cells: nothing
+    # the head starts at the match: 6 m/s for 2 s and 4 s
+    disp = motion(torch.zeros(1, cfg.decoder_skip_channels, 64, 64), lidar, torch.zeros(1, 8))
+    torch.testing.assert_close(disp[0, :, 0, 41, 10], torch.tensor([12.0, 24.0]))

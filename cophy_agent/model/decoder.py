@@ -8,25 +8,7 @@ import torch
 from torch import nn
 
 from cophy_agent.config import CoPhyConfig
-
-MOTION_SPEED_SCALE = 10.0  # m/s: the motion head's raw output times t_k times this is a displacement (m)
-
-
-def forward_splat(features: torch.Tensor, displacement: torch.Tensor, cell_size: float) -> torch.Tensor:
-    """Move every cell of ``features`` (B, c, R, C) by ``displacement`` (B, K, 2, R, C) (x along rows, y along
-    cols, metres) to its nearest cell, summing where cells meet and dropping those that leave the grid ->
-    (B, K, c, R, C).  The features carry the gradient; the displacement (trained by L_motion) does not."""
-    b, c, rows, cols = features.shape
-    k = displacement.shape[1]
-    r = torch.arange(rows, device=features.device).view(1, 1, rows, 1)
-    q = torch.arange(cols, device=features.device).view(1, 1, 1, cols)
-    shift = torch.round(displacement.detach().float() / cell_size).long()  # (B, K, 2, R, C) in cells
-    tr, tq = r + shift[:, :, 0], q + shift[:, :, 1]  # (B, K, R, C)
-    inside = (tr >= 0) & (tr < rows) & (tq >= 0) & (tq < cols)
-    index = (tr.clamp(0, rows - 1) * cols + tq.clamp(0, cols - 1)).flatten(2)  # (B, K, R*C)
-    source = features.flatten(2)[:, None] * inside.flatten(2)[:, :, None].to(features.dtype)  # (B, K, c, R*C)
-    out = torch.zeros_like(source).scatter_add_(3, index[:, :, None].expand(-1, -1, c, -1), source)
-    return out.view(b, k, c, rows, cols)
+from cophy_agent.model.motion import SkipMotion, forward_splat
 
 
 def current_skip(bev_skip: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
@@ -82,17 +64,9 @@ class SpatialDecoder(nn.Module):
             )
             self.skip_stage = cfg.decoder_stage_rows.index(cfg.bev_pixel_height // 4)  # the config checks it exists
             self.skip_proj = nn.Conv2d(c, cfg.decoder_channels[self.skip_stage], 1)
-        self.motion_head: Optional[nn.Module] = None
+        self.motion: Optional[SkipMotion] = None
         if cfg.decoder_skip_motion if motion is None else motion:
-            c = cfg.decoder_skip_channels
-            layers = []
-            for dilation in (1, 2, 4, 8):  # a receptive field of 31 cells (m): a sweep's motion and beyond
-                layers += [nn.Conv2d(c, c, 3, padding=dilation, dilation=dilation), nn.BatchNorm2d(c), nn.ReLU(True)]
-            layers.append(nn.Conv2d(c, 2 * cfg.wm_steps, 1))
-            nn.init.zeros_(layers[-1].weight)  # nothing moves until L_motion says so
-            nn.init.zeros_(layers[-1].bias)
-            self.motion_head = nn.Sequential(*layers)
-            self.register_buffer("step_times", torch.tensor(cfg.wm_step_times), persistent=False)
+            self.motion = SkipMotion(cfg)
 
     def skip_features(self, features: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         """The per-scene skips from ``features["lidar_feature"]`` (B, F, 256, 256) (its forward half is the BEV map's
@@ -103,12 +77,10 @@ class SpatialDecoder(nn.Module):
             return {}
         lidar = features["lidar_feature"]
         rows = lidar.shape[-2]
-        if self.motion_head is None:
+        if self.motion is None:
             return {"bev_skip": self.skip_stem(lidar[:, :, rows // 2 :])[:, None]}  # x >= 0: (B, 1, c, 32, 64)
         skip = self.skip_stem(lidar)  # the whole grid, behind the ego too: (B, c, 64, 64)
-        raw = self.motion_head(skip)  # (B, 2K, R, C)
-        scale = self.step_times.to(raw.dtype).view(1, -1, 1, 1, 1) * MOTION_SPEED_SCALE
-        motion = raw.unflatten(1, (self.cfg.wm_steps, 2)) * scale  # (B, K, 2, R, C) metres
+        motion = self.motion(skip, lidar, features["status_feature"])  # (B, K, 2, R, C) m
         moved = forward_splat(skip, motion, self.cfg.motion_cell_size)  # (B, K, c, R, C)
         half = skip.shape[-2] // 2
         both = torch.cat([skip[:, None], moved], dim=1)[:, :, :, half:]  # (B, 1 + K, c, 32, 64): x >= 0
