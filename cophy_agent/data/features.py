@@ -38,7 +38,10 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
         self._config = config
 
     def get_unique_name(self) -> str:
-        return "cophy_feature"
+        """``cophy_feature``, with ``_L<F>`` for F > 1 LiDAR sweeps: a NAVSIM cache of one-sweep features is not
+        read as the F-sweep ones (NAVSIM keys its feature cache by this name alone)."""
+        sweeps = self._config.lidar_history_frames
+        return "cophy_feature" if sweeps == 1 else f"cophy_feature_L{sweeps}"
 
     def sensor_config(self):
         """The sensors these features read: the stitched cameras (current frame) and/or LiDAR (the last
