@@ -12,7 +12,7 @@ from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.features import CoPhyFeatureBuilder, status_velocity
 from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
-from cophy_agent.data.targets import cophy_target_builders
+from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import load_vocabulary
 from cophy_agent.losses import il_losses
 from cophy_agent.model.cophy import CoPhyModel
@@ -195,7 +195,7 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         return [CoPhyFeatureBuilder(self._config)]
 
     def get_target_builders(self) -> List:
-        builders = cophy_target_builders(self._config)
+        builders = [CoPhyTargetBuilder(self._config)]
         if self._prior_store:
             builders.append(CognitivePriorTargetBuilder(self._prior_store))
         return builders

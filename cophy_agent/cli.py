@@ -85,9 +85,9 @@ def cmd_synth(args) -> int:
 
 def _builders(cfg):
     from cophy_agent.data.features import CoPhyFeatureBuilder
-    from cophy_agent.data.targets import cophy_target_builders
+    from cophy_agent.data.targets import CoPhyTargetBuilder
 
-    return [CoPhyFeatureBuilder(cfg)], cophy_target_builders(cfg)
+    return [CoPhyFeatureBuilder(cfg)], [CoPhyTargetBuilder(cfg)]
 
 
 def cmd_cache(args) -> int:

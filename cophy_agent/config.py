@@ -162,13 +162,6 @@ class CoPhyConfig:
     # Not in the paper (its decoder reads B_k only): off in the paper preset; measured in docs/results.md
     decoder_lidar_skip: bool = False
     decoder_skip_channels: int = 16
-    # the skip foresees the other agents' motion: a motion head on the whole LiDAR grid (1 m cells, behind the ego
-    # too) predicts each cell's displacement at t_1 .. t_K (supervised by the tracked agents' displacements,
-    # L_motion), and the skip of step k is the current one forward-splatted by it, so an imagined map draws a
-    # moving agent where it will be, not where it is.  Needs decoder_lidar_skip and lidar_history_frames >= 2
-    # (one sweep shows no motion).  Not in the paper: off in the paper preset; measured in docs/results.md
-    decoder_skip_motion: bool = False
-    motion_agent_weight: float = 10.0  # L_motion weight of agent cells against background cells (target 0)
     score_channels: int = 128
     # the physical score also reads each candidate's offset from T_kin, T_hat - T_kin (scaled by
     # refiner_offset_norm): with the kinematic prior on, how far a candidate leaves the current kinematics is
@@ -210,7 +203,6 @@ class CoPhyConfig:
     w_phy: float = 1.0
     w_co: float = 1.0
     w_map: float = 1.0  # current-map auxiliary loss on the decoded B0
-    w_motion: float = 1.0  # L_motion: smooth-L1 (m) of the skip's motion head, with decoder_skip_motion
 
     # ---- rewards from BEV maps (RL stage; on ground-truth maps: the raster driving score) ----------
     # DAC reads the current map (the static layout does not move in the current ego frame); NC and TTC read
@@ -283,18 +275,6 @@ class CoPhyConfig:
         rows = int(round((self.lidar_max_x - self.lidar_min_x) * self.lidar_pixels_per_meter))
         cols = int(round((self.lidar_max_y - self.lidar_min_y) * self.lidar_pixels_per_meter))
         return rows, cols
-
-    @property
-    def motion_cell_size(self) -> float:
-        """Metres per cell of the decoder skip's grid (the LiDAR histogram at stride 4)."""
-        return 4.0 / self.lidar_pixels_per_meter
-
-    @property
-    def motion_grid_hw(self) -> Tuple[int, int]:
-        """The whole LiDAR grid at stride 4 (rows: x from lidar_min_x, cols: y from lidar_min_y), the grid of
-        the skip's motion head and of its target."""
-        rows, cols = self.lidar_hw
-        return rows // 4, cols // 4
 
     @property
     def decoder_stage_rows(self) -> Tuple[int, ...]:
@@ -468,19 +448,6 @@ class CoPhyConfig:
                 )
             if self.bev_pixel_height // 4 not in self.decoder_stage_rows:
                 raise ValueError("decoder_lidar_skip needs a decoder stage at a quarter of bev_pixel_height")
-        if self.decoder_skip_motion:
-            if not self.decoder_lidar_skip:
-                raise ValueError("decoder_skip_motion moves the decoder's LiDAR skip: set decoder_lidar_skip: true")
-            if self.lidar_history_frames < 2:
-                raise ValueError(
-                    "decoder_skip_motion needs motion in the LiDAR feature: set lidar_history_frames >= 2 "
-                    f"(got {self.lidar_history_frames})"
-                )
-            rows, cols = self.lidar_hw
-            if rows % 4 or cols % 4:
-                raise ValueError(f"decoder_skip_motion needs a LiDAR grid divisible by 4, got {rows} x {cols}")
-            if self.motion_agent_weight <= 0:
-                raise ValueError(f"motion_agent_weight must be positive, got {self.motion_agent_weight}")
         if self.co_num_negatives >= self.num_prototypes:
             raise ValueError(f"co_num_negatives={self.co_num_negatives} must be < num_prototypes={self.num_prototypes}")
         if self.num_poses <= 0:

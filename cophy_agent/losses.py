@@ -55,20 +55,6 @@ def world_model_targets(future_maps: torch.Tensor, candidate: torch.Tensor, cfg:
     return out
 
 
-def motion_loss(motion: torch.Tensor, targets: Dict[str, torch.Tensor], cfg: CoPhyConfig) -> torch.Tensor:
-    """L_motion: smooth-L1 (m) of the predicted cell displacements ``motion`` (B, K, 2, R, C) against
-    ``agent_displacement``, agent cells weighted ``motion_agent_weight``, background 1 (target 0), cells of
-    agents not seen at t_k 0 (``AgentMotionTargetBuilder``)."""
-    for key in ("agent_displacement", "agent_motion_cells"):
-        if key not in targets:
-            raise KeyError(f"decoder_skip_motion trains on targets[{key!r}]: add AgentMotionTargetBuilder's targets")
-    target = targets["agent_displacement"].to(motion.device).float()  # (B, K, 2, R, C)
-    cells = targets["agent_motion_cells"].to(motion.device)  # (B, K, R, C)
-    weight = (cells == 0).float() + cfg.motion_agent_weight * (cells == 1).float()
-    per_cell = F.smooth_l1_loss(motion.float(), target, reduction="none").sum(2)  # (B, K, R, C)
-    return (per_cell * weight).sum() / weight.sum().clamp_min(1.0)
-
-
 def il_losses(
     cfg: CoPhyConfig, model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict, prior: torch.Tensor
 ) -> Dict[str, torch.Tensor]:
@@ -124,8 +110,6 @@ def il_losses(
     l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device), cfg.focal_gamma)
 
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
-    if "agent_motion" in encoded:  # L_motion: the decoder skip's motion head, with decoder_skip_motion
-        terms["motion"] = motion_loss(encoded["agent_motion"], targets, cfg)
     if "kinematic_trajectory" in plan:  # L_kin: the refiner's kinematic prior regresses the expert
         terms["kin"] = F.l1_loss(plan["kinematic_trajectory"].float(), expert)
     weights = {
@@ -136,7 +120,6 @@ def il_losses(
         "wm": cfg.w_wm,
         "map": cfg.w_map,
         "kin": cfg.w_kin,
-        "motion": cfg.w_motion,
     }
     out = {f"loss_{k}": v for k, v in terms.items()}
     out["loss"] = sum(weights[k] * v for k, v in terms.items())

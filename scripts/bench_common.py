@@ -80,17 +80,7 @@ def random_targets(cfg: CoPhyConfig, b: int, seed: int = 0) -> Dict[str, torch.T
         "bev_semantic_map": random_semantic_maps(cfg, (b,), seed),
         "future_bev_semantic_maps": random_semantic_maps(cfg, (b, cfg.wm_steps), seed + 1),
         "cognitive_prior": torch.randn(b, cfg.cognitive_dim, generator=g),
-        **(random_motion_targets(cfg, b, g) if cfg.decoder_skip_motion else {}),
     }
-
-
-def random_motion_targets(cfg: CoPhyConfig, b: int, g: torch.Generator) -> Dict[str, torch.Tensor]:
-    """``AgentMotionTargetBuilder``'s keys: displacements of up to 5 m and a few agent cells."""
-    rows, cols = cfg.motion_grid_hw
-    k = cfg.wm_steps
-    cells = (torch.rand(b, 1, rows, cols, generator=g) < 0.02).to(torch.uint8).expand(-1, k, -1, -1).clone()
-    moved = 5.0 * torch.rand(b, k, 2, rows, cols, generator=g) * (cells == 1)[:, :, None]
-    return {"agent_displacement": moved, "agent_motion_cells": cells}
 
 
 def random_prototypes(cfg: CoPhyConfig, seed: int = 0) -> torch.Tensor:

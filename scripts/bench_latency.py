@@ -22,7 +22,6 @@ import torch
 from cophy_agent.baseline_agents import TransFuserStyleAgent
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.cophy import CoPhyModel
-from cophy_agent.model.decoder import current_skip
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -76,11 +75,11 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
             lambda: model.physical_head(maps, st["egos"], st["enc_status"], st["e0"], st["offset"]), repeats
         ),
         "cognitive score": timed(lambda: model.cognitive_scorer(st["cands"], c), repeats),
-        "current-map decoder": timed(lambda: model.decoder(bev, current_skip(skip)), repeats),
+        "current-map decoder": timed(lambda: model.decoder(bev, skip), repeats),
         "imagined-map decoder (selected)": timed(lambda: model.decode_candidates(maps, st["index"], skip), repeats),
     }
     if skip is not None:
-        out["decoder LiDAR skip (+ motion)"] = timed(lambda: model.decoder.skip_features(features), repeats)
+        out["decoder LiDAR skip"] = timed(lambda: model.decoder.skip_features(features), repeats)
     if model.cfg.safety_top_k > 0:
         plan = {"candidates": st["cands"], "wm_states": maps}
         out[f"safety check (top {st['top'].shape[1]})"] = timed(

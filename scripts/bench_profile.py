@@ -24,7 +24,6 @@ from bench_common import load_line, random_features, random_prototypes, random_t
 
 from cophy_agent.config import CoPhyConfig  # noqa: E402
 from cophy_agent.model.cophy import CoPhyModel  # noqa: E402
-from cophy_agent.model.decoder import current_skip  # noqa: E402
 
 
 def labelled_forward(model: CoPhyModel, features):
@@ -35,10 +34,10 @@ def labelled_forward(model: CoPhyModel, features):
         c = model.tokenizer(bev)
     encoded = {"bev_tokens": bev, "status_token": status, "ego_status": features["status_feature"]}
     if model.cfg.decoder_lidar_skip:
-        with record_function("## decoder LiDAR skip (+ motion)"):
-            encoded.update(model.decoder.skip_features(features))
+        with record_function("## decoder LiDAR skip"):
+            encoded["bev_skip"] = model.decoder.skip_features(features)
     with record_function("## current-map decoder"):
-        encoded["bev_semantic_map"] = model.decoder(bev, current_skip(encoded.get("bev_skip")))
+        encoded["bev_semantic_map"] = model.decoder(bev, encoded.get("bev_skip"))
     with record_function("## refiner (+TE)"):
         kinematic = model.kinematic_prior(encoded)  # T_kin (B, T, 3) or None, as in plan()
         cands = model.refine(encoded, c, kinematic)

@@ -233,3 +233,10 @@ def test_an_older_lidar_sweep_is_moved_into_the_current_ego_frame(cfg):
         )
     with pytest.raises(ValueError, match="lidar_history_frames must be 1..num_history_frames"):
         cfg.replace(lidar_history_frames=5)
+
+
+def test_feature_name_carries_the_lidar_sweeps():
+    """NAVSIM keys its feature cache by the builder's name: one-sweep features must not be read as two-sweep ones."""
+    one = CoPhyFeatureBuilder(CoPhyConfig()).get_unique_name()
+    two = CoPhyFeatureBuilder(CoPhyConfig(lidar_history_frames=2)).get_unique_name()
+    assert one == "cophy_feature" and two == "cophy_feature_L2"

@@ -388,7 +388,7 @@ def test_decoder_lidar_skip_reads_the_histogram_where_it_draws(batch):
         bumped = {**features, "lidar_feature": features["lidar_feature"].clone()}
         bumped["lidar_feature"][:, :, 128 + 40, 100] = 1.0  # x = 10 m, y = -7 m: BEV row 40, col 100
         out2 = agent(bumped)
-    assert out["bev_skip"].shape == (2, 1, agent.config.decoder_skip_channels, 32, 64)  # S = 1: one skip for all
+    assert out["bev_skip"].shape == (2, agent.config.decoder_skip_channels, 32, 64)
     for key in ("bev_semantic_map", "imagined_maps"):
         diff = (out2[key] - out[key]).abs().flatten(0, -3).amax(0)  # (H, W)
         near, far = diff[30:50, 90:110].max(), diff[100:, 200:].max()

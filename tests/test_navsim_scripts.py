@@ -142,7 +142,7 @@ def export(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("navsim_export")
     data = root / "data"
-    # the sensors of two LiDAR sweeps (a superset of one): the skip-motion run reads the older one too
+    # the sensors of two LiDAR sweeps (a superset of one): the two-sweep run reads the older one too
     sensor_config = CoPhyFeatureBuilder(CoPhyConfig(lidar_history_frames=2)).sensor_config()
     summary = ox.export_openscene(str(data), WORLD, 0, COUNTS, sensor_config, progress=False)
     tokens = [t for split in ("train", "val") for t in summary["tokens"][split]]
@@ -283,9 +283,9 @@ def test_run_training_writes_a_checkpoint_of_our_agent(checkpoint):
 
 
 @needs_navsim
-def test_run_training_with_the_skip_motion_reads_two_sweeps_and_navsim_tracks(export, checkpoint):
-    """decoder_skip_motion through NAVSIM's run_training.py: two LiDAR sweeps from NAVSIM's AgentInput, the motion
-    target from NAVSIM's track tokens, beside the one-sweep cache of the ``checkpoint`` run (another feature name)."""
+def test_run_training_with_two_lidar_sweeps_from_navsims_agent_input(export, checkpoint):
+    """lidar_history_frames=2 through NAVSIM's run_training.py: the older sweep from NAVSIM's AgentInput, cached
+    beside the one-sweep features of the ``checkpoint`` run under another name (NAVSIM keys its cache by it)."""
     _run(
         [
             "bash",
@@ -295,19 +295,17 @@ def test_run_training_with_the_skip_motion_reads_two_sweeps_and_navsim_tracks(ex
             "trainer.params.limit_train_batches=2",
             "trainer.params.limit_val_batches=1",
             "agent.config.lidar_history_frames=2",
-            "agent.config.decoder_skip_motion=true",
         ],
-        dict(export["env"], SPLIT="synthetic_trainval", EXPERIMENT="il_motion"),
+        dict(export["env"], SPLIT="synthetic_trainval", EXPERIMENT="il_two_sweeps"),
     )
-    found = glob.glob(str(export["root"] / "exp" / "il_motion" / "**" / "*.ckpt"), recursive=True)
+    found = glob.glob(str(export["root"] / "exp" / "il_two_sweeps" / "**" / "*.ckpt"), recursive=True)
     assert len(found) == 1, found
     state = torch.load(found[0], map_location="cpu", weights_only=False)["state_dict"]
-    assert any(".decoder.motion.head." in k for k in state)
     stem = [v for k, v in state.items() if k.endswith("decoder.skip_stem.0.weight")]
     assert [tuple(v.shape[:2]) for v in stem] == [(CoPhyConfig.tiny().decoder_skip_channels, 2)]  # two sweeps
     cache = export["root"] / "exp" / "training_cache_synthetic_trainval"
+    assert glob.glob(str(cache / "**" / "cophy_feature.gz"), recursive=True)
     assert glob.glob(str(cache / "**" / "cophy_feature_L2.gz"), recursive=True)
-    assert glob.glob(str(cache / "**" / "cophy_motion_target.gz"), recursive=True)
 
 
 @needs_navsim

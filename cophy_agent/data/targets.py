@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, List, Tuple
+from typing import Dict, Tuple
 
 import numpy as np
 import torch
@@ -130,14 +130,3 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
             labels[slot] = True
             classes[slot] = kind_of[names[i]]
         return states, labels, classes
-
-
-def cophy_target_builders(config: CoPhyConfig) -> List[nav.AbstractTargetBuilder]:
-    """CoPhy's target builders for ``config``: ``CoPhyTargetBuilder``, and ``AgentMotionTargetBuilder`` with
-    ``decoder_skip_motion`` (the cognitive prior's builder is added by whoever holds the prior store)."""
-    from cophy_agent.data.motion_target import AgentMotionTargetBuilder
-
-    builders: List[nav.AbstractTargetBuilder] = [CoPhyTargetBuilder(config)]
-    if config.decoder_skip_motion:
-        builders.append(AgentMotionTargetBuilder(config))
-    return builders

@@ -10,7 +10,7 @@ from torch import nn
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.features import status_velocity
 from cophy_agent.model.cognition import mlp
-from cophy_agent.model.decoder import SpatialDecoder, current_skip
+from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
 
 
@@ -43,7 +43,7 @@ class TransFuserStyle(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.encoder = BEVEncoder(cfg)
-        self.decoder = SpatialDecoder(cfg, motion=False)  # no world model: the current map only
+        self.decoder = SpatialDecoder(cfg)
         self.query = nn.Parameter(torch.randn(1, 1, cfg.d_model) * 0.02)
         self.attn = nn.MultiheadAttention(cfg.d_model, cfg.num_heads, batch_first=True)
         self.head = mlp([2 * cfg.d_model, cfg.d_model, 3 * cfg.num_poses])
@@ -53,5 +53,5 @@ class TransFuserStyle(nn.Module):
         pooled, _ = self.attn(self.query.expand(bev.shape[0], -1, -1), bev, bev)
         scale = bev.new_tensor(self.cfg.trajectory_norm)
         traj = self.head(torch.cat([pooled[:, 0], status], dim=-1)).unflatten(-1, (self.cfg.num_poses, 3)) * scale
-        skip = current_skip(self.decoder.skip_features(features).get("bev_skip"))  # None without decoder_lidar_skip
+        skip = self.decoder.skip_features(features)  # None without decoder_lidar_skip
         return {"trajectory": traj, "bev_semantic_map": self.decoder(bev, skip)}

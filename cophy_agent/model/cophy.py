@@ -10,7 +10,7 @@ from torch import nn
 
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
-from cophy_agent.model.decoder import SpatialDecoder, current_skip, imagined_skips
+from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
 from cophy_agent.model.scoring import PhysicalScoreHead
 from cophy_agent.model.selection import command_eligible, first_safe, preference, threshold_eligible
@@ -42,17 +42,17 @@ class CoPhyModel(nn.Module):
 
     def encode(self, features: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         """B0 (B, T, d), status token (B, d), the raw ego status (B, 8), c_hat = BE(B0) (B, c) and the decoded
-        current map (B, classes, H, W); with ``decoder_lidar_skip`` the decoder's per-scene skips ``bev_skip``
-        (B, S, c, H/4, W/4) and, with ``decoder_skip_motion``, ``agent_motion`` (``SpatialDecoder.skip_features``)."""
+        current map (B, classes, H, W)."""
         bev, status = self.encoder(features)
-        skips = self.decoder.skip_features(features)  # {} without decoder_lidar_skip
+        skip = self.decoder.skip_features(features)  # None without decoder_lidar_skip
+        out = {} if skip is None else {"bev_skip": skip}  # (B, c, H/4, W/4), the decoder's per-scene input
         return {
-            **skips,
+            **out,
             "bev_tokens": bev,
             "status_token": status,
             "ego_status": features["status_feature"],
             "cognitive_vector": self.tokenizer(bev),
-            "bev_semantic_map": self.decoder(bev, current_skip(skips.get("bev_skip"))),
+            "bev_semantic_map": self.decoder(bev, skip),
         }
 
     def refine(
@@ -100,17 +100,15 @@ class CoPhyModel(nn.Module):
         }
 
     def decode_candidates(self, wm_states, index: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """Imagined maps of candidates ``index`` (B,) or (B, k) [, the scenes' ``bev_skip`` (B, S, c, h, w)] ->
-        logits (B, K, classes, H, W) or (B, k, K, classes, H, W), in one decoder call."""
+        """Imagined maps of candidates ``index`` (B,) or (B, k) [, the scenes' decoder skip (B, c, h, w)] -> logits
+        (B, K, classes, H, W) or (B, k, K, classes, H, W), in one decoder call."""
         steps = len(wm_states)
         lead = index.shape  # (B,) or (B, k)
         rows = torch.arange(lead[0], device=index.device).view(-1, *([1] * (index.dim() - 1)))
         picked = torch.stack([state[rows, index] for state in wm_states], dim=index.dim())  # (*lead, K, T, d)
-        step_skips = imagined_skips(skip, steps)  # (B, K, c, h, w) or None
-        if step_skips is not None:  # the scene's skip of each step, for each picked candidate
-            shape = (lead[0],) + (1,) * (index.dim() - 1) + tuple(step_skips.shape[1:])
-            step_skips = step_skips.reshape(shape).expand(*lead, *step_skips.shape[1:]).flatten(0, index.dim())
-        logits = self.decoder(picked.flatten(0, index.dim()), step_skips)
+        per_scene = picked.shape[1 : index.dim() + 1].numel()  # maps per scene: K, or k * K
+        skip = None if skip is None else skip.repeat_interleave(per_scene, dim=0)  # (B * maps per scene, c, h, w)
+        logits = self.decoder(picked.flatten(0, index.dim()), skip)
         return logits.unflatten(0, (*lead, steps))
 
     def imagined_scores(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor):

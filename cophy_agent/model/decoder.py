@@ -8,24 +8,6 @@ import torch
 from torch import nn
 
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.model.motion import SkipMotion, forward_splat
-
-
-def current_skip(bev_skip: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
-    """The skip of the current map (B, c, h, w) from ``bev_skip`` (B, S, c, h, w), or None."""
-    return None if bev_skip is None else bev_skip[:, 0]
-
-
-def imagined_skips(bev_skip: Optional[torch.Tensor], steps: int) -> Optional[torch.Tensor]:
-    """The skips of the K imagined steps (B, K, c, h, w): the moved ones of ``bev_skip`` (B, 1 + K, c, h, w), or
-    the current one for each step (S = 1, without ``decoder_skip_motion``), or None."""
-    if bev_skip is None:
-        return None
-    if bev_skip.shape[1] == 1:
-        return bev_skip.expand(-1, steps, -1, -1, -1)
-    if bev_skip.shape[1] != steps + 1:
-        raise ValueError(f"bev_skip holds {bev_skip.shape[1]} skips, expected 1 or 1 + K = {steps + 1}")
-    return bev_skip[:, 1:]
 
 
 class SpatialDecoder(nn.Module):
@@ -36,8 +18,7 @@ class SpatialDecoder(nn.Module):
     4.5 x 2 m vehicle under a footprint, the histogram can.  The skip is per scene (the same for B0 and for every
     candidate's B_k); the world model's tokens still say what moves where and where the ego box goes."""
 
-    def __init__(self, cfg: CoPhyConfig, motion: Optional[bool] = None):
-        """``motion`` (default ``cfg.decoder_skip_motion``): the skip's motion head, for the imagined maps."""
+    def __init__(self, cfg: CoPhyConfig):
         super().__init__()
         self.cfg = cfg
         layers, ch = [], cfg.d_model
@@ -64,27 +45,15 @@ class SpatialDecoder(nn.Module):
             )
             self.skip_stage = cfg.decoder_stage_rows.index(cfg.bev_pixel_height // 4)  # the config checks it exists
             self.skip_proj = nn.Conv2d(c, cfg.decoder_channels[self.skip_stage], 1)
-        self.motion: Optional[SkipMotion] = None
-        if cfg.decoder_skip_motion if motion is None else motion:
-            self.motion = SkipMotion(cfg)
 
-    def skip_features(self, features: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
-        """The per-scene skips from ``features["lidar_feature"]`` (B, F, 256, 256) (its forward half is the BEV map's
-        grid): ``bev_skip`` (B, S, c, H/4, W/4), S = 1 (the current map and every imagined step read the same one)
-        or, with the motion head, S = 1 + K (now, then moved to t_1 .. t_K), and ``agent_motion`` (B, K, 2, R, C)
-        the predicted displacement (m) of every cell of the whole LiDAR grid; {} without ``decoder_lidar_skip``."""
+    def skip_features(self, features: Dict[str, torch.Tensor]) -> Optional[torch.Tensor]:
+        """The per-scene skip (B, c, H/4, W/4) from ``features["lidar_feature"]`` (B, F, 256, 256) (its forward half
+        is the BEV map's grid), or None without ``decoder_lidar_skip``."""
         if self.skip_stage is None:
-            return {}
+            return None
         lidar = features["lidar_feature"]
         rows = lidar.shape[-2]
-        if self.motion is None:
-            return {"bev_skip": self.skip_stem(lidar[:, :, rows // 2 :])[:, None]}  # x >= 0: (B, 1, c, 32, 64)
-        skip = self.skip_stem(lidar)  # the whole grid, behind the ego too: (B, c, 64, 64)
-        motion = self.motion(skip, lidar, features["status_feature"])  # (B, K, 2, R, C) m
-        moved = forward_splat(skip, motion, self.cfg.motion_cell_size)  # (B, K, c, R, C)
-        half = skip.shape[-2] // 2
-        both = torch.cat([skip[:, None], moved], dim=1)[:, :, :, half:]  # (B, 1 + K, c, 32, 64): x >= 0
-        return {"bev_skip": both, "agent_motion": motion}
+        return self.skip_stem(lidar[:, :, rows // 2 :])  # x >= 0: (B, F, 128, 256) -> (B, c, 32, 64)
 
     def forward(self, tokens: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
         """tokens (B', G*G, d) [, skip (B', c, H/4, W/4) with ``decoder_lidar_skip``] -> logits (B', classes, 128,

@@ -26,7 +26,6 @@ import torch
 import torch.nn.functional as F
 
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.model.decoder import imagined_skips
 from cophy_agent.model.selection import hierarchical_select
 from cophy_agent.rl.rewards import COMPONENTS, cognitive_reward, physical_rewards, total_reward
 
@@ -56,17 +55,15 @@ def clipped_surrogate(logp_new: torch.Tensor, logp_old: torch.Tensor, adv: torch
 
 
 def imagined_probabilities(model, wm_states, skip=None, chunk: int = 256) -> torch.Tensor:
-    """Decode every imagined step of every trajectory: K x (B, S, T, d) [, the scenes' ``bev_skip`` (B, S', c, h,
-    w)] -> probabilities (B, S, K, C, H, W)."""
+    """Decode every imagined step of every trajectory: K x (B, S, T, d) [, the scenes' decoder skip (B, c, h, w)]
+    -> probabilities (B, S, K, C, H, W)."""
     stacked = torch.stack(list(wm_states), dim=2)  # (B, S, K, T, d)
     b, s, k = stacked.shape[:3]
     flat = stacked.flatten(0, 2)
     scene = torch.arange(b, device=flat.device).repeat_interleave(s * k)  # the scene of each flat row
-    step = torch.arange(k, device=flat.device).repeat(b * s)  # the imagined step of each flat row
-    step_skips = imagined_skips(skip, k)  # (B, K, c, h, w) or None
     probs = []
     for i in range(0, len(flat), chunk):
-        rows_skip = None if step_skips is None else step_skips[scene[i : i + chunk], step[i : i + chunk]]
+        rows_skip = None if skip is None else skip[scene[i : i + chunk]]
         probs.append(F.softmax(model.decoder(flat[i : i + chunk], rows_skip).float(), dim=1))  # fp32 under autocast
     return torch.cat(probs).unflatten(0, (b, s, k))
 

@@ -22,7 +22,7 @@ from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.cache import cache_scenes
 from cophy_agent.data.features import CoPhyFeatureBuilder
 from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
-from cophy_agent.data.targets import cophy_target_builders
+from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
 from cophy_agent.eval.metrics import evaluate, predict
 from cophy_agent.eval.proxy_score import proxy_scores
@@ -66,14 +66,14 @@ def prepare(data: SyntheticDataset, cfg: CoPhyConfig, splits: Sequence[str], pro
     build_caption_priors(data, data.splits, encoder_for_config(cfg), priors)
     timings["priors_s"] = time.perf_counter() - t0
     cache_dir = cache_dir_for(data.root, cfg)
-    feature, targets = CoPhyFeatureBuilder(cfg), cophy_target_builders(cfg)
+    feature, target = CoPhyFeatureBuilder(cfg), CoPhyTargetBuilder(cfg)
     prior_builder = CognitivePriorTargetBuilder(priors)
     t0 = time.perf_counter()
     for split in splits:
         cache_scenes(
             data.loader(split, feature.sensor_config()),
             [feature],
-            [*targets, prior_builder],
+            [target, prior_builder],
             cache_dir,
             progress=progress,
         )

@@ -143,13 +143,6 @@ config:
   # Not in the paper (its decoder reads B_k only): off in the paper preset; measured in docs/results.md
   decoder_lidar_skip: false
   decoder_skip_channels: 16
-  # the skip foresees the other agents' motion: a motion head on the whole LiDAR grid (1 m cells, behind the ego
-  # too) predicts each cell's displacement at t_1 .. t_K (supervised by the tracked agents' displacements,
-  # L_motion), and the skip of step k is the current one forward-splatted by it, so an imagined map draws a
-  # moving agent where it will be, not where it is.  Needs decoder_lidar_skip and lidar_history_frames >= 2
-  # (one sweep shows no motion).  Not in the paper: off in the paper preset; measured in docs/results.md
-  decoder_skip_motion: false
-  motion_agent_weight: 10.0  # L_motion weight of agent cells against background cells (target 0)
   score_channels: 128
   # the physical score also reads each candidate's offset from T_kin, T_hat - T_kin (scaled by
   # refiner_offset_norm): with the kinematic prior on, how far a candidate leaves the current kinematics is
@@ -191,7 +184,6 @@ config:
   w_phy: 1.0
   w_co: 1.0
   w_map: 1.0  # current-map auxiliary loss on the decoded B0
-  w_motion: 1.0  # L_motion: smooth-L1 (m) of the skip's motion head, with decoder_skip_motion
 
   # ---- rewards from BEV maps (RL stage; on ground-truth maps: the raster driving score)
   # DAC reads the current map (the static layout does not move in the current ego frame); NC and TTC read
