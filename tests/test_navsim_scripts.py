@@ -427,6 +427,42 @@ def test_pdm_score_of_our_agent_and_of_the_logged_human(export, checkpoint):
 
 
 @needs_navsim
+def test_eval_wrapper_filters_caching_too_reuses_the_finished_cache_and_prints_the_csv(export, checkpoint):
+    """A scene filter given to the wrapper reaches metric caching (NAVSIM caches the two tokens only), a rerun reuses
+    that finished cache (one metadata CSV, no re-caching), and the wrapper prints the CSV the scorer wrote."""
+    picked = export["summary"]["tokens"]["test"][:2]
+    script = "scripts/eval_pdms_v1.sh" if _is_v1() else "scripts/eval_epdms_v2.sh"
+    average = "average" if _is_v1() else "average_all_frames"
+    env = dict(export["env"], SPLIT="synthetic_test", CHECKPOINT=checkpoint)
+    filter_arg = f"train_test_split.scene_filter.tokens=[{','.join(picked)}]"
+    first = _run(["bash", script, filter_arg], dict(env, EXPERIMENT="filtered_1"))
+    caches = glob.glob(str(export["root"] / "exp" / "metric_cache_v*_synthetic_test_*"))
+    assert len(caches) == 1, caches  # its own cache, named by the filter's checksum
+    metadata = glob.glob(str(Path(caches[0]) / "metadata" / "*.csv"))
+    assert len(metadata) == 1, metadata
+    cached = sorted(p.parent.name for p in Path(caches[0]).rglob("metric_cache.pkl"))
+    assert cached == sorted(picked), cached
+    rows = _scores(export, "filtered_1")
+    assert set(rows) == set(picked) | {average}
+    printed = [line for line in first.stdout.splitlines() if line.startswith("score CSV: ")]
+    assert printed and Path(printed[-1].split()[2]).is_file() and average in printed[-1]
+    second = _run(["bash", script, filter_arg], dict(env, EXPERIMENT="filtered_2"))
+    assert "reusing the finished metric cache" in second.stderr
+    assert glob.glob(str(Path(caches[0]) / "metadata" / "*.csv")) == metadata
+    assert set(_scores(export, "filtered_2")) == set(picked) | {average}
+    # a filter that matches nothing: a clear error, not NAVSIM's "No objects to concatenate"
+    res = subprocess.run(
+        ["bash", script, "train_test_split.scene_filter.tokens=[no_such_token]"],
+        env=dict(env, EXPERIMENT="filtered_none"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 3 and "metric caching wrote no scene" in res.stderr, res.stderr[-2000:]
+
+
+@needs_navsim
 def test_submission_pickle_has_a_trajectory_per_token(export, checkpoint):
     env = dict(export["env"], SPLIT="synthetic_test", CHECKPOINT=checkpoint, EXPERIMENT="submission")
     _run(["bash", "scripts/submission.sh"], env)
