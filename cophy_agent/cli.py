@@ -116,11 +116,23 @@ def cmd_vocab(args) -> int:
 
     cfg = CoPhyConfig()
     num = args.num or cfg.num_prototypes
-    if (args.data is None) == (args.cache is None):
+    if sum(x is not None for x in (args.data, args.cache, args.navsim_split)) != 1:
         raise SystemExit(
-            "cophy vocab: give exactly one of --data DIR (synthetic dataset) or --cache DIR (feature cache)"
+            "cophy vocab: give exactly one of --navsim-split NAME (NAVSIM logs), --data DIR (synthetic dataset) "
+            "or --cache DIR (feature cache)"
         )
-    if args.data is not None:
+    if args.navsim_split is not None:
+        from cophy_agent.navsim_api.training_scenes import expert_trajectories, training_scene_loader
+
+        loader = training_scene_loader(args.navsim_split, args.navsim_logs, args.navsim_override)
+        trajs = expert_trajectories(loader, cfg.num_poses)
+        source = {
+            "source": "navsim",
+            "train_test_split": args.navsim_split,
+            "logs": args.navsim_logs,
+            "overrides": list(args.navsim_override),
+        }
+    elif args.data is not None:
         from cophy_agent.synthetic.storage import SyntheticDataset
 
         trajs = SyntheticDataset(args.data).expert_trajectories(args.split, cfg.num_poses)
@@ -383,9 +395,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_cache)
 
-    p = sub.add_parser("vocab", help="k-means trajectory vocabulary (N, 8, 3) from a dataset or a cache")
+    p = sub.add_parser(
+        "vocab", help="k-means trajectory vocabulary (N, 8, 3) from NAVSIM logs, a synthetic dataset or a cache"
+    )
     p.add_argument("--data", help="synthetic dataset folder")
-    p.add_argument("--split", default="train")
+    p.add_argument("--split", default="train", help="the synthetic dataset's split (with --data)")
+    p.add_argument(
+        "--navsim-split",
+        help="NAVSIM's train_test_split (navtrain, synthetic_trainval, ...): the logged human's trajectories through "
+        "NAVSIM's SceneLoader, as run_training.py selects the scenes (needs NAVSIM and OPENSCENE_DATA_ROOT)",
+    )
+    p.add_argument(
+        "--navsim-logs",
+        choices=("train", "val", "all"),
+        default="train",
+        help="with --navsim-split: the split's scenes in the config's train_logs, val_logs or all of them",
+    )
+    p.add_argument(
+        "--navsim-override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="with --navsim-split: a Hydra override of NAVSIM's training config (a scene filter, train_logs=[...])",
+    )
     p.add_argument("--cache", help="NAVSIM-layout feature cache folder")
     p.add_argument("--target-name", default="cophy_target", help="target builder file name in the cache")
     p.add_argument("--num", type=int, default=None, help="number of prototypes N (default: config num_prototypes)")

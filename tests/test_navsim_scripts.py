@@ -275,6 +275,38 @@ def checkpoint(export):
 
 
 @needs_navsim
+def test_cophy_vocab_reads_navsim_logs_through_navsims_scene_loader(export, tmp_path):
+    """``cophy vocab --navsim-split``: the vocabulary before any caching, from the logged human's trajectories of the
+    scenes run_training.py trains on (train_logs), and a clear error when N exceeds the distinct trajectories."""
+    from cophy_agent.data.vocabulary import load_vocabulary
+
+    overrides = subprocess.run(
+        [sys.executable, "-m", "cophy_agent.synthetic.openscene_export", "overrides", str(export["data"])],
+        env=export["env"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    out = tmp_path / "vocab.npy"
+    args = [sys.executable, "-m", "cophy_agent.cli", "vocab", "--navsim-split", "synthetic_trainval", "--num", "3"]
+    res = _run(args + [f"--navsim-override={o}" for o in overrides] + ["--out", str(out)], export["env"])
+    info = json.loads(res.stdout[res.stdout.index("{") :])
+    assert info["trajectories"] == COUNTS["train"] and info["shape"] == [3, 8, 3]
+    vocab = load_vocabulary(str(out))
+    assert vocab.shape == (3, 8, 3) and np.all(np.isfinite(vocab))
+    provenance = json.loads(out.with_suffix(".json").read_text())
+    assert provenance["source"] == "navsim" and provenance["train_test_split"] == "synthetic_trainval"
+    too_many = subprocess.run(
+        args[:-1] + [str(COUNTS["train"] + 1)] + [f"--navsim-override={o}" for o in overrides] + ["--out", str(out)],
+        env=export["env"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert too_many.returncode != 0 and "distinct trajectories" in too_many.stderr
+
+
+@needs_navsim
 def test_run_training_writes_a_checkpoint_of_our_agent(checkpoint):
     state = torch.load(checkpoint, map_location="cpu", weights_only=False)["state_dict"]
     assert state and all(k.startswith("agent.") for k in state)
