@@ -8,6 +8,7 @@ import json
 import os
 import pickle
 import tempfile
+import zlib
 from typing import Any, Callable, Dict
 
 
@@ -40,8 +41,15 @@ def dump_gzip_pickle(path: str, obj: Any, compresslevel: int = 1) -> str:
 
 
 def load_gzip_pickle(path: str) -> Any:
-    with gzip.open(path, "rb") as handle:
-        return pickle.load(handle)
+    """The object pickled in the gzip file ``path``; a truncated or corrupt file raises an error naming it."""
+    try:
+        with gzip.open(path, "rb") as handle:
+            return pickle.load(handle)
+    except (EOFError, gzip.BadGzipFile, pickle.UnpicklingError, zlib.error) as err:
+        raise ValueError(
+            f"{path} is truncated or corrupt ({type(err).__name__}: {err}); delete it and rerun the step that "
+            "wrote it (cophy synth for scene files, cophy cache for the feature cache)"
+        ) from err
 
 
 def describe_changes(before: Dict, now: Dict, ignore: Callable[[str], bool] = lambda key: False, limit: int = 6) -> str:

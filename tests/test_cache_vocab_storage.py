@@ -107,6 +107,17 @@ def test_dataset_on_disk_matches_generation_and_resumes(tmp_path, world_cfg, cfg
         write_dataset(root, world_cfg, 8, counts, agent_sensors(cfg), progress=False)
 
 
+def test_a_truncated_scene_file_is_named_with_the_fix(tmp_path, world_cfg, cfg):
+    root = str(tmp_path / "d")
+    write_dataset(root, world_cfg, 0, {"train": 2}, agent_sensors(cfg), progress=False)
+    data = SyntheticDataset(root)
+    token = data.tokens("train")[0]
+    path = next(p for p in (tmp_path / "d").rglob("*.pkl.gz") if token in p.name)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])  # cut in the middle, as a killed copy leaves it
+    with pytest.raises(ValueError, match=f"{path.name} is truncated or corrupt.*cophy synth"):
+        data.records("train")
+
+
 def test_incomplete_dataset_is_refused(tmp_path, world_cfg, cfg):
     root = str(tmp_path / "d")
     write_dataset(root, world_cfg, 0, {"train": 1}, agent_sensors(cfg), progress=False)

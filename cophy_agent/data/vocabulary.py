@@ -29,7 +29,7 @@ def build_vocabulary(trajectories: np.ndarray, num_prototypes: int, seed: int = 
     if distinct < num_prototypes:
         raise ValueError(
             f"num_prototypes={num_prototypes} needs at least that many distinct trajectories, got {distinct} "
-            f"(of {m}); generate more scenes or lower num_prototypes"
+            f"(of {m}); use more scenes (a larger split) or lower num_prototypes (cophy vocab --num)"
         )
     km = KMeans(n_clusters=num_prototypes, n_init=4, random_state=seed).fit(trajectories.reshape(m, -1))
     centres = km.cluster_centers_.reshape(num_prototypes, t, 3)
