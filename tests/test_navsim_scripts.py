@@ -307,6 +307,30 @@ def test_cophy_vocab_reads_navsim_logs_through_navsims_scene_loader(export, tmp_
 
 
 @needs_navsim
+def test_cophy_priors_on_navsim_scenes_in_two_shards_with_the_template_teacher(export, tmp_path):
+    """``cophy priors --navsim-split``: NAVSIM's scenes through its SceneLoader, sharded and resumable, the template
+    teacher (named as not a VLM), a prior store over every token; the synthetic teacher is refused there."""
+    from cophy_agent.cognition.prior_store import PriorStore
+
+    env = dict(export["env"], NAVSIM_EXP_ROOT=str(tmp_path))
+    base = [sys.executable, "-m", "cophy_agent.cli", "priors", "--navsim-split", "synthetic_trainval", "--quiet"]
+    first = json.loads(_run(base + ["--teacher", "template", "--shard", "0/2"], env).stdout)
+    tokens = export["summary"]["tokens"]["train"] + export["summary"]["tokens"]["val"]
+    assert first["tokens"] == len(tokens) and "store" not in first and first["missing_in_all_shards"] > 0
+    again = json.loads(_run(base + ["--teacher", "template", "--shard", "0/2"], env).stdout)
+    assert again["written"] == 0 and again["skipped"] == first["written"]  # resumed: nothing twice
+    second = json.loads(_run(base + ["--teacher", "template", "--shard", "1/2"], env).stdout)
+    assert second["missing_in_all_shards"] == 0 and first["written"] + second["written"] == len(tokens)
+    assert second["teacher"] == "template:driving-command+ego-status (not a VLM)"
+    assert second["store"] == str(tmp_path / "cophy_synthetic_trainval" / "priors" / "template_minilm")
+    store = PriorStore(second["store"])
+    assert sorted(store.tokens) == sorted(tokens)
+    assert store.text(tokens[0]).startswith("The ego vehicle drives at ")
+    refused = subprocess.run(base, env=env, cwd=ROOT, capture_output=True, text=True)
+    assert refused.returncode != 0 and "--teacher template" in refused.stderr
+
+
+@needs_navsim
 def test_run_training_writes_a_checkpoint_of_our_agent(checkpoint):
     state = torch.load(checkpoint, map_location="cpu", weights_only=False)["state_dict"]
     assert state and all(k.startswith("agent.") for k in state)

@@ -16,6 +16,7 @@ import os
 import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
+import numpy as np
 from tqdm import tqdm
 
 from cophy_agent.cognition.prior_store import PriorStore, write_prior_store
@@ -82,10 +83,13 @@ class CaptionSource:
                 self._loader_of[token] = loader
                 self.tokens.append(token)
 
+    def agent_input(self, token: str):
+        """The token's AgentInput (ego statuses, and the sensors its loader was built with)."""
+        return self._loader_of[token].get_agent_input_from_token(token)
+
     def images(self, token: str) -> List:
         """The current frame's images of ``cameras``, each (H, W, 3) uint8 RGB."""
-        agent_input = self._loader_of[token].get_agent_input_from_token(token)
-        frame = agent_input.cameras[-1]
+        frame = self.agent_input(token).cameras[-1]
         out = []
         for name in self.cameras:
             image = getattr(getattr(frame, name, None), "image", None)
@@ -117,6 +121,16 @@ def synthetic_source(dataset, splits: Sequence[str], cameras: Sequence[str] = FR
     return CaptionSource(loaders, cameras, references)
 
 
+def navsim_source(
+    split: str, logs: str = "all", overrides: Sequence[str] = (), cameras: Sequence[str] = FRONT_CAMERAS
+) -> CaptionSource:
+    """The tokens of NAVSIM's ``train_test_split=<split>`` (``navsim_api.training_scenes``: NAVSIM's training
+    config, a log set, Hydra ``overrides``) with the current frame's ``cameras``; no reference texts."""
+    from cophy_agent.navsim_api.training_scenes import training_scene_loader
+
+    return CaptionSource([training_scene_loader(split, logs, overrides, cameras)], cameras)
+
+
 _SENSORS = ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0", "lidar_pc")
 
 
@@ -128,6 +142,28 @@ class SyntheticTeacher:
 
     def caption(self, token: str, source: CaptionSource) -> str:
         return source.reference(token)
+
+
+class TemplateTeacher:
+    """Not a VLM: a fixed sentence from the log's driving command and ego status, for checking the priors'
+    plumbing (sharding, resume, the prior store, training on NAVSIM data) where no VLM is at hand.  Its captions
+    say nothing of the scene; never report them as the paper's teacher."""
+
+    teacher_id = "template:driving-command+ego-status (not a VLM)"
+
+    def caption(self, token: str, source: CaptionSource) -> str:
+        from cophy_agent.synthetic.scenarios import COMMANDS
+
+        status = source.agent_input(token).ego_statuses[-1]
+        command = np.asarray(status.driving_command).reshape(-1)
+        if command.shape != (len(COMMANDS),):
+            raise ValueError(f"{token}: driving_command must be one-hot of {len(COMMANDS)}, got {command.tolist()}")
+        speed = float(np.hypot(*np.asarray(status.ego_velocity, dtype=np.float64)[:2]))
+        accel = float(np.asarray(status.ego_acceleration, dtype=np.float64)[0])
+        trend = "accelerating" if accel > 0.5 else "braking" if accel < -0.5 else "at a steady speed"
+        where = {"left": "turn left", "straight": "go straight", "right": "turn right", "unknown": "follow the road"}
+        route = where[COMMANDS[int(command.argmax())]]
+        return f"The ego vehicle drives at {speed:.1f} m/s, {trend}; the route says {route}."
 
 
 class VLMCaptioner:

@@ -112,16 +112,20 @@ def add_vlm_train_parser(sub) -> None:
 def _prior_out(args, data_root: str) -> str:
     if args.out:
         return args.out
-    name = args.text_encoder if args.teacher == "synthetic" else f"vlm_{args.text_encoder}"
+    # vlm_<encoder> / template_<encoder>: a store says whose captions it embeds
+    name = args.text_encoder if args.teacher == "synthetic" else f"{args.teacher}_{args.text_encoder}"
     return os.path.join(data_root, "priors", name)
 
 
 def cmd_priors(args) -> int:
     from cophy_agent.cognition.captions import (
+        FRONT_CAMERAS,
         SyntheticTeacher,
+        TemplateTeacher,
         build_store_from_captions,
         generate_captions,
         load_vlm_captioner,
+        navsim_source,
         parse_shard,
         read_captions,
         synthetic_source,
@@ -129,12 +133,31 @@ def cmd_priors(args) -> int:
     from cophy_agent.synthetic.storage import SyntheticDataset
 
     shard = parse_shard(args.shard)
-    data = SyntheticDataset(args.data)
-    splits: List[str] = args.split or data.splits
-    source = synthetic_source(data, splits)
-    captions_dir = args.captions_dir or os.path.join(args.data, "captions", args.teacher)
+    if (args.data is None) == (args.navsim_split is None):
+        raise SystemExit("cophy priors: give exactly one of --data DIR (synthetic dataset) or --navsim-split NAME")
+    if args.navsim_split is not None:
+        if args.teacher == "synthetic":
+            raise SystemExit(
+                "cophy priors: --teacher synthetic reads the synthetic world's descriptions; on NAVSIM data use "
+                "--teacher vlm (the paper's) or --teacher template (plumbing checks, not a VLM)"
+            )
+        root = args.navsim_root or os.environ.get("NAVSIM_EXP_ROOT", "")
+        if not root and not (args.captions_dir and (args.out or args.no_store)):
+            raise SystemExit("cophy priors: set NAVSIM_EXP_ROOT (or --navsim-root) for the captions and the store")
+        splits: List[str] = [args.navsim_split]
+        cameras = () if args.teacher == "template" else FRONT_CAMERAS  # the template reads the ego status only
+        source = navsim_source(args.navsim_split, args.navsim_logs, args.navsim_override, cameras)
+        data_root = os.path.join(root, f"cophy_{args.navsim_split}")
+    else:
+        data = SyntheticDataset(args.data)
+        splits = args.split or data.splits
+        source = synthetic_source(data, splits)
+        data_root = args.data
+    captions_dir = args.captions_dir or os.path.join(data_root, "captions", args.teacher)
     if args.teacher == "synthetic":
         teacher = SyntheticTeacher()
+    elif args.teacher == "template":
+        teacher = TemplateTeacher()
     else:
         teacher = load_vlm_captioner(
             args.model,
@@ -154,7 +177,7 @@ def cmd_priors(args) -> int:
         from cophy_agent.cognition.text_encoder import build_text_encoder
 
         encoder = build_text_encoder(args.text_encoder, args.text_encoder_path, args.clip_model)
-        out = _prior_out(args, args.data)
+        out = _prior_out(args, data_root)
         store = build_store_from_captions(captions_dir, source.tokens, encoder, out)
         summary.update(store=out, store_tokens=len(store), encoder=store.encoder_id, dim=store.dim)
     print(json.dumps(summary, indent=2))
@@ -165,9 +188,25 @@ def add_priors_parser(sub) -> None:
     from cophy_agent.cognition.vlm_load import DEFAULT_VLM
 
     p = sub.add_parser("priors", help="captions of every token by a teacher, then their embeddings (prior store)")
-    p.add_argument("--data", required=True, help="synthetic dataset folder from `cophy synth`")
-    p.add_argument("--split", action="append", help="split(s) to caption (default: all)")
-    p.add_argument("--teacher", default="synthetic", choices=["synthetic", "vlm"], help="synthetic: ground truth")
+    p.add_argument("--data", help="synthetic dataset folder from `cophy synth`")
+    p.add_argument("--split", action="append", help="the synthetic dataset's split(s) to caption (default: all)")
+    p.add_argument(
+        "--navsim-split",
+        help="NAVSIM's train_test_split (navtrain, ...) instead of --data: its scenes through NAVSIM's SceneLoader; "
+        "captions and store under $NAVSIM_EXP_ROOT/cophy_<split>/ unless --captions-dir / --out say otherwise",
+    )
+    p.add_argument("--navsim-logs", choices=("train", "val", "all"), default="all", help="with --navsim-split")
+    p.add_argument(
+        "--navsim-override", action="append", default=[], metavar="KEY=VALUE", help="Hydra override (--navsim-split)"
+    )
+    p.add_argument("--navsim-root", default="", help="default: $NAVSIM_EXP_ROOT (with --navsim-split)")
+    p.add_argument(
+        "--teacher",
+        default="synthetic",
+        choices=["synthetic", "vlm", "template"],
+        help="synthetic: the world's ground-truth descriptions; vlm: the paper's teacher; template: a sentence from "
+        "the driving command and ego status, to check the plumbing (not a VLM)",
+    )
     p.add_argument("--model", default=DEFAULT_VLM, help="VLM hub id or local folder (--teacher vlm)")
     p.add_argument("--adapter", default="", help="LoRA adapter folder from `cophy vlm-train` (RUN/adapter)")
     p.add_argument("--dtype", default="bfloat16", choices=["bfloat16", "float16", "float32"])
@@ -178,7 +217,7 @@ def add_priors_parser(sub) -> None:
     p.add_argument("--shard", default="0/1", help="caption only shard i of n (stable token hash)")
     p.add_argument("--limit", type=int, default=None, help="caption at most this many new tokens in this run")
     p.add_argument("--captions-dir", default=None, help="default: DATA/captions/<teacher>")
-    p.add_argument("--out", default=None, help="prior store folder (default: DATA/priors/<encoder>, vlm_<encoder>)")
+    p.add_argument("--out", default=None, help="prior store (default: DATA/priors/<encoder> or <teacher>_<encoder>)")
     p.add_argument("--no-store", action="store_true", help="only write captions (e.g. on shard workers)")
     p.add_argument("--text-encoder", default="minilm", choices=["minilm", "clip"])
     p.add_argument("--text-encoder-path", default="")

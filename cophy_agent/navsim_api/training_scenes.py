@@ -16,11 +16,12 @@ from tqdm import tqdm
 LOG_SETS = ("train", "val", "all")
 
 
-def training_scene_loader(split: str, logs: str = "train", overrides: Iterable[str] = ()):
+def training_scene_loader(split: str, logs: str = "train", overrides: Iterable[str] = (), cameras: Iterable[str] = ()):
     """NAVSIM's ``SceneLoader`` over ``train_test_split=<split>`` (plus Hydra ``overrides``, e.g. a scene filter
     or ``train_logs=[...]``), composed from NAVSIM's ``default_training`` config as ``run_training.py`` does, its
     log names restricted to the config's ``train_logs`` (``logs="train"``), ``val_logs`` ("val") or not ("all");
-    no sensors.  Reads ``OPENSCENE_DATA_ROOT`` / ``NUPLAN_MAPS_ROOT`` / ``NAVSIM_EXP_ROOT`` like NAVSIM."""
+    the current frame's ``cameras`` (default none) and no LiDAR.  Reads ``OPENSCENE_DATA_ROOT`` / ``NUPLAN_MAPS_ROOT`` /
+    ``NAVSIM_EXP_ROOT`` like NAVSIM."""
     if logs not in LOG_SETS:
         raise ValueError(f"logs must be one of {LOG_SETS}, got {logs!r}")
     try:
@@ -42,13 +43,26 @@ def training_scene_loader(split: str, logs: str = "train", overrides: Iterable[s
         names = scene_filter.log_names
         scene_filter.log_names = allowed if names is None else [n for n in names if n in allowed]
     kwargs = dict(
-        data_path=Path(cfg.navsim_log_path), scene_filter=scene_filter, sensor_config=SensorConfig.build_no_sensors()
+        data_path=Path(cfg.navsim_log_path),
+        scene_filter=scene_filter,
+        sensor_config=_camera_config(SensorConfig, scene_filter.num_history_frames, cameras),
     )
     if "original_sensor_path" in inspect.signature(SceneLoader.__init__).parameters:  # NAVSIM main
         kwargs["original_sensor_path"] = Path(cfg.original_sensor_path)
     else:  # v1.1
         kwargs["sensor_blobs_path"] = Path(cfg.sensor_blobs_path)
     return SceneLoader(**kwargs)
+
+
+def _camera_config(sensor_config_class, num_history_frames: int, cameras: Iterable[str]):
+    """NAVSIM's SensorConfig with ``cameras`` at the current frame only, nothing else."""
+    cameras = set(cameras)
+    names = ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0")
+    unknown = cameras - set(names)
+    if unknown:
+        raise ValueError(f"unknown camera(s) {sorted(unknown)}; NAVSIM's cameras are {names}")
+    current = [num_history_frames - 1]
+    return sensor_config_class(**{n: current if n in cameras else False for n in names}, lidar_pc=False)
 
 
 def expert_trajectories(scene_loader, num_poses: int, progress: bool = True, limit: Optional[int] = None) -> np.ndarray:
