@@ -48,9 +48,10 @@ def test_pcd_round_trip():
     np.testing.assert_array_equal(ox.decode_pcd(data), pc)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("family", SCENARIO_FAMILIES)
-def test_lane_graph_joins_every_connector_and_routes_are_found(family):
-    record = generate_record(WORLD, 0, "train", 0, family=family)
+def test_lane_graph_joins_every_connector_and_routes_are_found(family, seed):
+    record = generate_record(WORLD, seed, "train", 0, family=family)
     placed, next_fids = ox.place_records([record])
     lanes = ox.build_lane_graph(placed[0], ox._FidCounter(next_fids[record.map_name]))
     fids = {lane.fid for lane in lanes if not lane.is_connector}
@@ -66,6 +67,13 @@ def test_lane_graph_joins_every_connector_and_routes_are_found(family):
     assert route, f"{family}: no roadblock on the expert's route"
     groups = {str(lane.group) for lane in lanes}
     assert set(route) <= groups
+    # a chain NAVSIM can follow: each roadblock leads into the next through the lane graph (PDM's route correction
+    # stops at the first pair that does not, and the lanes after it count as oncoming traffic)
+    group_of = {lane.fid: str(lane.group) for lane in lanes}
+    links = {(group_of[c.exit_lane], str(c.group)) for c in lanes if c.is_connector}
+    links |= {(str(c.group), group_of[c.entry_lane]) for c in lanes if c.is_connector}
+    for a, b in zip(route, route[1:]):
+        assert (a, b) in links, f"{family}: roadblock {a} does not lead into {b} (route {route})"
 
 
 def test_placement_moves_scenes_apart_and_renumbers_ids():

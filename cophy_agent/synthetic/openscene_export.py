@@ -266,11 +266,26 @@ def route_roadblocks(record: SceneRecord, lanes: Sequence[_Lane]) -> List[str]:
             and _aligned(lane.centerline, route[i], route[i + 1] - route[i])
         ]
         if len(close) >= 2 or (close and line.length < 3.0):
-            hits.append((route_line.project(Point(route[close[0]])), lane.group))
+            hits.append((route_line.project(Point(route[close[0]])), lane))
+    hits.sort(key=lambda hit: hit[0])
+    # a connector near the route's points is on it only where it joins route lanes at both ends: its siblings
+    # (the other turns from the same lane, or the other arms into the same lane) share one end with the route and
+    # are near it there, and listing them broke the route for NAVSIM (PDM's route correction stops at the first
+    # two roadblocks that do not connect, so the exit lane of a turn counted as oncoming traffic, DDC < 1)
+    group_of = {lane.fid: lane.group for lane in lanes}
+    plain = [(s, lane.group) for s, lane in hits if not lane.is_connector]
+    on_route = {group for _, group in plain}
     ordered = []
-    for _, group in sorted(hits):
-        if str(group) not in ordered:
-            ordered.append(str(group))
+    for position, lane in hits:
+        if lane.is_connector:
+            before = any(s < position for s, _ in plain)
+            after = any(s > position for s, _ in plain)
+            if (before and group_of.get(lane.exit_lane) not in on_route) or (
+                after and group_of.get(lane.entry_lane) not in on_route
+            ):
+                continue
+        if str(lane.group) not in ordered:
+            ordered.append(str(lane.group))
     return ordered
 
 
