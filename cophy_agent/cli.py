@@ -400,24 +400,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--data", help="synthetic dataset folder")
     p.add_argument("--split", default="train", help="the synthetic dataset's split (with --data)")
-    p.add_argument(
-        "--navsim-split",
-        help="NAVSIM's train_test_split (navtrain, synthetic_trainval, ...): the logged human's trajectories through "
-        "NAVSIM's SceneLoader, as run_training.py selects the scenes (needs NAVSIM and OPENSCENE_DATA_ROOT)",
-    )
-    p.add_argument(
-        "--navsim-logs",
-        choices=("train", "val", "all"),
-        default="train",
-        help="with --navsim-split: the split's scenes in the config's train_logs, val_logs or all of them",
-    )
-    p.add_argument(
-        "--navsim-override",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="with --navsim-split: a Hydra override of NAVSIM's training config (a scene filter, train_logs=[...])",
-    )
+    from cophy_agent.cli_common import add_scene_arguments
+
+    add_scene_arguments(p, "the logged human's trajectories", logs_default="train")
     p.add_argument("--cache", help="NAVSIM-layout feature cache folder")
     p.add_argument("--target-name", default="cophy_target", help="target builder file name in the cache")
     p.add_argument("--num", type=int, default=None, help="number of prototypes N (default: config num_prototypes)")

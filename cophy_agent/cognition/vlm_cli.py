@@ -190,14 +190,13 @@ def add_priors_parser(sub) -> None:
     p = sub.add_parser("priors", help="captions of every token by a teacher, then their embeddings (prior store)")
     p.add_argument("--data", help="synthetic dataset folder from `cophy synth`")
     p.add_argument("--split", action="append", help="the synthetic dataset's split(s) to caption (default: all)")
-    p.add_argument(
-        "--navsim-split",
-        help="NAVSIM's train_test_split (navtrain, ...) instead of --data: its scenes through NAVSIM's SceneLoader; "
-        "captions and store under $NAVSIM_EXP_ROOT/cophy_<split>/ unless --captions-dir / --out say otherwise",
-    )
-    p.add_argument("--navsim-logs", choices=("train", "val", "all"), default="all", help="with --navsim-split")
-    p.add_argument(
-        "--navsim-override", action="append", default=[], metavar="KEY=VALUE", help="Hydra override (--navsim-split)"
+    from cophy_agent.cli_common import add_scene_arguments
+
+    add_scene_arguments(
+        p,
+        "the tokens to caption (instead of --data; captions and store under $NAVSIM_EXP_ROOT/cophy_<split>/ unless "
+        "--captions-dir / --out say otherwise)",
+        logs_default="all",
     )
     p.add_argument("--navsim-root", default="", help="default: $NAVSIM_EXP_ROOT (with --navsim-split)")
     p.add_argument(

@@ -13,7 +13,7 @@ from typing import Iterable, Optional
 import numpy as np
 from tqdm import tqdm
 
-LOG_SETS = ("train", "val", "all")
+from cophy_agent.cli_common import LOG_SETS
 
 
 def training_scene_loader(split: str, logs: str = "train", overrides: Iterable[str] = (), cameras: Iterable[str] = ()):
