@@ -364,9 +364,27 @@ def cmd_info(args) -> int:
     return 0
 
 
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends ``(default: ...)`` where there is a default to tell (not None / False, not said in the help)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.default in (None, False) or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
+class _SubcommandParser(argparse.ArgumentParser):
+    """A subcommand's parser: ``--help`` shows the arguments' defaults."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cophy", description="CoPhy agent for NAVSIM: data, training, evaluation")
-    sub = parser.add_subparsers(dest="verb", required=True)
+    sub = parser.add_subparsers(dest="verb", required=True, parser_class=_SubcommandParser)
 
     p = sub.add_parser("synth", help="write a synthetic NAVSIM-shaped dataset to disk")
     p.add_argument("--out", help="output folder (cophy's format)")
@@ -375,7 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="also/instead write the scenes in NAVSIM's official format (OpenScene logs, sensor blobs, nuPlan maps)",
     )
     p.add_argument("--scenes", type=int, required=True, help="total number of scenes over the splits")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="world seed: the same seed gives the same scenes")
     p.add_argument("--split-fractions", type=_fractions, default=(0.8, 0.1, 0.1), help="train,val,test")
     p.add_argument("--camera-hw", type=_hw, default=(1080, 1920), help="camera size HxW (OpenScene: 1080x1920)")
     p.add_argument(
@@ -384,15 +402,17 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["agent", "all", "none"],
         help="sensors written: what the CoPhy agent reads (default), all 8 cameras + LiDAR, or none",
     )
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("cache", help="build the feature/target cache (NAVSIM layout) of a synthetic dataset")
-    p.add_argument("--data", required=True)
-    p.add_argument("--cache-dir", required=True)
+    p.add_argument("--data", required=True, help="synthetic dataset folder from `cophy synth`")
+    p.add_argument(
+        "--cache-dir", required=True, help="cache folder to write (NAVSIM layout: <log>/<token>/<builder>.gz)"
+    )
     p.add_argument("--split", action="append", help="split(s) to cache (default: all)")
     p.add_argument("--force", action="store_true", help="recompute tokens that are already cached")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_cache)
 
     p = sub.add_parser(
@@ -406,13 +426,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache", help="NAVSIM-layout feature cache folder")
     p.add_argument("--target-name", default="cophy_target", help="target builder file name in the cache")
     p.add_argument("--num", type=int, default=None, help="number of prototypes N (default: config num_prototypes)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="k-means seed")
     p.add_argument("--out", required=True, help="output .npy (a .json with provenance is written beside it)")
     p.set_defaults(func=cmd_vocab)
 
     p = sub.add_parser("viz", help="PNG pictures of scenes (BEV now/future, expert, cameras) and the vocabulary")
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default="test")
+    p.add_argument("--data", required=True, help="synthetic dataset folder from `cophy synth`")
+    p.add_argument("--split", default="test", help="split the scenes come from")
     p.add_argument("--token", action="append", help="scene token(s) to draw")
     p.add_argument("--index", type=int, action="append", help="scene index(es) in the split to draw")
     p.add_argument("--families", action="store_true", help="one row per scenario family")
@@ -423,20 +443,24 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a planner (CoPhy or a baseline) on a synthetic dataset")
     p.add_argument("--data", required=True, help="dataset folder from `cophy synth`")
     p.add_argument("--out", required=True, help="run folder: config.json, checkpoints/, tensorboard/")
-    p.add_argument("--agent", default="cophy", choices=["cophy", "transfuser_style", "ego_status_mlp"])
-    p.add_argument("--preset", default="tiny", choices=["tiny", "paper"])
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument(
+        "--agent", default="cophy", choices=["cophy", "transfuser_style", "ego_status_mlp"], help="planner to train"
+    )
+    p.add_argument(
+        "--preset", default="tiny", choices=["tiny", "paper"], help="CoPhyConfig preset (paper: ResNet-34, N = 256)"
+    )
+    p.add_argument("--epochs", type=int, default=None, help="IL epochs (default: the preset's max_epochs)")
+    p.add_argument("--batch-size", type=int, default=None, help="default: the preset's batch_size")
     p.add_argument("--max-minutes", type=float, default=None, help="stop training after this wall time")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a CoPhyConfig field")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="training seed (initialisation, batches)")
     p.add_argument("--no-resume", action="store_true", help="start over even if checkpoints/last.ckpt exists")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="open-loop metrics (L2 1/2/3 s, collision, off-road) on a split")
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default="test")
+    p.add_argument("--data", required=True, help="synthetic dataset folder from `cophy synth`")
+    p.add_argument("--split", default="test", help="split to evaluate on")
     p.add_argument("--checkpoint", action="append", help="checkpoint written by `cophy train` (repeatable)")
     p.add_argument("--agent", action="append", choices=["constant_velocity"], help="an untrained planner")
     p.add_argument("--expert", action="store_true", help="also score the logged expert")
@@ -446,17 +470,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="add a local PDMS / EPDMS proxy (ground-truth geometry, not the official NAVSIM score) under 'proxy'",
     )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
-    p.add_argument("--out", default=DEFAULT_OUT)
-    p.add_argument("--scenes", type=int, default=1000)
+    p.add_argument("--out", default=DEFAULT_OUT, help="output folder: data, runs, results.json, report.md, figures")
+    p.add_argument("--scenes", type=int, default=1000, help="scenes over train / val / test (80 / 10 / 10 %%)")
     p.add_argument("--minutes", type=float, default=35.0, help="IL training budget for all planners together")
     p.add_argument("--rl-minutes", type=float, default=6.0, help="budget of the GRPO stage after CoPhy's IL")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="world and training seed")
     p.add_argument("--camera-hw", type=_hw, default=(270, 480), help="camera size HxW for the demo world")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 
     from cophy_agent.cognition.vlm_cli import add_priors_parser, add_vlm_train_parser
@@ -465,17 +489,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_priors_parser(sub)  # cophy priors
 
     p = sub.add_parser("bench", help="experiments on the synthetic world: the paper's ablation table")
-    p.add_argument("what", choices=["ablation"])
-    p.add_argument("--out", default=os.path.join("outputs", "ablation"))
+    p.add_argument("what", choices=["ablation"], help="the experiment (the paper's ablation table)")
+    p.add_argument("--out", default=os.path.join("outputs", "ablation"), help="output folder (resumable)")
     # defaults: the budget of docs/results.md (3 seeds in under an hour on 2 CPU cores)
-    p.add_argument("--scenes", type=int, default=200)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--scenes", type=int, default=200, help="scenes per world seed")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="world seeds, one run of every row each")
     p.add_argument("--epochs", type=int, default=3, help="IL epochs per run")
     p.add_argument("--rl-epochs", type=int, default=1, help="GRPO epochs of the B rows")
     p.add_argument("--batch-size", type=int, default=4, help="IL and RL batch size of every row")
     p.add_argument("--rows", nargs="+", default=None, help="a subset of A0 A1 A2 B1 B2 B3 K1 K4")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="a CoPhyConfig field of every row")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("info", help="versions and which NAVSIM backend is active")

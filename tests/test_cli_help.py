@@ -1,0 +1,34 @@
+"""The CLI explains itself: every argument of every subcommand has a help text, and --help shows the defaults."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from cophy_agent.cli import build_parser
+
+
+def _subcommands():
+    parser = build_parser()
+    (action,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return action.choices
+
+
+def test_every_argument_of_every_subcommand_has_help():
+    missing = [
+        f"cophy {name} {'/'.join(a.option_strings) or a.dest}"
+        for name, sub in _subcommands().items()
+        for a in sub._actions
+        if not isinstance(a, argparse._HelpAction) and not a.help
+    ]
+    assert not missing, f"arguments without help: {missing}"
+
+
+@pytest.mark.parametrize("name", sorted(_subcommands()))
+def test_help_renders_with_defaults(name):
+    sub = _subcommands()[name]
+    text = sub.format_help()  # a stray % in a help text fails here
+    defaults = [a for a in sub._actions if a.option_strings and a.default not in (None, False, argparse.SUPPRESS)]
+    if defaults:
+        assert "(default: " in text
