@@ -408,7 +408,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("cache", help="build the feature/target cache (NAVSIM layout) of a synthetic dataset")
     p.add_argument("--data", required=True, help="synthetic dataset folder from `cophy synth`")
     p.add_argument(
-        "--cache-dir", required=True, help="cache folder to write (NAVSIM layout: <log>/<token>/<builder>.gz)"
+        "--cache",
+        "--cache-dir",
+        dest="cache_dir",
+        required=True,
+        help="cache folder to write (NAVSIM layout: <log>/<token>/<builder>.gz); --cache as in cophy vocab",
     )
     p.add_argument("--split", action="append", help="split(s) to cache (default: all)")
     p.add_argument("--force", action="store_true", help="recompute tokens that are already cached")
@@ -476,8 +480,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
     p.add_argument("--out", default=DEFAULT_OUT, help="output folder: data, runs, results.json, report.md, figures")
     p.add_argument("--scenes", type=int, default=1000, help="scenes over train / val / test (80 / 10 / 10 %%)")
-    p.add_argument("--minutes", type=float, default=35.0, help="IL training budget for all planners together")
-    p.add_argument("--rl-minutes", type=float, default=6.0, help="budget of the GRPO stage after CoPhy's IL")
+    p.add_argument(
+        "--max-minutes",
+        "--minutes",
+        dest="minutes",
+        type=float,
+        default=35.0,
+        help="IL training budget for all planners together (as cophy train --max-minutes)",
+    )
+    p.add_argument(
+        "--rl-max-minutes",
+        "--rl-minutes",
+        dest="rl_minutes",
+        type=float,
+        default=6.0,
+        help="budget of the GRPO stage after CoPhy's IL",
+    )
     p.add_argument("--seed", type=int, default=0, help="world and training seed")
     p.add_argument("--camera-hw", type=_hw, default=(270, 480), help="camera size HxW for the demo world")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

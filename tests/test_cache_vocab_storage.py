@@ -135,7 +135,7 @@ def test_cli_synth_cache_vocab_viz(tmp_path, capsys):
     assert cli_main(["synth", "--out", data, "--scenes", "24", "--seed", "1", "--camera-hw", "135x240", "--quiet"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["counts"] == {"train": 20, "val": 2, "test": 2}
-    assert cli_main(["cache", "--data", data, "--cache-dir", cache, "--split", "test", "--quiet"]) == 0
+    assert cli_main(["cache", "--data", data, "--cache", cache, "--split", "test", "--quiet"]) == 0
     assert json.loads(capsys.readouterr().out)["test"]["computed"] == 2
     vocab = str(tmp_path / "vocab.npy")
     assert cli_main(["vocab", "--data", data, "--num", "5", "--out", vocab]) == 0

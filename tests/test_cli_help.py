@@ -32,3 +32,12 @@ def test_help_renders_with_defaults(name):
     defaults = [a for a in sub._actions if a.option_strings and a.default not in (None, False, argparse.SUPPRESS)]
     if defaults:
         assert "(default: " in text
+
+
+def test_one_name_per_idea_and_the_old_spellings_still_parse():
+    parser = build_parser()
+    for flag in ("--cache", "--cache-dir"):
+        assert parser.parse_args(["cache", "--data", "d", flag, "c"]).cache_dir == "c"
+    for flag, rl in (("--max-minutes", "--rl-max-minutes"), ("--minutes", "--rl-minutes")):
+        args = parser.parse_args(["demo", flag, "3", rl, "1"])
+        assert (args.minutes, args.rl_minutes) == (3.0, 1.0)
