@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-LOG_SETS = ("train", "val", "all")  # navsim_api.training_scenes: the log sets of NAVSIM's training config
+from cophy_agent.config import NAVSIM_LOG_SETS
 
 
 def add_scene_arguments(parser, what: str, logs_default: str) -> None:
@@ -15,7 +15,7 @@ def add_scene_arguments(parser, what: str, logs_default: str) -> None:
     )
     parser.add_argument(
         "--navsim-logs",
-        choices=LOG_SETS,
+        choices=NAVSIM_LOG_SETS,
         default=logs_default,
         help="with --navsim-split: the split's scenes in the config's train_logs, val_logs or all of them",
     )

@@ -21,6 +21,10 @@ EGO_WIDTH = 2.297
 EGO_REAR_AXLE_TO_CENTER = 1.461
 EGO_HEIGHT = 1.777
 
+# NAVSIM's eight cameras, in its order, and the log sets of its training config (train_logs / val_logs / both).
+NAVSIM_CAMERAS: Tuple[str, ...] = ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0")
+NAVSIM_LOG_SETS: Tuple[str, ...] = ("train", "val", "all")
+
 # BEV semantic classes (TransFuser's 7 + WoTE's ego box). Index = class id.
 BEV_CLASS_NAMES: Tuple[str, ...] = (
     "background",

@@ -109,10 +109,9 @@ class CaptionSource:
 
 def synthetic_source(dataset, splits: Sequence[str], cameras: Sequence[str] = FRONT_CAMERAS) -> CaptionSource:
     """The tokens of ``splits`` of a SyntheticDataset, their front cameras and ground-truth descriptions."""
-    from cophy_agent import navsim_api as nav
+    from cophy_agent.navsim_api.training_scenes import current_frame_cameras
 
-    current = [dataset.world_config.num_history_frames - 1]
-    sensor_config = nav.SensorConfig(**{name: current if name in cameras else False for name in _SENSORS})
+    sensor_config = current_frame_cameras(cameras, dataset.world_config.num_history_frames)
     loaders, references = [], {}
     for split in splits:
         records = dataset.records(split)
@@ -129,9 +128,6 @@ def navsim_source(
     from cophy_agent.navsim_api.training_scenes import training_scene_loader
 
     return CaptionSource([training_scene_loader(split, logs, overrides, cameras)], cameras)
-
-
-_SENSORS = ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0", "lidar_pc")
 
 
 # ----------------------------------------------------------------------------- teachers

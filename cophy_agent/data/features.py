@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from cophy_agent import navsim_api as nav
-from cophy_agent.config import CoPhyConfig
+from cophy_agent.config import NAVSIM_CAMERAS, CoPhyConfig
 from cophy_agent.geometry import global_to_local, points_local_to_global
 
 # layout of ``status_feature`` (8,): driving command one-hot, velocity (vx, vy), acceleration (ax, ay)
@@ -49,9 +49,7 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
         cfg = self._config
         current = [cfg.num_history_frames - 1]
         sweeps = list(range(cfg.num_history_frames - cfg.lidar_history_frames, cfg.num_history_frames))
-        flags = {
-            name: False for name in ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0")
-        }
+        flags = {name: False for name in NAVSIM_CAMERAS}
         if cfg.use_camera:
             for name in cfg.stitched_cameras:
                 flags[name] = current

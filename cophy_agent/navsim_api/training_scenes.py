@@ -13,7 +13,8 @@ from typing import Iterable, Optional
 import numpy as np
 from tqdm import tqdm
 
-from cophy_agent.cli_common import LOG_SETS
+from cophy_agent import navsim_api as nav
+from cophy_agent.config import NAVSIM_CAMERAS, NAVSIM_LOG_SETS
 
 
 def training_scene_loader(split: str, logs: str = "train", overrides: Iterable[str] = (), cameras: Iterable[str] = ()):
@@ -22,13 +23,12 @@ def training_scene_loader(split: str, logs: str = "train", overrides: Iterable[s
     log names restricted to the config's ``train_logs`` (``logs="train"``), ``val_logs`` ("val") or not ("all");
     the current frame's ``cameras`` (default none) and no LiDAR.  Reads ``OPENSCENE_DATA_ROOT`` / ``NUPLAN_MAPS_ROOT`` /
     ``NAVSIM_EXP_ROOT`` like NAVSIM."""
-    if logs not in LOG_SETS:
-        raise ValueError(f"logs must be one of {LOG_SETS}, got {logs!r}")
+    if logs not in NAVSIM_LOG_SETS:
+        raise ValueError(f"logs must be one of {NAVSIM_LOG_SETS}, got {logs!r}")
     try:
         import navsim
         from hydra import compose, initialize_config_dir
         from hydra.utils import instantiate
-        from navsim.common.dataclasses import SensorConfig
         from navsim.common.dataloader import SceneLoader
     except ImportError as err:
         raise ImportError(
@@ -45,7 +45,7 @@ def training_scene_loader(split: str, logs: str = "train", overrides: Iterable[s
     kwargs = dict(
         data_path=Path(cfg.navsim_log_path),
         scene_filter=scene_filter,
-        sensor_config=_camera_config(SensorConfig, scene_filter.num_history_frames, cameras),
+        sensor_config=current_frame_cameras(cameras, scene_filter.num_history_frames),
     )
     if "original_sensor_path" in inspect.signature(SceneLoader.__init__).parameters:  # NAVSIM main
         kwargs["original_sensor_path"] = Path(cfg.original_sensor_path)
@@ -54,15 +54,14 @@ def training_scene_loader(split: str, logs: str = "train", overrides: Iterable[s
     return SceneLoader(**kwargs)
 
 
-def _camera_config(sensor_config_class, num_history_frames: int, cameras: Iterable[str]):
-    """NAVSIM's SensorConfig with ``cameras`` at the current frame only, nothing else."""
+def current_frame_cameras(cameras: Iterable[str], num_history_frames: int):
+    """A SensorConfig with ``cameras`` at the current frame (index ``num_history_frames - 1``), nothing else."""
     cameras = set(cameras)
-    names = ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0")
-    unknown = cameras - set(names)
+    unknown = cameras - set(NAVSIM_CAMERAS)
     if unknown:
-        raise ValueError(f"unknown camera(s) {sorted(unknown)}; NAVSIM's cameras are {names}")
+        raise ValueError(f"unknown camera(s) {sorted(unknown)}; NAVSIM's cameras are {NAVSIM_CAMERAS}")
     current = [num_history_frames - 1]
-    return sensor_config_class(**{n: current if n in cameras else False for n in names}, lidar_pc=False)
+    return nav.SensorConfig(**{n: current if n in cameras else False for n in NAVSIM_CAMERAS}, lidar_pc=False)
 
 
 def expert_trajectories(scene_loader, num_poses: int, progress: bool = True, limit: Optional[int] = None) -> np.ndarray:

@@ -273,13 +273,12 @@ def route_roadblocks(record: SceneRecord, lanes: Sequence[_Lane]) -> List[str]:
     # are near it there, and listing them broke the route for NAVSIM (PDM's route correction stops at the first
     # two roadblocks that do not connect, so the exit lane of a turn counted as oncoming traffic, DDC < 1)
     group_of = {lane.fid: lane.group for lane in lanes}
-    plain = [(s, lane.group) for s, lane in hits if not lane.is_connector]
-    on_route = {group for _, group in plain}
+    plain = [s for s, lane in hits if not lane.is_connector]  # sorted: the route's lanes, in driving order
+    on_route = {lane.group for _, lane in hits if not lane.is_connector}
     ordered = []
     for position, lane in hits:
         if lane.is_connector:
-            before = any(s < position for s, _ in plain)
-            after = any(s > position for s, _ in plain)
+            before, after = bool(plain) and plain[0] < position, bool(plain) and plain[-1] > position
             if (before and group_of.get(lane.exit_lane) not in on_route) or (
                 after and group_of.get(lane.entry_lane) not in on_route
             ):

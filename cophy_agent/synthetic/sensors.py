@@ -27,13 +27,13 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from cophy_agent.config import SyntheticWorldConfig
+from cophy_agent.config import NAVSIM_CAMERAS, SyntheticWorldConfig
 
 # ----------------------------------------------------------------------------------------------
 # Public constants
 # ----------------------------------------------------------------------------------------------
 
-CAMERA_NAMES: tuple[str, ...] = ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0")
+CAMERA_NAMES: tuple[str, ...] = NAVSIM_CAMERAS
 """The eight OpenScene cameras, in NAVSIM order."""
 
 CAMERA_YAWS_DEG: dict[str, float] = {
