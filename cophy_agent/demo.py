@@ -39,6 +39,7 @@ def run_demo(
     from cophy_agent import viz
     from cophy_agent.cli import one_per_family, scene_items, split_counts
     from cophy_agent.cognition.intent import INTENT_COMMANDS
+    from cophy_agent.data.dataset import cached_dataset
     from cophy_agent.data.features import CoPhyFeatureBuilder
     from cophy_agent.data.vocabulary import load_vocabulary
     from cophy_agent.eval.imagination import example_scene, imagination_metrics
@@ -47,7 +48,6 @@ def run_demo(
     from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
     from cophy_agent.synthetic.world import generate_record
     from cophy_agent.training.pipeline import evaluate_agent, expert_metrics, prepare, train_planner
-    from cophy_agent.training.train import cached_dataset
 
     progress = not quiet
     counts = split_counts(scenes, (0.8, 0.1, 0.1))

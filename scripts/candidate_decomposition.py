@@ -25,10 +25,10 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print JSON instead of markdown")
     args = parser.parse_args()
 
+    from cophy_agent.data.dataset import cached_dataset
     from cophy_agent.eval.candidates import candidate_decomposition, decomposition_markdown
     from cophy_agent.synthetic.storage import SyntheticDataset
     from cophy_agent.training.pipeline import cache_dir_for, load_trained_agent
-    from cophy_agent.training.train import cached_dataset
 
     data = SyntheticDataset(args.data)
     agent = load_trained_agent(args.checkpoint)

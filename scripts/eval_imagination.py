@@ -17,11 +17,11 @@ import sys
 
 def main(argv=None) -> int:
     from cophy_agent import viz
+    from cophy_agent.data.dataset import cached_dataset
     from cophy_agent.eval.imagination import example_scene, imagination_markdown, imagination_metrics
     from cophy_agent.io_utils import atomic_write_text
     from cophy_agent.synthetic.storage import SyntheticDataset
     from cophy_agent.training.pipeline import cache_dir_for, load_trained_agent
-    from cophy_agent.training.train import cached_dataset
 
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter

@@ -75,3 +75,24 @@ class SceneFeatureTargetDataset(torch.utils.data.Dataset):
         for b in self.target_builders:
             targets.update(b.compute_targets(scene))
         return features, targets
+
+
+class InMemoryDataset(torch.utils.data.Dataset):
+    """All samples of a dataset loaded once (small synthetic sets: no gzip decoding per step)."""
+
+    def __init__(self, dataset: torch.utils.data.Dataset):
+        self.samples = [dataset[i] for i in range(len(dataset))]
+        self.tokens = list(getattr(dataset, "tokens", []))
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, idx):
+        return self.samples[idx]
+
+
+def cached_dataset(agent, cache_dir: str, tokens: Sequence[str], in_memory: bool = False) -> torch.utils.data.Dataset:
+    """The (features, targets) of ``tokens`` read from the NAVSIM-layout cache ``cache_dir`` with ``agent``'s
+    feature and target builders; loaded once into memory with ``in_memory``."""
+    ds = CachedFeatureTargetDataset(cache_dir, agent.get_feature_builders(), agent.get_target_builders(), tokens=tokens)
+    return InMemoryDataset(ds) if in_memory else ds

@@ -51,7 +51,8 @@ from tqdm import tqdm
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig, ProxyScoreConfig
-from cophy_agent.eval.metrics import SceneGeometry, footprints
+from cophy_agent.data.dataset import cached_dataset
+from cophy_agent.eval.metrics import SceneGeometry, footprints, predict
 from cophy_agent.geometry import global_to_local, local_to_global, points_global_to_local, wrap_angle
 from cophy_agent.rl.rewards import comfort_reward, progress_reward
 
@@ -454,9 +455,6 @@ def dataset_proxy_scores(data, split: str, cfg: CoPhyConfig, agent=None, cache_d
     if agent is None:
         predictions = expert_predictions(loader, cfg)
     else:
-        from cophy_agent.eval.metrics import predict
-        from cophy_agent.training.pipeline import cached_dataset
-
         dataset = cached_dataset(agent, cache_dir, data.tokens(split), in_memory=True)
         predictions = predict(agent, dataset, progress=progress)
         cfg = agent.config

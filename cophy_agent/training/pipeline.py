@@ -20,6 +20,7 @@ from cophy_agent.cognition.synthetic_priors import build_caption_priors
 from cophy_agent.cognition.text_encoder import encoder_for_config
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.cache import cache_scenes
+from cophy_agent.data.dataset import cached_dataset
 from cophy_agent.data.features import CoPhyFeatureBuilder
 from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
 from cophy_agent.data.targets import CoPhyTargetBuilder
@@ -30,7 +31,7 @@ from cophy_agent.eval.rewards_eval import gt_reward_metrics
 from cophy_agent.io_utils import atomic_write_text, read_json
 from cophy_agent.synthetic.storage import SyntheticDataset
 from cophy_agent.training.calibrate import apply_threshold, calibrate_threshold, save_selection
-from cophy_agent.training.train import cached_dataset, fit
+from cophy_agent.training.train import fit
 
 
 def config_from_dict(values: Dict) -> CoPhyConfig:

@@ -6,35 +6,15 @@ import dataclasses
 import glob
 import json
 import os
-from typing import Dict, Optional, Sequence
+from typing import Dict, Optional
 
 import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader, Dataset
 
 from cophy_agent.config import is_path_field
-from cophy_agent.data.dataset import CachedFeatureTargetDataset
 from cophy_agent.io_utils import describe_changes
 from cophy_agent.training.lightning_module import AgentLightningModule
-
-
-class InMemoryDataset(Dataset):
-    """All samples of a dataset loaded once (small synthetic sets: no gzip decoding per step)."""
-
-    def __init__(self, dataset: Dataset):
-        self.samples = [dataset[i] for i in range(len(dataset))]
-        self.tokens = list(getattr(dataset, "tokens", []))
-
-    def __len__(self) -> int:
-        return len(self.samples)
-
-    def __getitem__(self, idx):
-        return self.samples[idx]
-
-
-def cached_dataset(agent, cache_dir: str, tokens: Sequence[str], in_memory: bool = False) -> Dataset:
-    ds = CachedFeatureTargetDataset(cache_dir, agent.get_feature_builders(), agent.get_target_builders(), tokens=tokens)
-    return InMemoryDataset(ds) if in_memory else ds
 
 
 def last_checkpoint(out_dir: str) -> Optional[str]:
