@@ -8,15 +8,8 @@ from cophy_agent.cognition.vqa.lingoqa import read_lingoqa
 from cophy_agent.cognition.vqa.llava_style import read_drivegpt4
 from cophy_agent.cognition.vqa.mixing import MixConfig, SourceSpec, mix_sources
 from cophy_agent.cognition.vqa.nuscenes_qa import read_nuscenes_qa
+from cophy_agent.cognition.vqa.readers import READERS
 from cophy_agent.cognition.vqa.schema import Conversation, read_jsonl, write_jsonl
-
-READERS = {
-    "drivelm": read_drivelm,
-    "nuscenes_qa": read_nuscenes_qa,
-    "drama": read_drama,
-    "lingoqa": read_lingoqa,
-    "drivegpt4": read_drivegpt4,
-}
 
 __all__ = [
     "READERS",

@@ -12,6 +12,7 @@ import random
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional
 
+from cophy_agent.cognition.vqa.readers import READERS
 from cophy_agent.cognition.vqa.schema import Conversation
 
 SOURCES = ("drivelm", "nuscenes_qa", "drama", "lingoqa", "drivegpt4")
@@ -83,8 +84,6 @@ def mix_conversations(per_source: Dict[str, List[Conversation]], config: MixConf
 
 def read_source(spec: SourceSpec) -> List[Conversation]:
     """The conversations of one source through its reader."""
-    from cophy_agent.cognition.vqa import READERS
-
     reader = READERS[spec.name]
     if spec.name == "nuscenes_qa":
         return reader(spec.path)
