@@ -7,42 +7,13 @@ import json
 import os
 import sys
 import time
-from typing import List, Optional, Sequence
+from typing import Optional, Sequence
+
+from cophy_agent.cli_common import add_scene_arguments, parse_camera_hw, parse_split_fractions
+from cophy_agent.synthetic.scene_items import one_per_family, scene_items
+from cophy_agent.synthetic.splits import split_counts
 
 DEFAULT_OUT = os.path.join("outputs", "demo")
-
-
-def _hw(text: str):
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--camera-hw must look like 1080x1920 (height x width), got {text!r}"
-        ) from None
-    if h <= 0 or w <= 0:
-        raise argparse.ArgumentTypeError(f"--camera-hw must be positive, got {text!r}")
-    return (h, w)
-
-
-def _fractions(text: str):
-    try:
-        parts = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--split-fractions must be three numbers like 0.8,0.1,0.1, got {text!r}"
-        ) from None
-    if len(parts) != 3 or any(p < 0 for p in parts) or sum(parts) <= 0:
-        raise argparse.ArgumentTypeError(f"--split-fractions needs three non-negative numbers, got {text!r}")
-    return tuple(p / sum(parts) for p in parts)
-
-
-def split_counts(total: int, fractions) -> dict:
-    """Scene counts per split (train gets the rounding remainder)."""
-    if total <= 0:
-        raise ValueError(f"--scenes must be positive, got {total}")
-    val = int(round(total * fractions[1]))
-    test = int(round(total * fractions[2]))
-    return {"train": total - val - test, "val": val, "test": test}
 
 
 def _sensor_config(kind: str, cophy_cfg):
@@ -154,37 +125,6 @@ def cmd_vocab(args) -> int:
         )
     )
     return 0
-
-
-def scene_items(data, records: Sequence, cfg):
-    """Features, targets, title and description of the given scene records of ``data``, for pictures."""
-    from cophy_agent.synthetic.storage import DiskSensorSource
-    from cophy_agent.synthetic.world import record_to_scene
-
-    fb, tb = _builders(cfg)
-    items = []
-    for record in records:
-        scene = record_to_scene(record, data.world_config, fb[0].sensor_config(), DiskSensorSource(data.root))
-        items.append(
-            {
-                "features": fb[0].compute_features(scene.get_agent_input()),
-                "targets": tb[0].compute_targets(scene),
-                "title": f"{record.family} ({record.token})",
-                "description": record.description,
-                "record": record,
-            }
-        )
-    return items
-
-
-def one_per_family(records) -> List:
-    """The first record of each scenario family, in order."""
-    seen, picked = set(), []
-    for r in records:
-        if r.family not in seen:
-            seen.add(r.family)
-            picked.append(r)
-    return picked
 
 
 def cmd_viz(args) -> int:
@@ -394,8 +334,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--scenes", type=int, required=True, help="total number of scenes over the splits")
     p.add_argument("--seed", type=int, default=0, help="world seed: the same seed gives the same scenes")
-    p.add_argument("--split-fractions", type=_fractions, default=(0.8, 0.1, 0.1), help="train,val,test")
-    p.add_argument("--camera-hw", type=_hw, default=(1080, 1920), help="camera size HxW (OpenScene: 1080x1920)")
+    p.add_argument("--split-fractions", type=parse_split_fractions, default=(0.8, 0.1, 0.1), help="train,val,test")
+    p.add_argument(
+        "--camera-hw", type=parse_camera_hw, default=(1080, 1920), help="camera size HxW (OpenScene: 1080x1920)"
+    )
     p.add_argument(
         "--sensors",
         default="agent",
@@ -424,8 +366,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--data", help="synthetic dataset folder")
     p.add_argument("--split", default="train", help="the synthetic dataset's split (with --data)")
-    from cophy_agent.cli_common import add_scene_arguments
-
     add_scene_arguments(p, "the logged human's trajectories", logs_default="train")
     p.add_argument("--cache", help="NAVSIM-layout feature cache folder")
     p.add_argument("--target-name", default="cophy_target", help="target builder file name in the cache")
@@ -497,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="budget of the GRPO stage after CoPhy's IL",
     )
     p.add_argument("--seed", type=int, default=0, help="world and training seed")
-    p.add_argument("--camera-hw", type=_hw, default=(270, 480), help="camera size HxW for the demo world")
+    p.add_argument("--camera-hw", type=parse_camera_hw, default=(270, 480), help="camera size HxW for the demo world")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 

@@ -1,8 +1,38 @@
-"""Argument groups shared by the CLI's subcommands (no heavy imports: ``cophy --help`` stays fast)."""
+"""Argument groups and argument types shared by the CLI's subcommands and scripts (no heavy imports: ``cophy
+--help`` stays fast)."""
 
 from __future__ import annotations
 
+import argparse
+from typing import Tuple
+
 from cophy_agent.config import NAVSIM_LOG_SETS
+
+
+def parse_camera_hw(text: str) -> Tuple[int, int]:
+    """``--camera-hw HxW`` (e.g. ``1080x1920``) as (height, width); an argparse type."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--camera-hw must look like 1080x1920 (height x width), got {text!r}"
+        ) from None
+    if h <= 0 or w <= 0:
+        raise argparse.ArgumentTypeError(f"--camera-hw must be positive, got {text!r}")
+    return (h, w)
+
+
+def parse_split_fractions(text: str) -> Tuple[float, float, float]:
+    """``--split-fractions train,val,test`` (e.g. ``0.8,0.1,0.1``) normalised to sum to 1; an argparse type."""
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--split-fractions must be three numbers like 0.8,0.1,0.1, got {text!r}"
+        ) from None
+    if len(parts) != 3 or any(p < 0 for p in parts) or sum(parts) <= 0:
+        raise argparse.ArgumentTypeError(f"--split-fractions needs three non-negative numbers, got {text!r}")
+    return tuple(p / sum(parts) for p in parts)
 
 
 def add_scene_arguments(parser, what: str, logs_default: str) -> None:

@@ -37,7 +37,6 @@ def run_demo(
     quiet: bool = False,
 ) -> Dict:
     from cophy_agent import viz
-    from cophy_agent.cli import one_per_family, scene_items, split_counts
     from cophy_agent.cognition.intent import INTENT_COMMANDS
     from cophy_agent.data.dataset import cached_dataset
     from cophy_agent.data.features import CoPhyFeatureBuilder
@@ -45,6 +44,8 @@ def run_demo(
     from cophy_agent.eval.imagination import example_scene, imagination_metrics
     from cophy_agent.eval.intent_eval import intent_report, plan_with_commands
     from cophy_agent.eval.rewards_eval import reward_agreement
+    from cophy_agent.synthetic.scene_items import one_per_family, scene_items
+    from cophy_agent.synthetic.splits import small_world_prototypes, split_counts
     from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
     from cophy_agent.synthetic.world import generate_record
     from cophy_agent.training.pipeline import evaluate_agent, expert_metrics, prepare, train_planner
@@ -52,8 +53,7 @@ def run_demo(
     progress = not quiet
     counts = split_counts(scenes, (0.8, 0.1, 0.1))
     # the tiny preset's N = 64 prototypes, fewer for small worlds (k-means needs several trajectories per cluster)
-    num_prototypes = min(CoPhyConfig.tiny().num_prototypes, max(8, counts["train"] // 4))
-    cfg = CoPhyConfig.tiny(num_prototypes=num_prototypes)
+    cfg = CoPhyConfig.tiny(num_prototypes=small_world_prototypes(counts["train"]))
     world = SyntheticWorldConfig(camera_hw=camera_hw)
     fig_dir = os.path.join(out, "figures")
 

@@ -17,7 +17,7 @@ import json
 import sys
 
 from cophy_agent.bench.navsim_official import NavsimEnv, OfficialBenchmark, markdown_table
-from cophy_agent.cli import _fractions
+from cophy_agent.cli_common import parse_split_fractions
 
 
 def main(argv=None) -> int:
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
         envs,
         scenes=a.scenes,
         seed=a.seed,
-        fractions=_fractions(a.split_fractions),
+        fractions=parse_split_fractions(a.split_fractions),
         epochs=a.epochs,
         batch_size=a.batch_size,
         num_prototypes=a.num_prototypes,

@@ -25,6 +25,7 @@ import numpy as np
 
 from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
 from cophy_agent.io_utils import atomic_write_text, describe_changes, read_json
+from cophy_agent.synthetic.splits import small_world_prototypes, split_counts
 
 NO_FILTER = -1.01  # psi below every cosine: the cognitive score never filters
 
@@ -91,7 +92,6 @@ def run_ablation(
 ) -> Dict:
     """Train and score every (row, seed); write ``out/results.json``, ``out/results.md`` and ``out/ablation.png``.
     ``overrides``: CoPhyConfig fields set on the tiny preset for every row (``cophy bench ablation --set``)."""
-    from cophy_agent.cli import split_counts
     from cophy_agent.data.features import CoPhyFeatureBuilder
     from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
     from cophy_agent.training.pipeline import evaluate_agent, prepare, train_planner
@@ -106,7 +106,7 @@ def run_ablation(
             rows.insert(rows.index(r), base)
     counts = split_counts(scenes, (0.8, 0.1, 0.1))
     base_values = dict(
-        num_prototypes=min(CoPhyConfig.tiny().num_prototypes, max(8, counts["train"] // 4)),
+        num_prototypes=small_world_prototypes(counts["train"]),
         max_epochs=epochs,
         batch_size=batch_size,  # small batches: more updates for the same compute at this budget
         rl_max_epochs=rl_epochs,

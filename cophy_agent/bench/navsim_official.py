@@ -30,6 +30,8 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from cophy_agent.synthetic.splits import split_counts
+
 ROOT = Path(__file__).resolve().parents[2]  # the repository (scripts/ live there)
 REFERENCE_AGENTS = ("constant_velocity_agent", "human_agent")  # scored, not trained
 COPHY_AGENT = "cophy_tiny"
@@ -104,8 +106,6 @@ class OfficialBenchmark:
         self.cophy_overrides = list(cophy_overrides)
         self.progress = progress
         self.trained, self.references = tuple(trained), tuple(references)
-        from cophy_agent.cli import split_counts
-
         self.counts = split_counts(scenes, tuple(fractions))
         if self.counts["train"] < num_prototypes:
             raise ValueError(
