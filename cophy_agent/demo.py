@@ -36,43 +36,78 @@ def run_demo(
     rl_minutes: float = 6.0,
     quiet: bool = False,
 ) -> Dict:
-    from cophy_agent import viz
-    from cophy_agent.cognition.intent import INTENT_COMMANDS
-    from cophy_agent.data.dataset import cached_dataset
-    from cophy_agent.data.features import CoPhyFeatureBuilder
+    """The demo's steps in order (see the module docstring); returns the results without per-family rows and
+    the summary."""
     from cophy_agent.data.vocabulary import load_vocabulary
-    from cophy_agent.eval.imagination import example_scene, imagination_metrics
-    from cophy_agent.eval.intent_eval import intent_report, plan_with_commands
-    from cophy_agent.eval.rewards_eval import reward_agreement
-    from cophy_agent.synthetic.scene_items import one_per_family, scene_items
     from cophy_agent.synthetic.splits import small_world_prototypes, split_counts
-    from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
-    from cophy_agent.synthetic.world import generate_record
-    from cophy_agent.training.pipeline import evaluate_agent, expert_metrics, prepare, train_planner
+    from cophy_agent.training.pipeline import prepare
 
     progress = not quiet
     counts = split_counts(scenes, (0.8, 0.1, 0.1))
     # the tiny preset's N = 64 prototypes, fewer for small worlds (k-means needs several trajectories per cluster)
     cfg = CoPhyConfig.tiny(num_prototypes=small_world_prototypes(counts["train"]))
     world = SyntheticWorldConfig(camera_hw=camera_hw)
-    fig_dir = os.path.join(out, "figures")
 
     # 1. the world
+    data, synth, sim_rate = _write_world(out, world, seed, counts, cfg, progress)
+    # 2. priors, cache, vocabulary
+    prepared = prepare(data, cfg, data.splits, progress=progress)
+    vocab = load_vocabulary(prepared["vocab_path"])
+    # 3. train the planners on the same data for the same number of epochs, then GRPO from CoPhy's IL checkpoint
+    runs = _train_planners(data, cfg, prepared, out, seed, minutes, rl_minutes, progress)
+    # 4. evaluate on the test split
+    results, predictions, test_set = _evaluate(runs, data, cfg, prepared, progress)
+    atomic_write_text(os.path.join(out, "results.json"), json.dumps(results, indent=2))
+    # 5. pictures
+    pictures = _pictures(runs, data, cfg, vocab, test_set, predictions, os.path.join(out, "figures"))
+
+    families = collections.Counter(r.family for split in data.splits for r in data.records(split))
+    summary = {
+        "navsim_backend": nav.backend(),
+        "seed": seed,
+        "scenes": counts,
+        "families": dict(sorted(families.items())),
+        "camera_hw": list(camera_hw),
+        "simulation_scenes_per_second": round(sim_rate, 1),
+        "dataset_scenes_per_second": round(synth["scenes_per_second"], 1),
+        "prepare_seconds": {k: round(v, 1) for k, v in prepared["timings"].items()},
+        "vocabulary_shape": list(vocab.shape),
+        "pictures": {k: os.path.relpath(v, out) for k, v in pictures.items()},
+    }
+    atomic_write_text(os.path.join(out, "summary.json"), json.dumps(summary, indent=2))
+    atomic_write_text(os.path.join(out, "report.md"), _report(summary, results))
+    return {
+        "results": {k: {m: v for m, v in r.items() if m != "per_family"} for k, r in results.items()},
+        "summary": summary,
+    }
+
+
+def _write_world(out: str, world: SyntheticWorldConfig, seed: int, counts: Dict, cfg: CoPhyConfig, progress: bool):
+    """The simulation rate (scenes per second, timed on another seed) and the dataset written to ``out/data``:
+    returns (the SyntheticDataset, write_dataset's statistics, the simulation rate)."""
+    from cophy_agent.data.features import CoPhyFeatureBuilder
+    from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
+    from cophy_agent.synthetic.world import generate_record
+
     t0 = time.perf_counter()
-    probe = min(100, scenes)
+    probe = min(100, sum(counts.values()))
     for i in range(probe):
         generate_record(world, seed + 1_000_003, "train", i)  # another seed: timing only
     sim_rate = probe / (time.perf_counter() - t0)
     synth = write_dataset(
         os.path.join(out, "data"), world, seed, counts, CoPhyFeatureBuilder(cfg).sensor_config(), progress=progress
     )
-    data = SyntheticDataset(os.path.join(out, "data"))
+    return SyntheticDataset(os.path.join(out, "data")), synth, sim_rate
 
-    # 2. priors, cache, vocabulary
-    prepared = prepare(data, cfg, data.splits, progress=progress)
-    vocab = load_vocabulary(prepared["vocab_path"])
 
-    # 3. train the planners on the same data for the same number of epochs
+def _train_planners(
+    data, cfg: CoPhyConfig, prepared: Dict, out: str, seed: int, minutes: float, rl_minutes: float, progress: bool
+) -> Dict[str, Dict]:
+    """Every planner trained on the same data for the same number of epochs (``BUDGET_SHARES`` of ``minutes``
+    as a safety stop), constant velocity, and ``cophy_rl``: GRPO of the refiner from the CoPhy IL checkpoint
+    (frozen encoder, world model, decoder and scorers).  Returns kind -> train_planner's info."""
+    from cophy_agent.training.pipeline import train_planner
+
     torch.manual_seed(seed)
     runs = {}
     for kind, share in BUDGET_SHARES.items():
@@ -89,7 +124,6 @@ def run_demo(
     runs["constant_velocity"] = train_planner(
         "constant_velocity", data, cfg, os.path.join(out, "runs", "cv"), prepared, seed=seed, progress=progress
     )
-    # 3b. GRPO of the refiner from the IL checkpoint (frozen encoder, world model, decoder and scorers)
     rl_cfg = cfg.replace(stage="rl", rl_init_checkpoint=runs["cophy"]["last_checkpoint"], **DEMO_RL)
     runs["cophy_rl"] = train_planner(
         "cophy",
@@ -101,8 +135,20 @@ def run_demo(
         seed=seed,
         progress=progress,
     )
+    return runs
 
-    # 4. evaluate on the test split
+
+def _evaluate(runs: Dict[str, Dict], data, cfg: CoPhyConfig, prepared: Dict, progress: bool):
+    """Every planner and the expert on the test split (open-loop metrics, raster driving score, proxy, training
+    facts), the imagined-vs-ground-truth reward agreement, CoPhy IL's world-model metrics and the intent report.
+    Returns (results, predictions: kind -> token -> (8, 3) poses, the in-memory test set)."""
+    from cophy_agent.cognition.intent import INTENT_COMMANDS
+    from cophy_agent.data.dataset import cached_dataset
+    from cophy_agent.eval.imagination import imagination_metrics
+    from cophy_agent.eval.intent_eval import intent_report, plan_with_commands
+    from cophy_agent.eval.rewards_eval import reward_agreement
+    from cophy_agent.training.pipeline import evaluate_agent, expert_metrics
+
     results = {"expert": expert_metrics(data, "test", cfg)}
     predictions = {}
     for kind in ("constant_velocity", "ego_status_mlp", "transfuser_style", "cophy", "cophy_rl"):
@@ -124,9 +170,16 @@ def run_demo(
     results["cophy"]["world_model"] = imagination_metrics(runs["cophy"]["agent"], test_set, progress=progress)
     plans = plan_with_commands(runs["cophy"]["agent"], test_set, INTENT_COMMANDS, progress=progress)
     results["intent"] = intent_report(plans, data.loader("test"), cfg)
-    atomic_write_text(os.path.join(out, "results.json"), json.dumps(results, indent=2))
+    return results, predictions, test_set
 
-    # 5. pictures
+
+def _pictures(runs, data, cfg: CoPhyConfig, vocab, test_set, predictions: Dict, fig_dir: str) -> Dict[str, str]:
+    """The demo's figures in ``fig_dir``: families, vocabulary, CoPhy IL's plan per family, the world model's
+    imagination and the three test scenes whose plan GRPO moved most.  Returns name -> file."""
+    from cophy_agent import viz
+    from cophy_agent.eval.imagination import example_scene
+    from cophy_agent.synthetic.scene_items import one_per_family, scene_items
+
     test_records = data.records("test")
     pictures = {}
     items = scene_items(data, one_per_family(test_records), cfg)
@@ -147,12 +200,21 @@ def run_demo(
     scene = example_scene(cophy, test_set)
     fig = viz.imagination_figure(scene["truth"], scene["imagined"], scene["trajectories"], scene["labels"], cfg)
     pictures["imagination"] = viz.save(fig, os.path.join(fig_dir, "imagination.png"))
+    pictures.update(_rl_changed_pictures(data, cfg, predictions, {r.token: r for r in test_records}, fig_dir))
+    return pictures
+
+
+def _rl_changed_pictures(data, cfg: CoPhyConfig, predictions: Dict, by_token: Dict, fig_dir: str) -> Dict[str, str]:
+    """Expert, CoPhy IL and CoPhy IL+RL on the three test scenes whose last planned pose GRPO moved most:
+    ``rl_changed_<i>`` -> file."""
+    from cophy_agent import viz
+    from cophy_agent.synthetic.scene_items import scene_items
 
     changed = sorted(
         predictions["cophy"],
         key=lambda t: -float(abs(predictions["cophy"][t][-1, :2] - predictions["cophy_rl"][t][-1, :2]).sum()),
     )[:3]
-    by_token = {r.token: r for r in test_records}
+    pictures = {}
     for item in scene_items(data, [by_token[t] for t in changed], cfg):
         token = item["record"].token
         fig = viz.comparison_figure(
@@ -165,29 +227,8 @@ def run_demo(
             cfg,
             title=f"{item['record'].family}: IL vs IL+RL",
         )
-        pictures[f"rl_changed_{len([k for k in pictures if k.startswith('rl_changed')])}"] = viz.save(
-            fig, os.path.join(fig_dir, f"rl_changed_{token[:8]}.png")
-        )
-
-    families = collections.Counter(r.family for split in data.splits for r in data.records(split))
-    summary = {
-        "navsim_backend": nav.backend(),
-        "seed": seed,
-        "scenes": counts,
-        "families": dict(sorted(families.items())),
-        "camera_hw": list(camera_hw),
-        "simulation_scenes_per_second": round(sim_rate, 1),
-        "dataset_scenes_per_second": round(synth["scenes_per_second"], 1),
-        "prepare_seconds": {k: round(v, 1) for k, v in prepared["timings"].items()},
-        "vocabulary_shape": list(vocab.shape),
-        "pictures": {k: os.path.relpath(v, out) for k, v in pictures.items()},
-    }
-    atomic_write_text(os.path.join(out, "summary.json"), json.dumps(summary, indent=2))
-    atomic_write_text(os.path.join(out, "report.md"), _report(summary, results))
-    return {
-        "results": {k: {m: v for m, v in r.items() if m != "per_family"} for k, r in results.items()},
-        "summary": summary,
-    }
+        pictures[f"rl_changed_{len(pictures)}"] = viz.save(fig, os.path.join(fig_dir, f"rl_changed_{token[:8]}.png"))
+    return pictures
 
 
 def _report(s: Dict, results: Dict) -> str:

@@ -94,16 +94,8 @@ def run_ablation(
     ``overrides``: CoPhyConfig fields set on the tiny preset for every row (``cophy bench ablation --set``)."""
     from cophy_agent.data.features import CoPhyFeatureBuilder
     from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
-    from cophy_agent.training.pipeline import evaluate_agent, prepare, train_planner
 
-    rows = list(rows or ROWS)
-    unknown = [r for r in rows if r not in ROWS]
-    if unknown:
-        raise ValueError(f"unknown ablation rows {unknown}; known: {list(ROWS)}")
-    for r in rows:  # RL rows need their IL row
-        base = ROWS[r].get("base")
-        if base and base not in rows:
-            rows.insert(rows.index(r), base)
+    rows = rows_with_bases(rows)
     counts = split_counts(scenes, (0.8, 0.1, 0.1))
     base_values = dict(
         num_prototypes=small_world_prototypes(counts["train"]),
@@ -139,40 +131,9 @@ def run_ablation(
     t_start = time.perf_counter()
     for seed in seeds:
         for name in list(baselines) + rows:
-            run_dir = os.path.join(out, "runs", name, f"seed{seed}")
-            done = os.path.join(run_dir, "metrics.json")
-            if not os.path.isfile(done):
-                spec = ROWS.get(name, {})
-                if "base" in spec:
-                    il_ckpt = os.path.join(out, "runs", spec["base"], f"seed{seed}", "checkpoints", "last.ckpt")
-                    cfg = base_cfg.replace(stage="rl", rl_init_checkpoint=il_ckpt, **spec["rl"])
-                else:
-                    cfg = base_cfg.replace(**spec.get("il", {}))
-                prepared = prepare(data, cfg, data.splits, progress=progress)
-                kind = name if name in BASELINES else "cophy"
-                info = train_planner(
-                    kind,
-                    data,
-                    cfg,
-                    run_dir,
-                    prepared,
-                    seed=seed,
-                    progress=progress,
-                    calibrate=spec.get("calibrate", True),
-                )
-                metrics = evaluate_agent(info["agent"], data, "test", prepared["cache_dir"])
-                metrics.pop("per_family", None)
-                atomic_write_text(done, json.dumps(metrics, indent=2))
+            done = _run_row(out, name, seed, data, base_cfg, progress)
             results.setdefault(name, []).append(_flatten(read_json(done)))
-    summary = {
-        name: {
-            key: {"mean": float(np.mean([r[key] for r in runs])), "std": float(np.std([r[key] for r in runs], ddof=1))}
-            if len(runs) > 1
-            else {"mean": runs[0][key], "std": 0.0}
-            for key in runs[0]
-        }
-        for name, runs in results.items()
-    }
+    summary = summarise_seeds(results)
     meta = {
         "scenes": counts,
         "seeds": list(seeds),
@@ -192,6 +153,59 @@ def run_ablation(
     atomic_write_text(os.path.join(out, "results.md"), results_markdown(summary, meta, verdicts))
     plot_ablation(summary, os.path.join(out, "ablation.png"))
     return {"meta": meta, "rows": summary, "steps": verdicts}
+
+
+def rows_with_bases(rows: Optional[Sequence[str]]) -> List[str]:
+    """The rows to run (default: all of ``ROWS``), each RL row's IL row inserted before it where missing; an
+    unknown row raises."""
+    rows = list(rows or ROWS)
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        raise ValueError(f"unknown ablation rows {unknown}; known: {list(ROWS)}")
+    for r in rows:  # RL rows need their IL row
+        base = ROWS[r].get("base")
+        if base and base not in rows:
+            rows.insert(rows.index(r), base)
+    return rows
+
+
+def _run_row(out: str, name: str, seed: int, data, base_cfg: CoPhyConfig, progress: bool) -> str:
+    """Train row (or baseline) ``name`` with ``seed`` into ``out/runs/<name>/seed<seed>`` and score it on the test
+    split, unless its ``metrics.json`` exists (a resumed ablation); returns that file."""
+    from cophy_agent.training.pipeline import evaluate_agent, prepare, train_planner
+
+    run_dir = os.path.join(out, "runs", name, f"seed{seed}")
+    done = os.path.join(run_dir, "metrics.json")
+    if os.path.isfile(done):
+        return done
+    spec = ROWS.get(name, {})
+    if "base" in spec:
+        il_ckpt = os.path.join(out, "runs", spec["base"], f"seed{seed}", "checkpoints", "last.ckpt")
+        cfg = base_cfg.replace(stage="rl", rl_init_checkpoint=il_ckpt, **spec["rl"])
+    else:
+        cfg = base_cfg.replace(**spec.get("il", {}))
+    prepared = prepare(data, cfg, data.splits, progress=progress)
+    kind = name if name in BASELINES else "cophy"
+    info = train_planner(
+        kind, data, cfg, run_dir, prepared, seed=seed, progress=progress, calibrate=spec.get("calibrate", True)
+    )
+    metrics = evaluate_agent(info["agent"], data, "test", prepared["cache_dir"])
+    metrics.pop("per_family", None)
+    atomic_write_text(done, json.dumps(metrics, indent=2))
+    return done
+
+
+def summarise_seeds(results: Dict[str, List[Dict]]) -> Dict[str, Dict[str, Dict[str, float]]]:
+    """Row -> key -> mean and sample std (ddof 1; 0 for a single seed) over the rows' per-seed numbers."""
+    return {
+        name: {
+            key: {"mean": float(np.mean([r[key] for r in runs])), "std": float(np.std([r[key] for r in runs], ddof=1))}
+            if len(runs) > 1
+            else {"mean": runs[0][key], "std": 0.0}
+            for key in runs[0]
+        }
+        for name, runs in results.items()
+    }
 
 
 # a paired difference this small (half a PDMS point) counts as no change: RL rows that barely move the plans
