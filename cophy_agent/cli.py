@@ -322,10 +322,8 @@ class _SubcommandParser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cophy", description="CoPhy agent for NAVSIM: data, training, evaluation")
-    sub = parser.add_subparsers(dest="verb", required=True, parser_class=_SubcommandParser)
-
+def _add_synth_parser(sub) -> None:
+    """``cophy synth``: write a synthetic world's scenes (cophy's format and / or NAVSIM's)."""
     p = sub.add_parser("synth", help="write a synthetic NAVSIM-shaped dataset to disk")
     p.add_argument("--out", help="output folder (cophy's format)")
     p.add_argument(
@@ -347,6 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_synth)
 
+
+def _add_cache_parser(sub) -> None:
+    """``cophy cache``: the feature / target cache of a synthetic dataset."""
     p = sub.add_parser("cache", help="build the feature/target cache (NAVSIM layout) of a synthetic dataset")
     p.add_argument("--data", required=True, help="synthetic dataset folder from `cophy synth`")
     p.add_argument(
@@ -361,6 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_cache)
 
+
+def _add_vocab_parser(sub) -> None:
+    """``cophy vocab``: the k-means trajectory vocabulary."""
     p = sub.add_parser(
         "vocab", help="k-means trajectory vocabulary (N, 8, 3) from NAVSIM logs, a synthetic dataset or a cache"
     )
@@ -374,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output .npy (a .json with provenance is written beside it)")
     p.set_defaults(func=cmd_vocab)
 
+
+def _add_viz_parser(sub) -> None:
+    """``cophy viz``: pictures of scenes and of a vocabulary."""
     p = sub.add_parser("viz", help="PNG pictures of scenes (BEV now/future, expert, cameras) and the vocabulary")
     p.add_argument("--data", required=True, help="synthetic dataset folder from `cophy synth`")
     p.add_argument("--split", default="test", help="split the scenes come from")
@@ -384,6 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_viz)
 
+
+def _add_train_parser(sub) -> None:
+    """``cophy train``: train a planner on a synthetic dataset."""
     p = sub.add_parser("train", help="train a planner (CoPhy or a baseline) on a synthetic dataset")
     p.add_argument("--data", required=True, help="dataset folder from `cophy synth`")
     p.add_argument("--out", required=True, help="run folder: config.json, checkpoints/, tensorboard/")
@@ -402,6 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)
 
+
+def _add_eval_parser(sub) -> None:
+    """``cophy eval``: open-loop metrics (and the proxy) of checkpoints, untrained planners, the expert."""
     p = sub.add_parser("eval", help="open-loop metrics (L2 1/2/3 s, collision, off-road) on a split")
     p.add_argument("--data", required=True, help="synthetic dataset folder from `cophy synth`")
     p.add_argument("--split", default="test", help="split to evaluate on")
@@ -417,6 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_eval)
 
+
+def _add_demo_parser(sub) -> None:
+    """``cophy demo``: the main job on the embedded synthetic world."""
     p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
     p.add_argument("--out", default=DEFAULT_OUT, help="output folder: data, runs, results.json, report.md, figures")
     p.add_argument("--scenes", type=int, default=1000, help="scenes over train / val / test (80 / 10 / 10 %%)")
@@ -441,11 +457,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 
-    from cophy_agent.cognition.vlm_cli import add_priors_parser, add_vlm_train_parser
 
-    add_vlm_train_parser(sub)  # cophy vlm-train
-    add_priors_parser(sub)  # cophy priors
-
+def _add_bench_parser(sub) -> None:
+    """``cophy bench``: experiments on the synthetic world."""
     p = sub.add_parser("bench", help="experiments on the synthetic world: the paper's ablation table")
     p.add_argument("what", choices=["ablation"], help="the experiment (the paper's ablation table)")
     p.add_argument("--out", default=os.path.join("outputs", "ablation"), help="output folder (resumable)")
@@ -460,8 +474,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_bench)
 
+
+def _add_info_parser(sub) -> None:
+    """``cophy info``: versions and the NAVSIM backend."""
     p = sub.add_parser("info", help="versions and which NAVSIM backend is active")
     p.set_defaults(func=cmd_info)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``cophy`` parser: one subcommand per verb, each with ``func`` set to the verb's ``cmd_*``."""
+    from cophy_agent.cognition.vlm_cli import add_priors_parser, add_vlm_train_parser
+
+    parser = argparse.ArgumentParser(prog="cophy", description="CoPhy agent for NAVSIM: data, training, evaluation")
+    sub = parser.add_subparsers(dest="verb", required=True, parser_class=_SubcommandParser)
+    for add in (
+        _add_synth_parser,
+        _add_cache_parser,
+        _add_vocab_parser,
+        _add_viz_parser,
+        _add_train_parser,
+        _add_eval_parser,
+        _add_demo_parser,
+    ):
+        add(sub)
+    add_vlm_train_parser(sub)  # cophy vlm-train
+    add_priors_parser(sub)  # cophy priors
+    _add_bench_parser(sub)
+    _add_info_parser(sub)
     return parser
 
 

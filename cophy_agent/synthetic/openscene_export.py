@@ -309,115 +309,139 @@ def _boundaries(lane: _Lane, next_fid: _FidCounter) -> List[Tuple[int, LineStrin
     return out
 
 
+# the nuPlan vector layers written to map.gpkg, in order
+MAP_LAYERS = (
+    "lanes_polygons",
+    "lane_groups_polygons",
+    "lane_connectors",
+    "gen_lane_connectors_scaled_width_polygons",
+    "lane_group_connectors",
+    "baseline_paths",
+    "boundaries",
+    "intersections",
+    "stop_polygons",
+    "crosswalks",
+    "walkways",
+    "carpark_areas",
+    "generic_drivable_areas",
+    "road_segments",
+)
+# the map elements written as polygon layers: element layer -> nuPlan layer
+_ELEMENT_LAYERS = {
+    roads.INTERSECTION: "intersections",
+    roads.CROSSWALK: "crosswalks",
+    roads.WALKWAY: "walkways",
+    roads.STOP_LINE: "stop_polygons",
+}
+
+
 def map_tables(records: Sequence[SceneRecord], first_fid: int) -> Tuple[Dict[str, List[dict]], Dict[str, List[str]]]:
     """Rows of every nuPlan vector layer for the records of one map, and the route roadblocks per scene token."""
     next_fid = _FidCounter(first_fid)
-    t: Dict[str, List[dict]] = {
-        name: []
-        for name in (
-            "lanes_polygons",
-            "lane_groups_polygons",
-            "lane_connectors",
-            "gen_lane_connectors_scaled_width_polygons",
-            "lane_group_connectors",
-            "baseline_paths",
-            "boundaries",
-            "intersections",
-            "stop_polygons",
-            "crosswalks",
-            "walkways",
-            "carpark_areas",
-            "generic_drivable_areas",
-            "road_segments",
-        )
-    }
+    t: Dict[str, List[dict]] = {name: [] for name in MAP_LAYERS}
     routes: Dict[str, List[str]] = {}
     for record in records:
         lanes = build_lane_graph(record, next_fid)
-        by_fid = {lane.fid: lane for lane in lanes}
-        intersections = [e for e in record.map_elements if e.layer == roads.INTERSECTION]
-        intersection_fid = int(intersections[0].id) if intersections else -1
         groups: Dict[int, List[_Lane]] = {}
         for lane in lanes:
             groups.setdefault(lane.group, []).append(lane)
-            (left_fid, left), (right_fid, right) = _boundaries(lane, next_fid)
-            t["boundaries"] += [{"fid": left_fid, "geometry": left}, {"fid": right_fid, "geometry": right}]
-            t["baseline_paths"].append(
-                {
-                    "fid": next_fid(),
-                    "lane_fid": -1 if lane.is_connector else lane.fid,
-                    "lane_connector_fid": lane.fid if lane.is_connector else -1,
-                    "geometry": LineString(lane.centerline),
-                }
-            )
-            common = {"speed_limit_mps": SPEED_LIMIT_MPS}
-            if lane.is_connector:
-                t["lane_connectors"].append(
-                    {
-                        "fid": lane.fid,
-                        "exit_lane_fid": lane.exit_lane,
-                        "entry_lane_fid": lane.entry_lane,
-                        "lane_group_connector_fid": lane.group,
-                        "traffic_light_stop_line_fids": "",
-                        **common,
-                        "geometry": LineString(lane.centerline),
-                    }
-                )
-                t["gen_lane_connectors_scaled_width_polygons"].append(
-                    {
-                        "fid": next_fid(),
-                        "lane_connector_fid": lane.fid,
-                        "left_boundary_fid": left_fid,
-                        "right_boundary_fid": right_fid,
-                        "geometry": lane.polygon,
-                    }
-                )
-            else:
-                t["lanes_polygons"].append(
-                    {
-                        "fid": lane.fid,
-                        "lane_fid": lane.fid,
-                        "lane_group_fid": lane.group,
-                        "lane_index": lane.lane_index,
-                        "left_boundary_fid": left_fid,
-                        "right_boundary_fid": right_fid,
-                        **common,
-                        "geometry": lane.polygon,
-                    }
-                )
-        for group, members in groups.items():
-            polygon = _as_polygon(unary_union([m.polygon for m in members]))
-            if members[0].is_connector:
-                t["lane_group_connectors"].append(
-                    {
-                        "fid": group,
-                        "from_lane_group_fid": by_fid[members[0].exit_lane].group,
-                        "to_lane_group_fid": by_fid[members[0].entry_lane].group,
-                        "intersection_fid": intersection_fid,
-                        "geometry": polygon,
-                    }
-                )
-            else:
-                t["lane_groups_polygons"].append({"fid": group, "geometry": polygon})
-                t["road_segments"].append({"fid": next_fid(), "geometry": polygon})
-        layer_rows = {
-            roads.INTERSECTION: "intersections",
-            roads.CROSSWALK: "crosswalks",
-            roads.WALKWAY: "walkways",
-            roads.STOP_LINE: "stop_polygons",
-        }
-        for element in record.map_elements:
-            name = layer_rows.get(element.layer)
-            if name is None:
-                continue
-            row = {"fid": int(element.id), "geometry": _as_polygon(Polygon(element.polygon))}
-            if name == "stop_polygons":
-                row["stop_polygon_type_fid"] = 3  # StopLineType.TRAFFIC_LIGHT
-            if name == "intersections":
-                row["intersection_type_fid"] = 1
-            t[name].append(row)
+            _add_lane_rows(t, lane, next_fid)
+        intersections = [e for e in record.map_elements if e.layer == roads.INTERSECTION]
+        intersection_fid = int(intersections[0].id) if intersections else -1
+        _add_group_rows(t, groups, {lane.fid: lane for lane in lanes}, intersection_fid, next_fid)
+        _add_element_rows(t, record)
         routes[record.token] = route_roadblocks(record, [lane for lane in lanes])
     return t, routes
+
+
+def _add_lane_rows(t: Dict[str, List[dict]], lane: _Lane, next_fid: _FidCounter) -> None:
+    """The rows of one lane or lane connector: its two boundaries, its baseline path, and its lane polygon or its
+    connector line and scaled-width polygon (fids drawn in that order)."""
+    (left_fid, left), (right_fid, right) = _boundaries(lane, next_fid)
+    t["boundaries"] += [{"fid": left_fid, "geometry": left}, {"fid": right_fid, "geometry": right}]
+    t["baseline_paths"].append(
+        {
+            "fid": next_fid(),
+            "lane_fid": -1 if lane.is_connector else lane.fid,
+            "lane_connector_fid": lane.fid if lane.is_connector else -1,
+            "geometry": LineString(lane.centerline),
+        }
+    )
+    common = {"speed_limit_mps": SPEED_LIMIT_MPS}
+    if lane.is_connector:
+        t["lane_connectors"].append(
+            {
+                "fid": lane.fid,
+                "exit_lane_fid": lane.exit_lane,
+                "entry_lane_fid": lane.entry_lane,
+                "lane_group_connector_fid": lane.group,
+                "traffic_light_stop_line_fids": "",
+                **common,
+                "geometry": LineString(lane.centerline),
+            }
+        )
+        t["gen_lane_connectors_scaled_width_polygons"].append(
+            {
+                "fid": next_fid(),
+                "lane_connector_fid": lane.fid,
+                "left_boundary_fid": left_fid,
+                "right_boundary_fid": right_fid,
+                "geometry": lane.polygon,
+            }
+        )
+    else:
+        t["lanes_polygons"].append(
+            {
+                "fid": lane.fid,
+                "lane_fid": lane.fid,
+                "lane_group_fid": lane.group,
+                "lane_index": lane.lane_index,
+                "left_boundary_fid": left_fid,
+                "right_boundary_fid": right_fid,
+                **common,
+                "geometry": lane.polygon,
+            }
+        )
+
+
+def _add_group_rows(
+    t: Dict[str, List[dict]],
+    groups: Dict[int, List[_Lane]],
+    by_fid: Dict[int, _Lane],
+    intersection_fid: int,
+    next_fid: _FidCounter,
+) -> None:
+    """One row per lane group (group fid -> its lanes): a lane group connector between the groups its first
+    connector joins, or a lane group polygon and its road segment."""
+    for group, members in groups.items():
+        polygon = _as_polygon(unary_union([m.polygon for m in members]))
+        if members[0].is_connector:
+            t["lane_group_connectors"].append(
+                {
+                    "fid": group,
+                    "from_lane_group_fid": by_fid[members[0].exit_lane].group,
+                    "to_lane_group_fid": by_fid[members[0].entry_lane].group,
+                    "intersection_fid": intersection_fid,
+                    "geometry": polygon,
+                }
+            )
+        else:
+            t["lane_groups_polygons"].append({"fid": group, "geometry": polygon})
+            t["road_segments"].append({"fid": next_fid(), "geometry": polygon})
+
+
+def _add_element_rows(t: Dict[str, List[dict]], record: SceneRecord) -> None:
+    """The record's intersections, crosswalks, walkways and stop lines as polygon rows."""
+    for element in record.map_elements:
+        name = _ELEMENT_LAYERS.get(element.layer)
+        if name is None:
+            continue
+        row = {"fid": int(element.id), "geometry": _as_polygon(Polygon(element.polygon))}
+        if name == "stop_polygons":
+            row["stop_polygon_type_fid"] = 3  # StopLineType.TRAFFIC_LIGHT
+        if name == "intersections":
+            row["intersection_type_fid"] = 1
+        t[name].append(row)
 
 
 def write_map(maps_root: str, location: str, tables: Dict[str, List[dict]]) -> str:
