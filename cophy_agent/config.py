@@ -166,6 +166,22 @@ class CoPhyConfig:
     # Not in the paper (its decoder reads B_k only): off in the paper preset; measured in docs/results.md
     decoder_lidar_skip: bool = False
     decoder_skip_channels: int = 16
+    # agent foresight (model/agent_forecast.py): a CenterNet-style detector on the LiDAR histogram gives the other
+    # agents' boxes now, the previous sweep each box's motion, and the imagined maps' obstacle classes are those
+    # boxes moved to each t_k (NAVSIM replays the other agents from the log: their future is the same for every
+    # candidate).  Not in the paper; needs lidar_history_frames >= 2; measured in docs/results.md
+    agent_forecast: bool = False
+    agent_detector_channels: int = 32
+    agent_detector_stride: int = 4  # LiDAR pixels per detector cell (1 m on the 0.25 m grid)
+    agent_score_threshold: float = 0.3  # detections below it draw nothing in the forecast
+    agent_match_margin: float = 0.5  # m around a box where its points are looked for
+    agent_match_reach: float = 8.0  # m along a box's axis between sweeps (16 m/s)
+    agent_match_lateral: float = 0.5  # m across it
+    # boxes shorter than 2 m (pedestrians, small objects) search this far along and across
+    agent_match_small: float = 1.5
+    agent_match_step: float = 0.25  # m between tried shifts along the axis
+    agent_match_min_points: float = 0.4  # summed histogram value under a box below which it stands still
+    agent_match_gain: float = 0.05  # share of points a shift must explain beyond no shift
     score_channels: int = 128
     # the physical score also reads each candidate's offset from T_kin, T_hat - T_kin (scaled by
     # refiner_offset_norm): with the kinematic prior on, how far a candidate leaves the current kinematics is
@@ -207,6 +223,7 @@ class CoPhyConfig:
     w_phy: float = 1.0
     w_co: float = 1.0
     w_map: float = 1.0  # current-map auxiliary loss on the decoded B0
+    w_det: float = 1.0  # the agent detector's CenterNet loss (with agent_forecast)
 
     # ---- rewards from BEV maps (RL stage; on ground-truth maps: the raster driving score) ----------
     # DAC reads the current map (the static layout does not move in the current ego frame); NC and TTC read
@@ -452,6 +469,21 @@ class CoPhyConfig:
                 )
             if self.bev_pixel_height // 4 not in self.decoder_stage_rows:
                 raise ValueError("decoder_lidar_skip needs a decoder stage at a quarter of bev_pixel_height")
+        if self.agent_forecast:
+            if not self.use_lidar or self.lidar_history_frames < 2:
+                raise ValueError(
+                    "agent_forecast measures each agent's motion between the last two LiDAR sweeps: it needs "
+                    f"use_lidar: true and lidar_history_frames >= 2 (got use_lidar={self.use_lidar}, "
+                    f"lidar_history_frames={self.lidar_history_frames})"
+                )
+            stride = self.agent_detector_stride
+            if stride < 2 or stride & (stride - 1) or any(n % stride for n in self.lidar_hw):
+                raise ValueError(
+                    f"agent_detector_stride must be a power of two >= 2 dividing the LiDAR grid {self.lidar_hw}, "
+                    f"got {stride}"
+                )
+            if not 0.0 <= self.agent_score_threshold < 1.0:
+                raise ValueError(f"agent_score_threshold must be in [0, 1), got {self.agent_score_threshold}")
         if self.co_num_negatives >= self.num_prototypes:
             raise ValueError(f"co_num_negatives={self.co_num_negatives} must be < num_prototypes={self.num_prototypes}")
         if self.num_poses <= 0:

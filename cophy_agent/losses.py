@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.model.agent_forecast import detector_loss
 
 
 def focal_loss(logits: torch.Tensor, target: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -110,6 +111,9 @@ def il_losses(
     l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device), cfg.focal_gamma)
 
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
+    if "agent_heat" in encoded:  # L_det: the agent detector of agent_forecast
+        boxes = {k: targets[k].to(candidates.device) for k in ("agent_states", "agent_labels", "agent_classes")}
+        terms["det"] = detector_loss(encoded, boxes, cfg)
     if "kinematic_trajectory" in plan:  # L_kin: the refiner's kinematic prior regresses the expert
         terms["kin"] = F.l1_loss(plan["kinematic_trajectory"].float(), expert)
     weights = {
@@ -120,6 +124,7 @@ def il_losses(
         "wm": cfg.w_wm,
         "map": cfg.w_map,
         "kin": cfg.w_kin,
+        "det": cfg.w_det,
     }
     out = {f"loss_{k}": v for k, v in terms.items()}
     out["loss"] = sum(weights[k] * v for k, v in terms.items())

@@ -102,9 +102,8 @@ def imagination_metrics(
         index = torch.cat([out["selected_index"][:, None], torch.stack(others)], dim=1)  # (B, k)
         traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
 
-        probs = model.decode_candidates(out["wm_states"], index, out.get("bev_skip")).softmax(
-            dim=3
-        )  # (B, k, K, C, H, W)
+        probs = model.decode_candidates(out["wm_states"], index, out.get("bev_skip")).softmax(dim=3)
+        probs = model.with_forecast(out, probs)  # (B, k, K, C, H, W)
         current = out["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
         velocity = status_velocity(features["status_feature"])
 
@@ -209,7 +208,8 @@ def scene_imagination(agent, features: Dict, targets: Dict, count: int = 4) -> D
     rest = [int(i) for i in gt["phy"][0].argsort(descending=True) if int(i) != selected and int(i) not in colliding]
     picked = ([selected] + colliding[:1] + rest)[:count]
     index = torch.tensor(picked)[None]  # (1, k)
-    imagined = model.decode_candidates(out["wm_states"], index, out.get("bev_skip"))[0].argmax(dim=2)  # (k, K, H, W)
+    logits = model.decode_candidates(out["wm_states"], index, out.get("bev_skip"))
+    imagined = model.with_forecast(out, logits.softmax(dim=3))[0].argmax(dim=2)  # (k, K, H, W)
     traj = cands[0, index[0]]  # (k, T, 3)
     truth = torch.cat(
         [world_model_targets(t["future_bev_semantic_maps"], traj[j : j + 1], cfg) for j in range(len(picked))]

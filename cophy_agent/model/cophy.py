@@ -9,6 +9,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.model.agent_forecast import AgentDetector, agent_forecast
 from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
 from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
@@ -38,6 +39,7 @@ class CoPhyModel(nn.Module):
         self.decoder = SpatialDecoder(cfg)
         self.physical_head = PhysicalScoreHead(cfg)
         self.cognitive_scorer = CognitiveScorer(cfg)
+        self.agent_detector = AgentDetector(cfg) if cfg.agent_forecast else None
         self.register_buffer("prototypes", prototypes.detach().float().clone())
 
     def encode(self, features: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
@@ -46,6 +48,8 @@ class CoPhyModel(nn.Module):
         bev, status = self.encoder(features)
         skip = self.decoder.skip_features(features)  # None without decoder_lidar_skip
         out = {} if skip is None else {"bev_skip": skip}  # (B, c, H/4, W/4), the decoder's per-scene input
+        if self.agent_detector is not None:  # the heat map and box regression; the forecast is made on demand
+            out.update(self.agent_detector(features["lidar_feature"]), lidar_feature=features["lidar_feature"])
         return {
             **out,
             "bev_tokens": bev,
@@ -111,6 +115,26 @@ class CoPhyModel(nn.Module):
         logits = self.decoder(picked.flatten(0, index.dim()), skip)
         return logits.unflatten(0, (*lead, steps))
 
+    def forecast(self, encoded: Dict[str, torch.Tensor]) -> Optional[torch.Tensor]:
+        """The agents' forecast occupancy (B, K, C_obs, H, W) with ``agent_forecast`` (made once per encoded
+        batch and kept in ``encoded``), else None."""
+        if self.agent_detector is None:
+            return None
+        if "agent_forecast" not in encoded:
+            encoded.update(agent_forecast(encoded, encoded["lidar_feature"].float(), self.cfg))
+        return encoded["agent_forecast"]
+
+    def with_forecast(self, encoded: Dict[str, torch.Tensor], probs: torch.Tensor) -> torch.Tensor:
+        """Imagined probabilities (B, S, K, C, H, W) with the obstacle classes' channels replaced by the agents'
+        forecast (``agent_forecast``; unchanged without it)."""
+        forecast = self.forecast(encoded)
+        if forecast is None:
+            return probs
+        ids = [self.cfg.bev_class_ids[name] for name in self.cfg.reward_obstacle_classes]
+        probs = probs.clone()
+        probs[:, :, :, ids] = forecast[:, None].to(probs.dtype)
+        return probs
+
     def imagined_scores(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor):
         """The soft collision score on the imagined maps and the soft off-road score on the decoded current map
         (``rl.rewards``) of candidates ``index`` (B, k) -> two (B, k) tensors in [0, 1]."""
@@ -118,6 +142,7 @@ class CoPhyModel(nn.Module):
         traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:])).float()  # (B, k, T, 3)
         # probabilities in fp32 under autocast (the scores are compared with the safety thresholds)
         future = self.decode_candidates(plan["wm_states"], index, encoded.get("bev_skip")).float().softmax(dim=3)
+        future = self.with_forecast(encoded, future)  # (B, k, K, C, H, W)
         current = encoded["bev_semantic_map"].float().softmax(dim=1)  # (B, C, H, W)
         return collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg)
 

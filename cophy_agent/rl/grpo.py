@@ -75,7 +75,7 @@ def rewards_from_states(model, encoded: Dict, wm_states, traj: torch.Tensor, co_
     ``co_cond`` is the C of the cognitive reward.  Returns the reward components (B, S), ``co`` and the total
     ``reward``, all fp32."""
     traj = traj.float()
-    future = imagined_probabilities(model, wm_states, encoded.get("bev_skip"))
+    future = model.with_forecast(encoded, imagined_probabilities(model, wm_states, encoded.get("bev_skip")))
     current = F.softmax(encoded["bev_semantic_map"].float(), dim=1)
     out = physical_rewards(traj, current, future, encoded["velocity"].float(), cfg)
     out["co"] = cognitive_reward(model.cognitive_scorer, traj, co_cond)

@@ -143,6 +143,22 @@ config:
   # Not in the paper (its decoder reads B_k only): off in the paper preset; measured in docs/results.md
   decoder_lidar_skip: false
   decoder_skip_channels: 16
+  # agent foresight (model/agent_forecast.py): a CenterNet-style detector on the LiDAR histogram gives the other
+  # agents' boxes now, the previous sweep each box's motion, and the imagined maps' obstacle classes are those
+  # boxes moved to each t_k (NAVSIM replays the other agents from the log: their future is the same for every
+  # candidate).  Not in the paper; needs lidar_history_frames >= 2; measured in docs/results.md
+  agent_forecast: false
+  agent_detector_channels: 32
+  agent_detector_stride: 4  # LiDAR pixels per detector cell (1 m on the 0.25 m grid)
+  agent_score_threshold: 0.3  # detections below it draw nothing in the forecast
+  agent_match_margin: 0.5  # m around a box where its points are looked for
+  agent_match_reach: 8.0  # m along a box's axis between sweeps (16 m/s)
+  agent_match_lateral: 0.5  # m across it
+  # boxes shorter than 2 m (pedestrians, small objects) search this far along and across
+  agent_match_small: 1.5
+  agent_match_step: 0.25  # m between tried shifts along the axis
+  agent_match_min_points: 0.4  # summed histogram value under a box below which it stands still
+  agent_match_gain: 0.05  # share of points a shift must explain beyond no shift
   score_channels: 128
   # the physical score also reads each candidate's offset from T_kin, T_hat - T_kin (scaled by
   # refiner_offset_norm): with the kinematic prior on, how far a candidate leaves the current kinematics is
@@ -184,6 +200,7 @@ config:
   w_phy: 1.0
   w_co: 1.0
   w_map: 1.0  # current-map auxiliary loss on the decoded B0
+  w_det: 1.0  # the agent detector's CenterNet loss (with agent_forecast)
 
   # ---- rewards from BEV maps (RL stage; on ground-truth maps: the raster driving score)
   # DAC reads the current map (the static layout does not move in the current ego frame); NC and TTC read

@@ -1,0 +1,257 @@
+"""Agent foresight: other agents detected as boxes on the LiDAR, moved by their measured motion to each t_k.
+
+NAVSIM's other agents are replayed from the log: their future does not depend on the ego candidate.  What the
+world model's imagined maps lack is where each agent will be (docs/results.md, "The world model's foresight,
+measured": with the agents' current boxes and constant velocities the collision AUROC over candidates is 0.98;
+frozen where they are now, 0.83).  This module gives that per scene, once for all N candidates:
+
+1. ``AgentDetector``: a CenterNet-style head on the LiDAR histogram (every sweep of ``lidar_feature``):
+   per 1 m cell a centre heat map per obstacle class and the box (sub-cell offset, log length / width, the
+   box axis as sin 2 theta / cos 2 theta, since a box's front and back look alike);
+2. ``match_velocity``: each detected box's motion over the last ``interval_length`` from the previous sweep
+   (already moved into the current ego frame): the shift of the box's current points that the previous sweep
+   explains best, searched along the box axis (and a little across it; both ways for small boxes); no learnt
+   parameter, no motion unless a shift explains clearly more than none does;
+3. ``forecast_occupancy``: the boxes moved by velocity x t_k, drawn as soft occupancy (detection confidence)
+   per obstacle class on the BEV map's grid, (B, K, C_obs, H, W).
+
+Grids: the LiDAR histogram has rows along x from ``lidar_min_x`` and columns along y from ``lidar_min_y``
+(``lidar_pixels_per_meter``); the detector's cells are ``agent_detector_stride`` pixels of it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Dict
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from cophy_agent.config import CoPhyConfig
+
+REG_CHANNELS = 6  # offset row / col (cells), log length, log width, sin 2 theta, cos 2 theta
+
+
+def _conv(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    )
+
+
+class AgentDetector(nn.Module):
+    """LiDAR histogram (B, F, Hl, Wl) -> centre logits (B, C_obs, h, w) and box regression (B, 6, h, w), with
+    h, w = Hl / stride, Wl / stride (``agent_detector_stride``, 4: 1 m cells on the default 0.25 m grid)."""
+
+    def __init__(self, cfg: CoPhyConfig):
+        super().__init__()
+        self.cfg = cfg
+        c = cfg.agent_detector_channels
+        stages = int(round(math.log2(cfg.agent_detector_stride)))
+        layers, ch = [], cfg.lidar_history_frames
+        for i in range(stages):
+            layers.append(_conv(ch, c if i == stages - 1 else c // 2, stride=2))
+            ch = c if i == stages - 1 else c // 2
+        layers += [_conv(c, c, dilation=d) for d in (1, 2, 4, 1)]  # about 15 cells (15 m) of context
+        self.body = nn.Sequential(*layers)
+        self.heat = nn.Conv2d(c, len(cfg.reward_obstacle_classes), 1)
+        self.reg = nn.Conv2d(c, REG_CHANNELS, 1)
+        nn.init.constant_(self.heat.bias, -4.0)  # CenterNet's prior: almost every cell is empty
+
+    def forward(self, lidar: torch.Tensor) -> Dict[str, torch.Tensor]:
+        x = self.body(lidar)
+        return {"agent_heat": self.heat(x), "agent_reg": self.reg(x)}
+
+
+# ----------------------------------------------------------------------------- targets and loss
+def cell_size(cfg: CoPhyConfig) -> float:
+    """The detector's cell in metres."""
+    return cfg.agent_detector_stride / cfg.lidar_pixels_per_meter
+
+
+def detector_targets(targets: Dict[str, torch.Tensor], cfg: CoPhyConfig, shape) -> Dict[str, torch.Tensor]:
+    """CenterNet targets from ``agent_states`` (B, A, 5) x, y, heading, length, width, ``agent_labels`` (B, A)
+    and ``agent_classes`` (B, A) (BEV class ids): ``heat`` (B, C_obs, h, w) Gaussian peaks (1 at each centre
+    cell), ``reg`` (B, A, 6), ``cell`` (B, A) flat centre-cell index and ``mask`` (B, A) (a real agent inside the
+    grid whose class is an obstacle class)."""
+    states, labels, classes = targets["agent_states"], targets["agent_labels"], targets["agent_classes"]
+    h, w = shape
+    size = cell_size(cfg)
+    device = states.device
+    row = (states[..., 0] - cfg.lidar_min_x) / size  # (B, A) in cells
+    col = (states[..., 1] - cfg.lidar_min_y) / size
+    r0, c0 = row.floor(), col.floor()
+    ids = torch.tensor([cfg.bev_class_ids[n] for n in cfg.reward_obstacle_classes], device=device)
+    channel = (classes[..., None] == ids).float().argmax(-1)  # (B, A)
+    known = (classes[..., None] == ids).any(-1)
+    mask = labels.bool() & known & (r0 >= 0) & (r0 < h) & (c0 >= 0) & (c0 < w)
+    # Gaussian peaks: sigma from the box width in cells (a pedestrian ~0.6 cells, a car ~0.7)
+    sigma = (0.35 * states[..., 4] / size).clamp(min=0.6)  # (B, A)
+    rr = torch.arange(h, device=device, dtype=states.dtype)[:, None]
+    cc = torch.arange(w, device=device, dtype=states.dtype)[None]
+    d2 = (rr - r0[..., None, None]) ** 2 + (cc - c0[..., None, None]) ** 2  # (B, A, h, w)
+    peaks = torch.exp(-d2 / (2 * sigma[..., None, None] ** 2)) * mask[..., None, None]
+    one_hot = F.one_hot(channel, len(ids)).to(states.dtype) * mask[..., None]  # (B, A, C_obs)
+    heat = torch.einsum("bac,bahw->bachw", one_hot, peaks).amax(dim=1)  # (B, C_obs, h, w)
+    theta = states[..., 2]
+    reg = torch.stack(
+        [
+            row - r0,
+            col - c0,
+            states[..., 3].clamp(min=0.1).log(),
+            states[..., 4].clamp(min=0.1).log(),
+            torch.sin(2 * theta),
+            torch.cos(2 * theta),
+        ],
+        dim=-1,
+    )  # (B, A, 6)
+    cell = (r0.clamp(0, h - 1) * w + c0.clamp(0, w - 1)).long()
+    return {"heat": heat, "reg": reg, "cell": cell, "mask": mask}
+
+
+def detector_loss(out: Dict[str, torch.Tensor], targets: Dict[str, torch.Tensor], cfg: CoPhyConfig) -> torch.Tensor:
+    """CenterNet's penalty-reduced focal loss on the centre heat map plus L1 on the box at the centre cells,
+    each normalised by the number of agents."""
+    logits, reg = out["agent_heat"].float(), out["agent_reg"].float()
+    t = detector_targets(targets, cfg, logits.shape[-2:])
+    heat = t["heat"]
+    p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
+    pos = heat >= 1.0 - 1e-6
+    pos_loss = -((1 - p) ** 2 * torch.log(p))[pos].sum()
+    neg_loss = -((1 - heat) ** 4 * p**2 * torch.log(1 - p))[~pos].sum()
+    count = t["mask"].sum().clamp(min=1).float()
+    b = reg.shape[0]
+    picked = reg.flatten(2).gather(2, t["cell"][:, None].expand(b, REG_CHANNELS, -1)).transpose(1, 2)  # (B, A, 6)
+    box = (F.l1_loss(picked, t["reg"], reduction="none").sum(-1) * t["mask"]).sum()
+    return (pos_loss + neg_loss + box) / count
+
+
+# ----------------------------------------------------------------------------- decoding
+def decode_boxes(out: Dict[str, torch.Tensor], cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:
+    """The ``max_agents`` strongest local peaks of the heat maps as boxes (B, M, 5) x, y, theta, length, width
+    (metres, ego frame), ``scores`` (B, M) in [0, 1] and ``class_index`` (B, M) into
+    ``reward_obstacle_classes``."""
+    heat = torch.sigmoid(out["agent_heat"].float())  # (B, C_obs, h, w)
+    b, c, h, w = heat.shape
+    peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat)  # non-maximum suppression over 3 x 3 cells
+    scores, flat = peaks.flatten(1).topk(min(cfg.max_agents, c * h * w), dim=1)  # (B, M)
+    class_index, cell = flat // (h * w), flat % (h * w)
+    reg = out["agent_reg"].float().flatten(2).gather(2, cell[:, None].expand(b, REG_CHANNELS, -1))  # (B, 6, M)
+    size = cell_size(cfg)
+    x = cfg.lidar_min_x + ((cell // w).float() + reg[:, 0]) * size
+    y = cfg.lidar_min_y + ((cell % w).float() + reg[:, 1]) * size
+    theta = 0.5 * torch.atan2(reg[:, 4], reg[:, 5])
+    boxes = torch.stack([x, y, theta, reg[:, 2].clamp(max=3.0).exp(), reg[:, 3].clamp(max=2.0).exp()], dim=-1)
+    return {"boxes": boxes, "scores": scores, "class_index": class_index}
+
+
+# ----------------------------------------------------------------------------- motion
+def box_points(boxes: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """A grid of points over each box grown by ``agent_match_margin``: boxes (..., 5) -> (..., P, 2), spaced
+    about one LiDAR pixel for a box up to 7 x 3.5 m."""
+    n_l, n_w = 28, 14
+    u = torch.linspace(-0.5, 0.5, n_l, device=boxes.device, dtype=boxes.dtype)
+    v = torch.linspace(-0.5, 0.5, n_w, device=boxes.device, dtype=boxes.dtype)
+    gu, gv = (g.flatten() for g in torch.meshgrid(u, v, indexing="ij"))  # (P,)
+    along = gu * (boxes[..., 3:4] + 2 * cfg.agent_match_margin)  # (..., P)
+    across = gv * (boxes[..., 4:5] + 2 * cfg.agent_match_margin)
+    c, s = torch.cos(boxes[..., 2:3]), torch.sin(boxes[..., 2:3])
+    return torch.stack([boxes[..., 0:1] + c * along - s * across, boxes[..., 1:2] + s * along + c * across], -1)
+
+
+def sample_lidar(grid: torch.Tensor, points: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """Bilinear values of a LiDAR-grid map (B, Hl, Wl) at ego-frame points (B, ..., 2) -> (B, ...); 0 outside."""
+    b, lead = grid.shape[0], points.shape[1:-1]
+    gx = (points[..., 1] - cfg.lidar_min_y) / (cfg.lidar_max_y - cfg.lidar_min_y) * 2 - 1  # columns
+    gy = (points[..., 0] - cfg.lidar_min_x) / (cfg.lidar_max_x - cfg.lidar_min_x) * 2 - 1  # rows
+    sampled = F.grid_sample(grid[:, None], torch.stack([gx, gy], -1).reshape(b, 1, -1, 2), align_corners=False)
+    return sampled.reshape(b, *lead)
+
+
+def match_velocity(
+    current: torch.Tensor, previous: torch.Tensor, boxes: torch.Tensor, cfg: CoPhyConfig, chunk: int = 8
+) -> torch.Tensor:
+    """Each box's velocity (B, M, 2) (m/s, current ego frame) from the current and previous LiDAR histograms
+    (B, Hl, Wl), the previous one already in the current ego frame, ``interval_length`` apart.
+
+    For every candidate shift d on a grid of ``agent_match_step`` (up to ``agent_match_reach`` along the axis and
+    ``agent_match_lateral`` across it; for boxes shorter than 2 m, ``agent_match_small`` both ways), the share of
+    the box's current points that the previous sweep (dilated by a pixel) has at p - d; the best shift wins if its
+    share beats no shift's by ``agent_match_gain`` and the box has ``agent_match_min_points`` of points, else the
+    box stands still.  Boxes are matched ``chunk`` at a time (the shifted points are B x chunk x S x P x 2)."""
+    if boxes.shape[1] > chunk:
+        parts = [
+            match_velocity(current, previous, boxes[:, i : i + chunk], cfg, chunk)
+            for i in range(0, boxes.shape[1], chunk)
+        ]
+        return torch.cat(parts, dim=1)
+    pts = box_points(boxes, cfg)  # (B, M, P, 2)
+    now = sample_lidar(current, pts, cfg)  # (B, M, P)
+    small = boxes[..., 3] < 2.0  # (B, M): pedestrians and small objects move either way
+    step = cfg.agent_match_step
+    wide = max(cfg.agent_match_lateral, cfg.agent_match_small)
+    a = torch.arange(-round(cfg.agent_match_reach / step), round(cfg.agent_match_reach / step) + 1, device=pts.device)
+    lat = torch.arange(-round(wide / step), round(wide / step) + 1, device=pts.device)
+    ga, gl = (g.flatten().to(pts.dtype) * step for g in torch.meshgrid(a, lat, indexing="ij"))  # (S,) metres
+    along, across = ga.expand(*boxes.shape[:2], -1), gl.expand(*boxes.shape[:2], -1)  # (B, M, S)
+    reach = torch.where(small, boxes.new_tensor(cfg.agent_match_small), boxes.new_tensor(cfg.agent_match_reach))
+    lateral = torch.where(small, boxes.new_tensor(cfg.agent_match_small), boxes.new_tensor(cfg.agent_match_lateral))
+    allowed = (along.abs() <= reach[..., None] + 1e-6) & (across.abs() <= lateral[..., None] + 1e-6)  # (B, M, S)
+    c, s = torch.cos(boxes[..., 2:3]), torch.sin(boxes[..., 2:3])
+    shift = torch.stack([c * along - s * across, s * along + c * across], dim=-1)  # (B, M, S, 2)
+    dilated = F.max_pool2d(previous[:, None], 3, 1, 1)[:, 0].clamp(max=1.0)
+    before = sample_lidar(dilated, pts[:, :, None] - shift[..., None, :], cfg)  # (B, M, S, P)
+    mass = now.sum(-1)  # (B, M)
+    share = (now[:, :, None] * before).sum(-1) / mass.clamp(min=1e-6)[..., None]  # (B, M, S)
+    share = share - 1e-3 * shift.norm(dim=-1)  # ties go to the smaller shift
+    share = share.masked_fill(~allowed, -1.0)
+    stay = (now * sample_lidar(dilated, pts, cfg)).sum(-1) / mass.clamp(min=1e-6)
+    best = share.argmax(-1)  # (B, M)
+    moved = (share.amax(-1) > stay + cfg.agent_match_gain) & (mass >= cfg.agent_match_min_points)
+    d = shift.gather(2, best[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]  # (B, M, 2)
+    return torch.where(moved[..., None], d / cfg.interval_length, torch.zeros_like(d))
+
+
+# ----------------------------------------------------------------------------- the forecast map
+def bev_pixel_centres(cfg: CoPhyConfig, device, dtype) -> torch.Tensor:
+    """Ego-frame centres (H, W, 2) of the BEV map's pixels (rows: x from 0, columns: y from -W/2)."""
+    size = cfg.bev_pixel_size
+    x = (torch.arange(cfg.bev_pixel_height, device=device, dtype=dtype) + 0.5) * size
+    y = (torch.arange(cfg.bev_pixel_width, device=device, dtype=dtype) + 0.5 - cfg.bev_pixel_width / 2) * size
+    gx, gy = torch.meshgrid(x, y, indexing="ij")
+    return torch.stack([gx, gy], dim=-1)
+
+
+def forecast_occupancy(
+    boxes: torch.Tensor, scores: torch.Tensor, class_index: torch.Tensor, velocity: torch.Tensor, cfg: CoPhyConfig
+) -> torch.Tensor:
+    """Boxes (B, M, 5), scores (B, M), class_index (B, M), velocity (B, M, 2) -> soft occupancy
+    (B, K, C_obs, H, W) at the world model's times t_1..t_K: per obstacle class, the highest score of a box
+    (moved by velocity x t_k, heading kept) over each BEV pixel; scores under ``agent_score_threshold`` draw
+    nothing."""
+    centres = bev_pixel_centres(cfg, boxes.device, boxes.dtype).flatten(0, 1)  # (HW, 2)
+    keep = scores * (scores >= cfg.agent_score_threshold)  # (B, M)
+    classes = len(cfg.reward_obstacle_classes)
+    c, s = torch.cos(boxes[..., 2]), torch.sin(boxes[..., 2])  # (B, M)
+    out = []
+    for t in cfg.wm_step_times:
+        centre = boxes[..., :2] + velocity * t  # (B, M, 2)
+        d = centres[None, None] - centre[:, :, None]  # (B, M, HW, 2)
+        along = d[..., 0] * c[..., None] + d[..., 1] * s[..., None]
+        across = -d[..., 0] * s[..., None] + d[..., 1] * c[..., None]
+        inside = (along.abs() <= boxes[..., 3:4] / 2) & (across.abs() <= boxes[..., 4:5] / 2)  # (B, M, HW)
+        value = inside * keep[..., None]
+        per_class = torch.stack([(value * (class_index == i)[..., None]).amax(1) for i in range(classes)], 1)
+        out.append(per_class.view(boxes.shape[0], classes, cfg.bev_pixel_height, cfg.bev_pixel_width))
+    return torch.stack(out, dim=1)
+
+
+def agent_forecast(out: Dict[str, torch.Tensor], lidar: torch.Tensor, cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:
+    """Detector outputs and ``lidar_feature`` (B, F >= 2, Hl, Wl) -> the decoded boxes, their velocities and
+    ``agent_forecast`` (B, K, C_obs, H, W)."""
+    boxes = decode_boxes(out, cfg)
+    velocity = match_velocity(lidar[:, 0], lidar[:, 1], boxes["boxes"], cfg)
+    occupancy = forecast_occupancy(boxes["boxes"], boxes["scores"], boxes["class_index"], velocity, cfg)
+    return {**boxes, "velocity": velocity, "agent_forecast": occupancy}
