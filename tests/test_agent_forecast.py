@@ -139,3 +139,14 @@ def test_agent_forecast_needs_two_sweeps():
         CoPhyConfig.tiny(agent_forecast=True)
     with pytest.raises(ValueError, match="agent_detector_stride"):
         CoPhyConfig.tiny(agent_forecast=True, lidar_history_frames=2, agent_detector_stride=3)
+
+
+def test_forecast_recall_and_precision_count_centres_within_the_radius():
+    from cophy_agent.eval.imagination import forecast_hits
+
+    pred = torch.tensor([[[10.0, 0.0], [20.0, 5.0], [5.0, 5.0]]])
+    keep = torch.tensor([[True, True, False]])  # the third is under the score threshold
+    truth = torch.tensor([[[10.5, 0.5], [30.0, 0.0]]])
+    labels = torch.tensor([[True, True]])
+    agents, found, boxes, right = forecast_hits(pred, keep, truth, labels, 1.5)
+    assert (agents, found, boxes, right) == (2.0, 1.0, 2.0, 1.0)

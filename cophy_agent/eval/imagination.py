@@ -67,6 +67,42 @@ def within_scene_spearman(imagined: np.ndarray, truth: np.ndarray) -> Dict[str, 
     return {"mean": float(np.mean(values)) if values else float("nan"), "scenes": len(values)}
 
 
+def forecast_hits(pred: torch.Tensor, keep: torch.Tensor, truth: torch.Tensor, labels: torch.Tensor, radius: float):
+    """Centre matching of forecast boxes and true agents at one time: pred (B, M, 2) with keep (B, M), truth
+    (B, A, 2) with labels (B, A), both in the BEV map's forward window -> counts (true agents, of them with a
+    forecast centre within ``radius`` m, forecast boxes, of them with a true agent within ``radius``) as (4,)."""
+    d = (pred[:, :, None] - truth[:, None]).norm(dim=-1)  # (B, M, A)
+    pair = keep[:, :, None] & labels[:, None] & (d <= radius)
+    return np.array(
+        [float(labels.sum()), float(pair.any(1).sum()), float(keep.sum()), float(pair.any(2).sum())], dtype=np.float64
+    )
+
+
+def in_window(xy: torch.Tensor, cfg) -> torch.Tensor:
+    """Ego-frame points (..., 2) inside the BEV map's forward window -> bool (...)."""
+    half = cfg.bev_pixel_width * cfg.bev_pixel_size / 2
+    return (xy[..., 0] >= 0) & (xy[..., 0] < cfg.bev_pixel_height * cfg.bev_pixel_size) & (xy[..., 1].abs() < half)
+
+
+def forecast_counts(encoded: Dict, targets: Dict, cfg, radius: float = 1.5) -> np.ndarray:
+    """``forecast_hits`` now (the detections) and at every t_k (the boxes moved by their measured motion) against
+    ``agent_states`` / ``future_agent_states``: (K + 1, 4)."""
+    boxes, velocity = encoded["boxes"], encoded["velocity"]  # (B, M, 5), (B, M, 2)
+    keep = encoded["scores"] >= cfg.agent_score_threshold
+    rows = []
+    times = (0.0,) + tuple(cfg.wm_step_times)
+    for k, t in enumerate(times):
+        pred = boxes[..., :2] + velocity * t
+        if k == 0:
+            truth, labels = targets["agent_states"][..., :2], targets["agent_labels"].bool()
+        else:
+            truth, labels = targets["future_agent_states"][:, k - 1, :, :2], targets["future_agent_labels"][:, k - 1]
+        rows.append(
+            forecast_hits(pred, keep & in_window(pred, cfg), truth, labels.bool() & in_window(truth, cfg), radius)
+        )
+    return np.stack(rows)
+
+
 # ----------------------------------------------------------------------------- the evaluation
 @torch.no_grad()
 def imagination_metrics(
@@ -88,6 +124,7 @@ def imagination_metrics(
     ids = [cfg.bev_class_ids[c] for c in IOU_CLASSES]
     counts = {g: np.zeros((len(IOU_CLASSES), cfg.wm_steps, 2)) for g in ("selected", "random")}
     rows: Dict[str, list] = {k: [] for k in ("coll_score", "coll_gt", "off_score", "off_gt", "phy_im", "phy_gt")}
+    hits = np.zeros((cfg.wm_steps + 1, 4))  # agent_forecast: recall / precision counts now and at every t_k
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     for features, targets in tqdm(loader, desc="imagination", unit="batch", disable=not progress):
         features, targets = to_device(features, device), to_device(targets, device)
@@ -104,6 +141,8 @@ def imagination_metrics(
 
         probs = model.decode_candidates(out["wm_states"], index, out.get("bev_skip")).softmax(dim=3)
         probs = model.with_forecast(out, probs)  # (B, k, K, C, H, W)
+        if "agent_forecast" in out:
+            hits += forecast_counts(out, targets, cfg)
         current = out["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
         velocity = status_velocity(features["status_feature"])
 
@@ -147,7 +186,16 @@ def imagination_metrics(
         }
         for group, c in counts.items()
     }
+    forecast = {}
+    if hits[:, 0].sum() > 0:  # recall: true agents with a forecast centre within 1.5 m; precision: the converse
+        forecast = {
+            "times": [0.0] + list(cfg.wm_step_times),
+            "recall": [float(h[1] / h[0]) if h[0] else float("nan") for h in hits],
+            "precision": [float(h[3] / h[2]) if h[2] else float("nan") for h in hits],
+            "radius_m": 1.5,
+        }
     return {
+        **({"forecast": forecast} if forecast else {}),
         "iou": iou,
         "collision": binary("coll_score", "coll_gt"),
         "offroad": binary("off_score", "off_gt"),
@@ -181,6 +229,17 @@ def imagination_markdown(result: Dict) -> str:
             f"| {label} | {r['auroc']:.3f} | {ws['mean']:.3f} ({ws['scenes']}) | {r['gt_rate']:.3f} | "
             f"{r['imagined_rate']:.3f} |"
         )
+    if "forecast" in result:
+        f = result["forecast"]
+        lines += [
+            "",
+            f"Agent forecast (centres within {f['radius_m']:g} m, BEV window): "
+            + ", ".join(
+                f"t={t:g}s recall {r:.2f} / precision {p:.2f}"
+                for t, r, p in zip(f["times"], f["recall"], f["precision"])
+            )
+            + ".",
+        ]
     sp = result["spearman_phy"]
     lines += [
         "",

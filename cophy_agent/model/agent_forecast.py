@@ -24,11 +24,15 @@ from __future__ import annotations
 import math
 from typing import Dict
 
+import cv2
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.bev import BEVRasterizer
+from cophy_agent.geometry import box_corners
 
 REG_CHANNELS = 6  # offset row / col (cells), log length, log width, sin 2 theta, cos 2 theta
 
@@ -148,17 +152,14 @@ def decode_boxes(out: Dict[str, torch.Tensor], cfg: CoPhyConfig) -> Dict[str, to
 
 
 # ----------------------------------------------------------------------------- motion
-def box_points(boxes: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
-    """A grid of points over each box grown by ``agent_match_margin``: boxes (..., 5) -> (..., P, 2), spaced
-    about one LiDAR pixel for a box up to 7 x 3.5 m."""
-    n_l, n_w = 28, 14
-    u = torch.linspace(-0.5, 0.5, n_l, device=boxes.device, dtype=boxes.dtype)
-    v = torch.linspace(-0.5, 0.5, n_w, device=boxes.device, dtype=boxes.dtype)
-    gu, gv = (g.flatten() for g in torch.meshgrid(u, v, indexing="ij"))  # (P,)
-    along = gu * (boxes[..., 3:4] + 2 * cfg.agent_match_margin)  # (..., P)
-    across = gv * (boxes[..., 4:5] + 2 * cfg.agent_match_margin)
-    c, s = torch.cos(boxes[..., 2:3]), torch.sin(boxes[..., 2:3])
-    return torch.stack([boxes[..., 0:1] + c * along - s * across, boxes[..., 1:2] + s * along + c * across], -1)
+def box_frame_points(boxes: torch.Tensor, along: torch.Tensor, across: torch.Tensor) -> torch.Tensor:
+    """Ego-frame points of a grid in each box's own frame: boxes (B, M, 5), offsets along (U,) and across (V,)
+    the box axis from its centre (metres) -> (B, M, U, V, 2)."""
+    c, s = torch.cos(boxes[..., 2])[..., None, None], torch.sin(boxes[..., 2])[..., None, None]  # (B, M, 1, 1)
+    u, v = along[:, None], across[None]  # (U, 1), (1, V)
+    x = boxes[..., 0, None, None] + c * u - s * v
+    y = boxes[..., 1, None, None] + s * u + c * v
+    return torch.stack([x, y], dim=-1)
 
 
 def sample_lidar(grid: torch.Tensor, points: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
@@ -170,82 +171,74 @@ def sample_lidar(grid: torch.Tensor, points: torch.Tensor, cfg: CoPhyConfig) -> 
     return sampled.reshape(b, *lead)
 
 
-def match_velocity(
-    current: torch.Tensor, previous: torch.Tensor, boxes: torch.Tensor, cfg: CoPhyConfig, chunk: int = 8
-) -> torch.Tensor:
+def match_velocity(current: torch.Tensor, previous: torch.Tensor, boxes: torch.Tensor, cfg: CoPhyConfig):
     """Each box's velocity (B, M, 2) (m/s, current ego frame) from the current and previous LiDAR histograms
     (B, Hl, Wl), the previous one already in the current ego frame, ``interval_length`` apart.
 
-    For every candidate shift d on a grid of ``agent_match_step`` (up to ``agent_match_reach`` along the axis and
-    ``agent_match_lateral`` across it; for boxes shorter than 2 m, ``agent_match_small`` both ways), the share of
-    the box's current points that the previous sweep (dilated by a pixel) has at p - d; the best shift wins if its
-    share beats no shift's by ``agent_match_gain`` and the box has ``agent_match_min_points`` of points, else the
-    box stands still.  Boxes are matched ``chunk`` at a time (the shifted points are B x chunk x S x P x 2)."""
-    if boxes.shape[1] > chunk:
-        parts = [
-            match_velocity(current, previous, boxes[:, i : i + chunk], cfg, chunk)
-            for i in range(0, boxes.shape[1], chunk)
-        ]
-        return torch.cat(parts, dim=1)
-    pts = box_points(boxes, cfg)  # (B, M, P, 2)
-    now = sample_lidar(current, pts, cfg)  # (B, M, P)
-    small = boxes[..., 3] < 2.0  # (B, M): pedestrians and small objects move either way
+    In each box's frame, on a grid of ``agent_match_step``: the box's current points (the box grown by
+    ``agent_match_margin``; a fixed 7 x 3.5 m window, masked to the box) and the previous sweep (dilated by a
+    pixel) around it.  Their cross-correlation (one grouped convolution) gives, for every shift d up to
+    ``agent_match_reach`` along the axis and ``agent_match_lateral`` across it (boxes under 2 m long:
+    ``agent_match_small`` both ways), the share of the current points that the previous sweep has at p - d.  The
+    best shift wins if its share beats no shift's by ``agent_match_gain`` and the box has
+    ``agent_match_min_points`` of points, else the box stands still."""
+    b, m = boxes.shape[:2]
     step = cfg.agent_match_step
-    wide = max(cfg.agent_match_lateral, cfg.agent_match_small)
-    a = torch.arange(-round(cfg.agent_match_reach / step), round(cfg.agent_match_reach / step) + 1, device=pts.device)
-    lat = torch.arange(-round(wide / step), round(wide / step) + 1, device=pts.device)
-    ga, gl = (g.flatten().to(pts.dtype) * step for g in torch.meshgrid(a, lat, indexing="ij"))  # (S,) metres
-    along, across = ga.expand(*boxes.shape[:2], -1), gl.expand(*boxes.shape[:2], -1)  # (B, M, S)
+    ra = int(round(cfg.agent_match_reach / step))  # shifts along: -ra .. ra steps
+    rl = int(round(max(cfg.agent_match_lateral, cfg.agent_match_small) / step))  # across: -rl .. rl
+    hu, hv = int(round(3.5 / step)), int(round(1.75 / step))  # the window: 7 x 3.5 m
+    cells = lambda n: torch.arange(-n, n + 1, device=boxes.device, dtype=boxes.dtype) * step  # noqa: E731
+    u, v = cells(hu), cells(hv)  # (U,), (V,)
+    now = sample_lidar(current, box_frame_points(boxes, u, v), cfg)  # (B, M, U, V)
+    inside = (u[:, None].abs() <= boxes[..., 3, None, None] / 2 + cfg.agent_match_margin) & (
+        v[None].abs() <= boxes[..., 4, None, None] / 2 + cfg.agent_match_margin
+    )
+    now = now * inside
+    dilated = F.max_pool2d(previous[:, None], 3, 1, 1)[:, 0].clamp(max=1.0)
+    before = sample_lidar(dilated, box_frame_points(boxes, cells(hu + ra), cells(hv + rl)), cfg)  # (B, M, U', V')
+    # correlation[a, c] = sum_ij now[i, j] before[i + a, j + c]: the previous sweep at p + (a - ra, c - rl) steps
+    corr = F.conv2d(before.reshape(1, b * m, *before.shape[2:]), now.reshape(b * m, 1, *now.shape[2:]), groups=b * m)
+    mass = now.sum((-1, -2))  # (B, M)
+    share = corr.reshape(b, m, 2 * ra + 1, 2 * rl + 1) / mass.clamp(min=1e-6)[..., None, None]
+    d_along = -cells(ra)[:, None].expand(-1, 2 * rl + 1)  # (A, C): the box moved by -(offset) since then
+    d_across = -cells(rl)[None].expand(2 * ra + 1, -1)
+    small = (boxes[..., 3] < 2.0)[..., None, None]  # (B, M, 1, 1)
     reach = torch.where(small, boxes.new_tensor(cfg.agent_match_small), boxes.new_tensor(cfg.agent_match_reach))
     lateral = torch.where(small, boxes.new_tensor(cfg.agent_match_small), boxes.new_tensor(cfg.agent_match_lateral))
-    allowed = (along.abs() <= reach[..., None] + 1e-6) & (across.abs() <= lateral[..., None] + 1e-6)  # (B, M, S)
-    c, s = torch.cos(boxes[..., 2:3]), torch.sin(boxes[..., 2:3])
-    shift = torch.stack([c * along - s * across, s * along + c * across], dim=-1)  # (B, M, S, 2)
-    dilated = F.max_pool2d(previous[:, None], 3, 1, 1)[:, 0].clamp(max=1.0)
-    before = sample_lidar(dilated, pts[:, :, None] - shift[..., None, :], cfg)  # (B, M, S, P)
-    mass = now.sum(-1)  # (B, M)
-    share = (now[:, :, None] * before).sum(-1) / mass.clamp(min=1e-6)[..., None]  # (B, M, S)
-    share = share - 1e-3 * shift.norm(dim=-1)  # ties go to the smaller shift
-    share = share.masked_fill(~allowed, -1.0)
-    stay = (now * sample_lidar(dilated, pts, cfg)).sum(-1) / mass.clamp(min=1e-6)
+    allowed = (d_along.abs() <= reach + 1e-6) & (d_across.abs() <= lateral + 1e-6)  # (B, M, A, C)
+    share = share - 1e-3 * torch.hypot(d_along, d_across)  # ties go to the smaller shift
+    share = share.masked_fill(~allowed, -1.0).flatten(2)  # (B, M, A * C)
+    stay = share[..., ra * (2 * rl + 1) + rl]
     best = share.argmax(-1)  # (B, M)
     moved = (share.amax(-1) > stay + cfg.agent_match_gain) & (mass >= cfg.agent_match_min_points)
-    d = shift.gather(2, best[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]  # (B, M, 2)
+    along, across = d_along.flatten()[best], d_across.flatten()[best]  # (B, M) metres in the box frame
+    c, s = torch.cos(boxes[..., 2]), torch.sin(boxes[..., 2])
+    d = torch.stack([c * along - s * across, s * along + c * across], dim=-1)  # (B, M, 2)
     return torch.where(moved[..., None], d / cfg.interval_length, torch.zeros_like(d))
 
 
 # ----------------------------------------------------------------------------- the forecast map
-def bev_pixel_centres(cfg: CoPhyConfig, device, dtype) -> torch.Tensor:
-    """Ego-frame centres (H, W, 2) of the BEV map's pixels (rows: x from 0, columns: y from -W/2)."""
-    size = cfg.bev_pixel_size
-    x = (torch.arange(cfg.bev_pixel_height, device=device, dtype=dtype) + 0.5) * size
-    y = (torch.arange(cfg.bev_pixel_width, device=device, dtype=dtype) + 0.5 - cfg.bev_pixel_width / 2) * size
-    gx, gy = torch.meshgrid(x, y, indexing="ij")
-    return torch.stack([gx, gy], dim=-1)
-
-
 def forecast_occupancy(
     boxes: torch.Tensor, scores: torch.Tensor, class_index: torch.Tensor, velocity: torch.Tensor, cfg: CoPhyConfig
 ) -> torch.Tensor:
     """Boxes (B, M, 5), scores (B, M), class_index (B, M), velocity (B, M, 2) -> soft occupancy
     (B, K, C_obs, H, W) at the world model's times t_1..t_K: per obstacle class, the highest score of a box
     (moved by velocity x t_k, heading kept) over each BEV pixel; scores under ``agent_score_threshold`` draw
-    nothing."""
-    centres = bev_pixel_centres(cfg, boxes.device, boxes.dtype).flatten(0, 1)  # (HW, 2)
-    keep = scores * (scores >= cfg.agent_score_threshold)  # (B, M)
-    classes = len(cfg.reward_obstacle_classes)
-    c, s = torch.cos(boxes[..., 2]), torch.sin(boxes[..., 2])  # (B, M)
-    out = []
-    for t in cfg.wm_step_times:
-        centre = boxes[..., :2] + velocity * t  # (B, M, 2)
-        d = centres[None, None] - centre[:, :, None]  # (B, M, HW, 2)
-        along = d[..., 0] * c[..., None] + d[..., 1] * s[..., None]
-        across = -d[..., 0] * s[..., None] + d[..., 1] * c[..., None]
-        inside = (along.abs() <= boxes[..., 3:4] / 2) & (across.abs() <= boxes[..., 4:5] / 2)  # (B, M, HW)
-        value = inside * keep[..., None]
-        per_class = torch.stack([(value * (class_index == i)[..., None]).amax(1) for i in range(classes)], 1)
-        out.append(per_class.view(boxes.shape[0], classes, cfg.bev_pixel_height, cfg.bev_pixel_width))
-    return torch.stack(out, dim=1)
+    nothing.  Drawn with OpenCV as the ground-truth maps are (``BEVRasterizer``), so that a forecast box and the
+    logged box at the same pose cover the same pixels."""
+    raster = BEVRasterizer(cfg)
+    b, k, c = boxes.shape[0], cfg.wm_steps, len(cfg.reward_obstacle_classes)
+    out = np.zeros((b, k, c, cfg.bev_pixel_height, cfg.bev_pixel_width), dtype=np.float32)
+    box, score = boxes.detach().float().cpu().numpy(), scores.detach().float().cpu().numpy()
+    cls, vel = class_index.cpu().numpy(), velocity.detach().float().cpu().numpy()
+    for i in range(b):
+        order = [j for j in np.argsort(score[i]) if score[i, j] >= cfg.agent_score_threshold]  # the strongest last
+        for step, t in enumerate(cfg.wm_step_times):
+            for j in order:
+                x, y = box[i, j, :2] + vel[i, j] * t
+                corners = box_corners(x, y, box[i, j, 2], box[i, j, 3], box[i, j, 4])  # (4, 2)
+                cv2.fillPoly(out[i, step, cls[i, j]], [raster.to_pixels(corners).reshape(-1, 1, 2)], float(score[i, j]))
+    return torch.from_numpy(out).to(boxes.device)
 
 
 def agent_forecast(out: Dict[str, torch.Tensor], lidar: torch.Tensor, cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:
