@@ -219,18 +219,34 @@ def load_vlm_captioner(
 
 # ----------------------------------------------------------------------------- caption files
 def read_captions(captions_dir: str) -> Dict[str, dict]:
-    """token -> record of every caption file in the folder (a torn last line, from a crash, is ignored)."""
+    """token -> record of every caption file in the folder (a torn last line, from a crash, is ignored: the next
+    ``cophy priors`` captions its token again).  A line in the middle that is not a caption record (JSON with a
+    ``token`` and a ``text`` string) raises an error naming the file, the line and the fix."""
     records: Dict[str, dict] = {}
     for path in sorted(glob.glob(os.path.join(captions_dir, CAPTION_GLOB))):
-        with open(path, encoding="utf-8") as handle:
-            lines = handle.read().split("\n")
-        for number, line in enumerate(lines[:-1], 1):  # the part after the last newline is torn or empty
+        with open(path, "rb") as handle:
+            data = handle.read()
+        whole = data[: data.rfind(b"\n") + 1]  # the part after the last newline is torn or empty
+        try:
+            lines = whole.decode("utf-8").split("\n")
+        except UnicodeDecodeError as err:
+            raise ValueError(f"{path} is not UTF-8 text ({err}); delete it and rerun `cophy priors`") from None
+        for number, line in enumerate(lines[:-1], 1):
             if not line.strip():
                 continue
             try:
                 record = json.loads(line)
             except json.JSONDecodeError:
                 raise ValueError(f"{path}:{number} is not a caption record; fix or delete the line") from None
+            if not (
+                isinstance(record, dict)
+                and isinstance(record.get("token"), str)
+                and isinstance(record.get("text"), str)
+            ):
+                raise ValueError(
+                    f"{path}:{number} is not a caption record (a JSON object with a token and a text string; written "
+                    "by another version?); fix or delete the line, then rerun `cophy priors` for its token"
+                )
             records.setdefault(record["token"], record)
     return records
 

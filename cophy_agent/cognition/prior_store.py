@@ -9,10 +9,19 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, read_json
+from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, json_fields, load_npy, read_json
 
 EMBEDDINGS = "embeddings.npy"
 INDEX = "index.json"
+INDEX_FIELDS = ("encoder", "dim", "tokens", "texts")
+
+
+def store_fix(folder: str) -> str:
+    """What rebuilds a damaged store: ``cophy priors`` (``cophy train`` rebuilds DATA/priors/<encoder> itself)."""
+    return (
+        f"delete {folder} and rebuild it with `cophy priors --out {folder}` and the --data / --navsim-split and "
+        "--teacher it was built from (one that `cophy train` wrote, DATA/priors/<encoder>, by rerunning cophy train)"
+    )
 
 
 def write_prior_store(
@@ -44,7 +53,10 @@ class PriorStore:
         index_path = os.path.join(folder, INDEX)
         if not os.path.isfile(index_path):
             raise FileNotFoundError(f"no prior store at {folder} ({INDEX} missing); build one with `cophy priors`")
-        index = read_json(index_path)
+        fix = store_fix(folder)
+        index = json_fields(read_json(index_path, fix), index_path, INDEX_FIELDS, fix)
+        if len(index["texts"]) != len(index["tokens"]):
+            raise ValueError(f"{index_path} lists {len(index['tokens'])} tokens but {len(index['texts'])} texts; {fix}")
         self.folder = folder
         self.encoder_id: str = index["encoder"]
         if expected_encoder is not None and expected_encoder != self.encoder_id:
@@ -56,11 +68,11 @@ class PriorStore:
         self.texts: List[str] = index["texts"]
         self.dim = int(index["dim"])
         self._row: Dict[str, int] = {t: i for i, t in enumerate(self.tokens)}
-        self.embeddings = np.load(os.path.join(folder, EMBEDDINGS), mmap_mode="r")  # (M, D)
+        self.embeddings = load_npy(os.path.join(folder, EMBEDDINGS), fix, mmap_mode="r")  # (M, D)
         if self.embeddings.shape != (len(self.tokens), self.dim):
             raise ValueError(
                 f"prior store {folder}: embeddings {self.embeddings.shape} do not match the index "
-                f"({len(self.tokens)} tokens, dim {self.dim})"
+                f"({len(self.tokens)} tokens, dim {self.dim}); {fix}"
             )
 
     def __len__(self) -> int:

@@ -78,9 +78,28 @@ def cached_tokens(cache_root: str, builders: Sequence, log_names: Optional[Seque
     return pairs
 
 
+def cache_fix(cache_root: str) -> str:
+    """What rewrites the missing entries of a cache: ``cophy cache`` (or ``cophy train``) is resumable."""
+    return (
+        f"rerun `cophy cache --data DATA --cache {cache_root}` (`cophy train` fills DATA/cache itself; "
+        "NAVSIM's run_dataset_caching.py a NAVSIM cache): it computes the missing entries again"
+    )
+
+
+def load_entry(path: str, cache_root: str) -> Dict:
+    """One builder's cached dict; a missing, truncated or foreign file raises an error naming it and the fix."""
+    entry = load_gzip_pickle(path, cache_fix(cache_root))
+    if not isinstance(entry, dict):
+        raise ValueError(
+            f"{path} holds a {type(entry).__name__}, not a builder's dict of features / targets (another format?); "
+            f"delete it and {cache_fix(cache_root)}"
+        )
+    return entry
+
+
 def load_cached(cache_root: str, log_name: str, token: str, builders: Sequence) -> Dict:
     """Merge the cached dicts of ``builders`` for one token."""
     out: Dict = {}
     for b in builders:
-        out.update(load_gzip_pickle(builder_file(cache_root, log_name, token, b.get_unique_name())))
+        out.update(load_entry(builder_file(cache_root, log_name, token, b.get_unique_name()), cache_root))
     return out

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import os
 from typing import Dict, Optional, Sequence, Tuple
 
 import torch
 
-from cophy_agent.data.cache import cached_tokens, load_cached
+from cophy_agent.data.cache import cache_fix, cached_tokens, load_cached
+
+
+def _shapes(sample: Dict) -> Dict[str, Tuple[int, ...]]:
+    return {k: tuple(v.shape) for k, v in sample.items() if isinstance(v, torch.Tensor)}
 
 
 class CachedFeatureTargetDataset(torch.utils.data.Dataset):
@@ -38,6 +43,7 @@ class CachedFeatureTargetDataset(torch.utils.data.Dataset):
                 f"{[b.get_unique_name() for b in self.feature_builders + self.target_builders]}"
             )
         self.pairs = pairs
+        self._first: Optional[Tuple[str, Dict]] = None  # the first entry read: its folder, key -> shape
 
     @property
     def tokens(self):
@@ -48,10 +54,25 @@ class CachedFeatureTargetDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, idx: int) -> Tuple[Dict, Dict]:
         log, token = self.pairs[idx]
-        return (
-            load_cached(self.cache_root, log, token, self.feature_builders),
-            load_cached(self.cache_root, log, token, self.target_builders),
-        )
+        features = load_cached(self.cache_root, log, token, self.feature_builders)
+        targets = load_cached(self.cache_root, log, token, self.target_builders)
+        self._check_shapes(os.path.join(self.cache_root, log, token), {**_shapes(features), **_shapes(targets)})
+        return features, targets
+
+    def _check_shapes(self, folder: str, shapes: Dict) -> None:
+        """Every entry of a cache has the keys and tensor shapes of the first one read: a cache that mixes entries
+        of two configs or versions (a resumed ``cophy cache`` after a change) is refused, naming both folders."""
+        if self._first is None:
+            self._first = (folder, shapes)
+            return
+        first, expected = self._first
+        if shapes != expected:
+            key = sorted(k for k in set(shapes) | set(expected) if shapes.get(k) != expected.get(k))[0]
+            raise ValueError(
+                f"cache entry {folder} has {key}: {shapes.get(key, 'missing')} but {first} has "
+                f"{expected.get(key, 'missing')}: {self.cache_root} mixes entries of two configs or versions; "
+                f"delete it and {cache_fix(self.cache_root)}"
+            )
 
 
 class SceneFeatureTargetDataset(torch.utils.data.Dataset):

@@ -10,7 +10,8 @@ from typing import Dict, Optional, Tuple
 import numpy as np
 from sklearn.cluster import KMeans
 
-from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, load_gzip_pickle
+from cophy_agent.data.cache import load_entry
+from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, load_npy, read_json
 
 
 def build_vocabulary(trajectories: np.ndarray, num_prototypes: int, seed: int = 0) -> np.ndarray:
@@ -50,17 +51,43 @@ def save_vocabulary(path: str, vocabulary: np.ndarray, provenance: Dict) -> Tupl
     return path, meta_path
 
 
+def vocabulary_fix(path: str) -> str:
+    """What rebuilds a vocabulary file: ``cophy vocab`` (``cophy train`` builds DATA/vocab_N<N>.npy when missing)."""
+    return (
+        f"rebuild it with `cophy vocab --out {path}` and its source (--data / --cache / --navsim-split), or delete "
+        "it where `cophy train` wrote it (DATA/vocab_N<N>.npy) and rerun cophy train"
+    )
+
+
 def load_vocabulary(path: str, num_prototypes: Optional[int] = None, num_poses: Optional[int] = None) -> np.ndarray:
-    """Load a vocabulary (N, T, 3); checks its shape against the config values given."""
+    """Load a vocabulary (N, T, 3); checks its shape against the config values given and against the provenance
+    file beside it (when there is one).  A missing, truncated or mismatched file raises an error naming it and the
+    command that rebuilds it."""
     if not os.path.isfile(path):
         raise FileNotFoundError(f"vocabulary file {path} does not exist; build one with `cophy vocab --out {path}`")
-    vocab = np.load(path)
+    fix = vocabulary_fix(path)
+    vocab = load_npy(path, fix)
     if vocab.ndim != 3 or vocab.shape[-1] != 3:
-        raise ValueError(f"vocabulary {path} must have shape (N, T, 3), got {vocab.shape}")
+        raise ValueError(f"vocabulary {path} must have shape (N, T, 3), got {vocab.shape}; {fix}")
+    if not np.issubdtype(vocab.dtype, np.floating):
+        raise ValueError(f"vocabulary {path} holds {vocab.dtype}, not poses in metres (float); {fix}")
+    if not np.all(np.isfinite(vocab)):
+        raise ValueError(f"vocabulary {path} contains NaN or inf; {fix}")
+    meta_path = path[: -len(".npy")] + ".json" if path.endswith(".npy") else ""
+    meta = read_json(meta_path, fix) if meta_path and os.path.isfile(meta_path) else {}
+    stored = meta.get("shape") if isinstance(meta, dict) else None
+    if stored is not None and list(stored) != list(vocab.shape):
+        raise ValueError(
+            f"vocabulary {path} has shape {list(vocab.shape)} but its provenance {meta_path} says {stored}: one "
+            f"of the pair was replaced; {fix}"
+        )
     if num_prototypes is not None and vocab.shape[0] != num_prototypes:
-        raise ValueError(f"vocabulary {path} has N={vocab.shape[0]} prototypes but num_prototypes={num_prototypes}")
+        raise ValueError(
+            f"vocabulary {path} has N={vocab.shape[0]} prototypes but num_prototypes={num_prototypes}; build one "
+            f"with `cophy vocab --num {num_prototypes}` or set num_prototypes={vocab.shape[0]}"
+        )
     if num_poses is not None and vocab.shape[1] != num_poses:
-        raise ValueError(f"vocabulary {path} has {vocab.shape[1]} poses per prototype but num_poses={num_poses}")
+        raise ValueError(f"vocabulary {path} has {vocab.shape[1]} poses per prototype but num_poses={num_poses}; {fix}")
     return vocab.astype(np.float32)
 
 
@@ -74,7 +101,10 @@ def trajectories_from_cache(cache_dir: str, target_name: str = "cophy_target") -
         for token in sorted(os.listdir(folder)):
             path = os.path.join(folder, token, target_name + ".gz")
             if os.path.isfile(path):
-                out.append(np.asarray(load_gzip_pickle(path)["trajectory"], dtype=np.float32))
+                entry = load_entry(path, cache_dir)
+                if "trajectory" not in entry:
+                    raise ValueError(f"{path} has no 'trajectory' (keys {sorted(entry)}): is --target-name right?")
+                out.append(np.asarray(entry["trajectory"], dtype=np.float32))
     if not out:
         raise ValueError(f"no {target_name}.gz files under {cache_dir}")
     return np.stack(out)

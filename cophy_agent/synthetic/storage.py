@@ -28,7 +28,15 @@ from tqdm import tqdm
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import SyntheticWorldConfig
-from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, dump_gzip_pickle, load_gzip_pickle, read_json
+from cophy_agent.io_utils import (
+    atomic_write_bytes,
+    atomic_write_text,
+    dump_gzip_pickle,
+    json_fields,
+    load_gzip_pickle,
+    load_npy,
+    read_json,
+)
 from cophy_agent.synthetic import sensors
 from cophy_agent.synthetic.world import (
     SPLITS,
@@ -69,6 +77,32 @@ def _sensor_path(root: str, token: str, frame: int, name: str) -> str:
 
 def _scene_path(root: str, split: str, token: str) -> str:
     return os.path.join(root, "scenes", split, token + ".pkl.gz")
+
+
+def _rewrite_fix(root: str) -> str:
+    """What rewrites a dataset's missing scene and sensor files: the same ``cophy synth`` (it is resumable)."""
+    return (
+        f"rerun `cophy synth --out {root}` with the settings in {os.path.join(root, 'manifest.json')} "
+        "(seed, scenes, camera size): it writes the missing files again"
+    )
+
+
+def load_record(root: str, split: str, token: str) -> SceneRecord:
+    """The scene record of ``token``; a missing, truncated or foreign file raises an error naming it and the fix."""
+    path = _scene_path(root, split, token)
+    record = load_gzip_pickle(path, _rewrite_fix(root))
+    if not isinstance(record, SceneRecord):
+        raise ValueError(
+            f"{path} holds a {type(record).__name__}, not a SceneRecord (another format?); delete it and "
+            + _rewrite_fix(root)
+        )
+    missing = [f.name for f in dataclasses.fields(SceneRecord) if not hasattr(record, f.name)]
+    if missing:
+        raise ValueError(
+            f"{path} was written by another version of cophy_agent (its record lacks {missing}); write the "
+            f"dataset again with this version: `cophy synth --out NEW_DIR`"
+        )
+    return record
 
 
 def _write_sensors(root: str, record: SceneRecord, sensor_config, cfg: SyntheticWorldConfig) -> None:
@@ -130,7 +164,7 @@ def write_dataset(
                 token = scene_token_of(cfg, seed, split, index)
                 path = _scene_path(root, split, token)
                 if os.path.isfile(path):
-                    record = load_gzip_pickle(path)
+                    record = load_record(root, split, token)
                     skipped += 1
                 else:
                     record = generate_record(cfg, seed, split, index)
@@ -167,11 +201,11 @@ class DiskSensorSource(SensorSource):
         for name in on_disk:
             path = _sensor_path(self.root, record.token, frame, name)
             if name == "lidar_pc":
-                lidar = nav.Lidar(np.load(path))
+                lidar = nav.Lidar(load_npy(path, _rewrite_fix(self.root)))
                 continue
             image = cv2.imread(path, cv2.IMREAD_COLOR)
             if image is None:
-                raise OSError(f"could not read camera image {path}")
+                raise ValueError(f"{path} is not a readable PNG (truncated?); delete it and {_rewrite_fix(self.root)}")
             spec = rig[name]
             setattr(
                 cameras,
@@ -195,12 +229,17 @@ class SyntheticDataset:
         path = os.path.join(root, "manifest.json")
         if not os.path.isfile(path):
             raise FileNotFoundError(f"{path} not found: write a dataset with `cophy synth --out {root}` first")
-        self.manifest = read_json(path)
+        again = f"write the dataset again with this version: `cophy synth --out {root}` (after deleting it)"
+        self.manifest = json_fields(read_json(path, again), path, ("format",), again)
         if self.manifest.get("format") != FORMAT:
-            raise ValueError(f"{path} has format {self.manifest.get('format')!r}, expected {FORMAT!r}")
+            raise ValueError(f"{path} has format {self.manifest.get('format')!r}, expected {FORMAT!r}; {again}")
         if not self.manifest.get("complete"):
             raise ValueError(f"dataset {root} is incomplete (interrupted?): rerun the same `cophy synth` to finish it")
-        self.world_config = world_config_from_dict(self.manifest["world_config"])
+        json_fields(self.manifest, path, ("seed", "world_config", "tokens"), again)
+        try:
+            self.world_config = world_config_from_dict(self.manifest["world_config"])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}: {err}; {again}") from err
         self.seed = int(self.manifest["seed"])
 
     @property
@@ -214,7 +253,7 @@ class SyntheticDataset:
 
     def records(self, split: str, limit: Optional[int] = None) -> List[SceneRecord]:
         tokens = self.tokens(split)[:limit]
-        return [load_gzip_pickle(_scene_path(self.root, split, t)) for t in tokens]
+        return [load_record(self.root, split, t) for t in tokens]
 
     def loader(self, split: str, sensor_config=None, limit: Optional[int] = None) -> SyntheticSceneLoader:
         return SyntheticSceneLoader(
@@ -235,5 +274,5 @@ class SyntheticDataset:
         return np.stack(trajs).astype(np.float32)
 
     def scene(self, split: str, token: str, sensor_config=None) -> nav.Scene:
-        record = load_gzip_pickle(_scene_path(self.root, split, token))
+        record = load_record(self.root, split, token)
         return record_to_scene(record, self.world_config, sensor_config, DiskSensorSource(self.root))
