@@ -14,6 +14,7 @@ from cophy_agent.data.features import CoPhyFeatureBuilder, status_velocity
 from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
 from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import load_vocabulary
+from cophy_agent.io_utils import load_torch
 from cophy_agent.losses import il_losses
 from cophy_agent.model.cophy import CoPhyModel
 
@@ -30,12 +31,23 @@ def warmup_cosine(total: float, warmup: float):
     return factor
 
 
+CHECKPOINT_FIX = (
+    "train one with `cophy train --out RUN` (RUN/checkpoints/last.ckpt) or NAVSIM's run_training.py agent=cophy; "
+    "a damaged one: delete it and train again"
+)
+
+
 def load_agent_state(agent: torch.nn.Module, checkpoint_path: str) -> None:
-    """Load a Lightning checkpoint (keys prefixed ``agent.``) or a plain state dict into ``agent``; strict."""
+    """Load a Lightning checkpoint (keys prefixed ``agent.``) or a plain state dict into ``agent``; strict.  A
+    missing, truncated or foreign file raises an error naming it and the fix."""
     if not os.path.isfile(checkpoint_path):
-        raise FileNotFoundError(f"checkpoint_path {checkpoint_path!r} does not exist")
-    ckpt = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
+        raise FileNotFoundError(f"checkpoint_path {checkpoint_path!r} does not exist; {CHECKPOINT_FIX}")
+    ckpt = load_torch(checkpoint_path, CHECKPOINT_FIX)
     state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, dict) else ckpt
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ValueError(
+            f"checkpoint {checkpoint_path} holds no state dict of tensors (a {type(state).__name__}); {CHECKPOINT_FIX}"
+        )
     state = {(k[len("agent.") :] if k.startswith("agent.") else k): v for k, v in state.items()}
     own = agent.state_dict()
     missing = sorted(set(own) - set(state))

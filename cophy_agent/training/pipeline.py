@@ -13,7 +13,6 @@ import time
 from typing import Dict, Optional, Sequence
 
 import numpy as np
-import torch
 
 from cophy_agent.baseline_agents import agent_class
 from cophy_agent.cognition.synthetic_priors import build_caption_priors
@@ -28,7 +27,7 @@ from cophy_agent.data.vocabulary import build_vocabulary, save_vocabulary
 from cophy_agent.eval.metrics import evaluate, predict
 from cophy_agent.eval.proxy_score import proxy_scores
 from cophy_agent.eval.rewards_eval import gt_reward_metrics
-from cophy_agent.io_utils import atomic_write_text, read_json
+from cophy_agent.io_utils import atomic_write_text, json_fields, load_torch, read_json
 from cophy_agent.synthetic.storage import SyntheticDataset
 from cophy_agent.training.calibrate import apply_threshold, calibrate_threshold, save_selection
 from cophy_agent.training.train import fit
@@ -123,7 +122,7 @@ def train_planner(
     if cfg.stage == "rl":  # rollouts select like the IL agent: its calibrated psi
         psi_file = run_selection_file(cfg.rl_init_checkpoint)
         if os.path.isfile(psi_file):
-            cfg = cfg.replace(selection_threshold=read_json(psi_file)["selection_threshold"])
+            cfg = cfg.replace(selection_threshold=read_selection(psi_file))
     atomic_write_text(
         os.path.join(out_dir, "config.json"), json.dumps({"agent": kind, "config": dataclasses.asdict(cfg)}, indent=2)
     )
@@ -163,7 +162,10 @@ def record_train_seconds(out_dir: str, seconds: float) -> float:
     """Add this call's training time to ``out_dir/train_seconds.json`` and return the run's total: a resumed
     run reports all its training, not the few seconds a finished run takes to reload."""
     path = os.path.join(out_dir, "train_seconds.json")
-    total = (read_json(path)["seconds"] if os.path.isfile(path) else 0.0) + seconds
+    total = seconds
+    if os.path.isfile(path):
+        fix = "delete it (the run's reported training time then counts from this call) and rerun"
+        total += json_fields(read_json(path, fix), path, ("seconds",), fix)["seconds"]
     atomic_write_text(path, json.dumps({"seconds": round(total, 3)}))
     return total
 
@@ -173,9 +175,21 @@ def run_selection_file(checkpoint_path: str) -> str:
     return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(checkpoint_path))), "selection.json")
 
 
+def read_selection(path: str) -> float:
+    """psi from a run's ``selection.json``; a truncated or foreign file raises an error naming it and the fix."""
+    fix = f"delete it and rerun `cophy train --out {os.path.dirname(os.path.abspath(path))}` (it calibrates psi again)"
+    value = json_fields(read_json(path, fix), path, ("selection_threshold",), fix)["selection_threshold"]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{path}: selection_threshold is {value!r}, not a number; {fix}")
+    return float(value)
+
+
 def load_trained_agent(checkpoint_path: str, kind: Optional[str] = None):
     """Rebuild an agent from a checkpoint written by ``cophy train`` (config and kind stored inside)."""
-    ckpt = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
+    fix = "use a checkpoint written by `cophy train` (RUN/checkpoints/last.ckpt); a damaged one: train it again"
+    ckpt = load_torch(checkpoint_path, fix)
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"{checkpoint_path} holds a {type(ckpt).__name__}, not a Lightning checkpoint; {fix}")
     values = dict(ckpt.get("cophy_config") or {})
     kind = kind or ckpt.get("cophy_agent")
     if not values or not kind:
@@ -184,11 +198,18 @@ def load_trained_agent(checkpoint_path: str, kind: Optional[str] = None):
             "checkpoint written by `cophy train`"
         )
     values["vocab_path"] = ""  # the prototypes come from the checkpoint
-    agent = build_agent(kind, config_from_dict(values), checkpoint_path=checkpoint_path)
+    try:
+        cfg = config_from_dict(values)
+    except (TypeError, ValueError) as err:  # fields of another version, or values this version refuses
+        raise ValueError(
+            f"{checkpoint_path} was written by another version of cophy_agent: {err}; retrain it with this "
+            "version (`cophy train`)"
+        ) from err
+    agent = build_agent(kind, cfg, checkpoint_path=checkpoint_path)
     agent.initialize()
     selection = run_selection_file(checkpoint_path)
     if kind == "cophy" and os.path.isfile(selection):  # psi calibrated on validation by train_planner
-        apply_threshold(agent, read_json(selection)["selection_threshold"])
+        apply_threshold(agent, read_selection(selection))
     return agent
 
 

@@ -13,7 +13,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from cophy_agent.config import is_path_field
-from cophy_agent.io_utils import describe_changes
+from cophy_agent.io_utils import describe_changes, load_torch
 from cophy_agent.training.lightning_module import AgentLightningModule
 
 
@@ -33,10 +33,12 @@ def check_resume_config(ckpt_path: str, config) -> None:
     naming the fields."""
     if config is None or not dataclasses.is_dataclass(config):
         return
-    try:  # mmap: only the pickle is read, the weights stay on disk (the paper preset's are hundreds of MB)
-        checkpoint = torch.load(ckpt_path, map_location="cpu", weights_only=True, mmap=True)
-    except TypeError:  # torch < 2.1 has no mmap
-        checkpoint = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    run_dir = os.path.dirname(os.path.dirname(ckpt_path))
+    fix = f"delete it (or pass --no-resume) to train the run again from the start, or delete {run_dir}"
+    # mmap: only the pickle is read, the weights stay on disk (the paper preset's are hundreds of MB)
+    checkpoint = load_torch(ckpt_path, fix, mmap=True)
+    if not isinstance(checkpoint, dict):
+        raise ValueError(f"{ckpt_path} holds a {type(checkpoint).__name__}, not a Lightning checkpoint; {fix}")
     stored = checkpoint.get("cophy_config")
     if not stored:
         return
@@ -44,7 +46,6 @@ def check_resume_config(ckpt_path: str, config) -> None:
     now = json.loads(json.dumps(dataclasses.asdict(config)))
     detail = describe_changes(stored, now, ignore=lambda k: k in RESUMABLE_CHANGES or is_path_field(k))
     if detail:
-        run_dir = os.path.dirname(os.path.dirname(ckpt_path))
         raise ValueError(
             f"{ckpt_path} was trained with another config ({detail}); resuming it would mix two models: "
             f"train into another folder, or delete {run_dir} to start over"
