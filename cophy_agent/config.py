@@ -482,6 +482,11 @@ class CoPhyConfig:
                     f"agent_detector_stride must be a power of two >= 2 dividing the LiDAR grid {self.lidar_hw}, "
                     f"got {stride}"
                 )
+            if self.lidar_min_y != -self.lidar_max_y:
+                raise ValueError(
+                    "agent_forecast mirrors the LiDAR histogram left-right in training: it needs lidar_min_y = "
+                    f"-lidar_max_y (got {self.lidar_min_y}, {self.lidar_max_y})"
+                )
             if not 0.0 <= self.agent_score_threshold < 1.0:
                 raise ValueError(f"agent_score_threshold must be in [0, 1), got {self.agent_score_threshold}")
         if self.co_num_negatives >= self.num_prototypes:

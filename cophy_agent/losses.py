@@ -56,6 +56,28 @@ def world_model_targets(future_maps: torch.Tensor, candidate: torch.Tensor, cfg:
     return out
 
 
+def mirrored(lidar: torch.Tensor, boxes: Dict[str, torch.Tensor], flip: torch.Tensor):
+    """The LiDAR sweeps (B, F, Hl, Wl) and agent boxes of the samples ``flip`` (B,) mirrored left-right (y -> -y,
+    heading -> -heading; the histogram's columns run over a y range symmetric about 0)."""
+    lidar = torch.where(flip[:, None, None, None], lidar.flip(-1), lidar)
+    states = boxes["agent_states"].clone()
+    states[..., 1] = torch.where(flip[:, None], -states[..., 1], states[..., 1])
+    states[..., 2] = torch.where(flip[:, None], -states[..., 2], states[..., 2])
+    return lidar, {**boxes, "agent_states": states}
+
+
+def agent_detector_loss(model, encoded: Dict[str, torch.Tensor], targets: Dict, cfg: CoPhyConfig) -> torch.Tensor:
+    """L_det on the batch's LiDAR sweeps; in training half the samples, drawn at random, mirrored left-right
+    (the detector saw 400-800 scenes: its loss on validation stopped falling while the training loss still did)."""
+    lidar = encoded["lidar_feature"].float()
+    boxes = {k: targets[k].to(lidar.device) for k in ("agent_states", "agent_labels", "agent_classes")}
+    if "agent_heat" in encoded and not model.training:  # evaluation: the outputs encode() already made
+        return detector_loss(encoded, boxes, cfg)
+    if model.training:
+        lidar, boxes = mirrored(lidar, boxes, torch.rand(lidar.shape[0], device=lidar.device) < 0.5)
+    return detector_loss(model.agent_detector(lidar), boxes, cfg)
+
+
 def il_losses(
     cfg: CoPhyConfig, model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict, prior: torch.Tensor
 ) -> Dict[str, torch.Tensor]:
@@ -111,9 +133,8 @@ def il_losses(
     l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device), cfg.focal_gamma)
 
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
-    if "agent_heat" in encoded:  # L_det: the agent detector of agent_forecast
-        boxes = {k: targets[k].to(candidates.device) for k in ("agent_states", "agent_labels", "agent_classes")}
-        terms["det"] = detector_loss(encoded, boxes, cfg)
+    if getattr(model, "agent_detector", None) is not None:  # L_det: the agent detector of agent_forecast
+        terms["det"] = agent_detector_loss(model, encoded, targets, cfg)
     if "kinematic_trajectory" in plan:  # L_kin: the refiner's kinematic prior regresses the expert
         terms["kin"] = F.l1_loss(plan["kinematic_trajectory"].float(), expert)
     weights = {

@@ -150,3 +150,19 @@ def test_forecast_recall_and_precision_count_centres_within_the_radius():
     labels = torch.tensor([[True, True]])
     agents, found, boxes, right = forecast_hits(pred, keep, truth, labels, 1.5)
     assert (agents, found, boxes, right) == (2.0, 1.0, 2.0, 1.0)
+
+
+def test_mirroring_moves_the_returns_and_the_box_together(fcfg):
+    from cophy_agent.losses import mirrored
+
+    lidar = torch.zeros(2, 2, 256, 256)
+    face(lidar, 0, 7.75, 4.0, 6.0, fcfg)  # a car's rear face left of the ego (y = 4..6 m)
+    boxes = one_agent_targets(fcfg, [10.0, 5.0, 0.3, 4.5, 2.0], batch=2)
+    flipped, moved = mirrored(lidar, boxes, torch.tensor([True, False]))
+    cols = torch.nonzero(flipped[0, 0].sum(0)).flatten()
+    ys = fcfg.lidar_min_y + (cols.float() + 0.5) / fcfg.lidar_pixels_per_meter
+    assert float(ys.min()) > -6.0 and float(ys.max()) < -4.0  # the returns now right of the ego
+    assert moved["agent_states"][0, 0].tolist() == pytest.approx([10.0, -5.0, -0.3, 4.5, 2.0])
+    assert torch.equal(flipped[1], lidar[1]) and moved["agent_states"][1, 0].tolist() == pytest.approx(
+        [10.0, 5.0, 0.3, 4.5, 2.0]
+    )

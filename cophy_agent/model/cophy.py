@@ -48,8 +48,10 @@ class CoPhyModel(nn.Module):
         bev, status = self.encoder(features)
         skip = self.decoder.skip_features(features)  # None without decoder_lidar_skip
         out = {} if skip is None else {"bev_skip": skip}  # (B, c, H/4, W/4), the decoder's per-scene input
-        if self.agent_detector is not None:  # the heat map and box regression; the forecast is made on demand
-            out.update(self.agent_detector(features["lidar_feature"]), lidar_feature=features["lidar_feature"])
+        if self.agent_detector is not None:  # the forecast is made on demand (``forecast``)
+            out["lidar_feature"] = features["lidar_feature"]
+            if not self.training:  # in training L_det runs the detector on augmented sweeps (losses.py)
+                out.update(self.agent_detector(features["lidar_feature"]))
         return {
             **out,
             "bev_tokens": bev,
@@ -121,18 +123,23 @@ class CoPhyModel(nn.Module):
         if self.agent_detector is None:
             return None
         if "agent_forecast" not in encoded:
-            encoded.update(agent_forecast(encoded, encoded["lidar_feature"].float(), self.cfg))
+            lidar = encoded["lidar_feature"].float()
+            detected = {k: encoded[k] for k in ("agent_heat", "agent_reg") if k in encoded}
+            detected = detected or self.agent_detector(lidar)
+            encoded.update(agent_forecast(detected, lidar, self.cfg))
         return encoded["agent_forecast"]
 
     def with_forecast(self, encoded: Dict[str, torch.Tensor], probs: torch.Tensor) -> torch.Tensor:
-        """Imagined probabilities (B, S, K, C, H, W) with the obstacle classes' channels replaced by the agents'
-        forecast (``agent_forecast``; unchanged without it)."""
+        """Imagined probabilities (B, S, K, C, H, W) whose obstacle classes also hold the agents' forecast
+        (``agent_forecast``): per class the larger of the decoded probability and the forecast's (the decoder
+        draws what the LiDAR shows now, the forecast where the detected agents go; docs/results.md measures
+        each alone and both).  Unchanged without ``agent_forecast``."""
         forecast = self.forecast(encoded)
         if forecast is None:
             return probs
         ids = [self.cfg.bev_class_ids[name] for name in self.cfg.reward_obstacle_classes]
         probs = probs.clone()
-        probs[:, :, :, ids] = forecast[:, None].to(probs.dtype)
+        probs[:, :, :, ids] = torch.maximum(probs[:, :, :, ids], forecast[:, None].to(probs.dtype))
         return probs
 
     def imagined_scores(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor):
