@@ -222,8 +222,9 @@ def cmd_eval(args) -> int:
     data = SyntheticDataset(args.data)
     results = {}
     agents = [load_trained_agent(path) for path in args.checkpoint or []]
+    base = agents[0].config if agents else CoPhyConfig()  # one cache for all: the first checkpoint's features
     for kind in args.agent or []:
-        agents.append(build_agent(kind, CoPhyConfig()))  # untrained kinds only (constant_velocity)
+        agents.append(build_agent(kind, base))  # untrained kinds only (constant_velocity)
     if not agents and not args.expert:
         raise ValueError("cophy eval: give --checkpoint CKPT (repeatable), --agent constant_velocity or --expert")
     cfg = agents[0].config if agents else CoPhyConfig()

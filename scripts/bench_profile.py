@@ -36,6 +36,10 @@ def labelled_forward(model: CoPhyModel, features):
     if model.cfg.decoder_lidar_skip:
         with record_function("## decoder LiDAR skip"):
             encoded["bev_skip"] = model.decoder.skip_features(features)
+    if model.agent_detector is not None:
+        with record_function("## agent detector + forecast"):
+            encoded.update(model.agent_detector(features["lidar_feature"]), lidar_feature=features["lidar_feature"])
+            model.forecast(encoded)
     with record_function("## current-map decoder"):
         encoded["bev_semantic_map"] = model.decoder(bev, encoded.get("bev_skip"))
     with record_function("## refiner (+TE)"):

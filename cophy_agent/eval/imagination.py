@@ -87,8 +87,8 @@ def in_window(xy: torch.Tensor, cfg) -> torch.Tensor:
 def forecast_counts(encoded: Dict, targets: Dict, cfg, radius: float = 1.5) -> np.ndarray:
     """``forecast_hits`` now (the detections) and at every t_k (the boxes moved by their measured motion) against
     ``agent_states`` / ``future_agent_states``: (K + 1, 4)."""
-    boxes, velocity = encoded["boxes"], encoded["velocity"]  # (B, M, 5), (B, M, 2)
-    keep = encoded["scores"] >= cfg.agent_score_threshold
+    boxes, velocity = encoded["agent_boxes"], encoded["agent_velocity"]  # (B, M, 5), (B, M, 2)
+    keep = encoded["agent_scores"] >= cfg.agent_score_threshold
     rows = []
     times = (0.0,) + tuple(cfg.wm_step_times)
     for k, t in enumerate(times):

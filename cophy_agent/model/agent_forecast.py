@@ -134,8 +134,8 @@ def detector_loss(out: Dict[str, torch.Tensor], targets: Dict[str, torch.Tensor]
 
 # ----------------------------------------------------------------------------- decoding
 def decode_boxes(out: Dict[str, torch.Tensor], cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:
-    """The ``max_agents`` strongest local peaks of the heat maps as boxes (B, M, 5) x, y, theta, length, width
-    (metres, ego frame), ``scores`` (B, M) in [0, 1] and ``class_index`` (B, M) into
+    """The ``max_agents`` strongest local peaks of the heat maps as ``agent_boxes`` (B, M, 5) x, y, theta, length,
+    width (metres, ego frame), ``agent_scores`` (B, M) in [0, 1] and ``agent_class_index`` (B, M) into
     ``reward_obstacle_classes``."""
     heat = torch.sigmoid(out["agent_heat"].float())  # (B, C_obs, h, w)
     b, c, h, w = heat.shape
@@ -148,7 +148,7 @@ def decode_boxes(out: Dict[str, torch.Tensor], cfg: CoPhyConfig) -> Dict[str, to
     y = cfg.lidar_min_y + ((cell % w).float() + reg[:, 1]) * size
     theta = 0.5 * torch.atan2(reg[:, 4], reg[:, 5])
     boxes = torch.stack([x, y, theta, reg[:, 2].clamp(max=3.0).exp(), reg[:, 3].clamp(max=2.0).exp()], dim=-1)
-    return {"boxes": boxes, "scores": scores, "class_index": class_index}
+    return {"agent_boxes": boxes, "agent_scores": scores, "agent_class_index": class_index}
 
 
 # ----------------------------------------------------------------------------- motion
@@ -245,6 +245,8 @@ def agent_forecast(out: Dict[str, torch.Tensor], lidar: torch.Tensor, cfg: CoPhy
     """Detector outputs and ``lidar_feature`` (B, F >= 2, Hl, Wl) -> the decoded boxes, their velocities and
     ``agent_forecast`` (B, K, C_obs, H, W)."""
     boxes = decode_boxes(out, cfg)
-    velocity = match_velocity(lidar[:, 0], lidar[:, 1], boxes["boxes"], cfg)
-    occupancy = forecast_occupancy(boxes["boxes"], boxes["scores"], boxes["class_index"], velocity, cfg)
-    return {**boxes, "velocity": velocity, "agent_forecast": occupancy}
+    velocity = match_velocity(lidar[:, 0], lidar[:, 1], boxes["agent_boxes"], cfg)
+    occupancy = forecast_occupancy(
+        boxes["agent_boxes"], boxes["agent_scores"], boxes["agent_class_index"], velocity, cfg
+    )
+    return {**boxes, "agent_velocity": velocity, "agent_forecast": occupancy}
