@@ -174,7 +174,8 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         if self._config.stage != "rl":
             return []
         m = self.model
-        return [m.encoder, m.tokenizer, m.traj_encoder, m.world_model, m.decoder, m.physical_head, m.cognitive_scorer]
+        frozen = [m.encoder, m.tokenizer, m.traj_encoder, m.world_model, m.decoder, m.physical_head, m.cognitive_scorer]
+        return frozen + ([m.agent_detector] if m.agent_detector is not None else [])
 
     def train(self, mode: bool = True):
         super().train(mode)

@@ -20,8 +20,8 @@ def _sensor_config(kind: str, cophy_cfg):
     from cophy_agent import navsim_api as nav
     from cophy_agent.data.features import CoPhyFeatureBuilder
 
-    if kind == "agent":
-        return CoPhyFeatureBuilder(cophy_cfg).sensor_config()
+    if kind == "agent":  # what either preset reads: the tiny one reads two LiDAR sweeps (agent_forecast)
+        return CoPhyFeatureBuilder(type(cophy_cfg).tiny()).sensor_config()
     if kind == "all":
         return nav.SensorConfig.build_all_sensors(include=list(range(cophy_cfg.num_history_frames)))
     if kind == "none":
@@ -341,7 +341,8 @@ def _add_synth_parser(sub) -> None:
         "--sensors",
         default="agent",
         choices=["agent", "all", "none"],
-        help="sensors written: what the CoPhy agent reads (default), all 8 cameras + LiDAR, or none",
+        help="sensors written: what the CoPhy agent reads (default; either preset: front cameras of the current "
+        "frame, LiDAR of the last two), all 8 cameras + LiDAR, or none",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_synth)
