@@ -129,11 +129,12 @@ def vocabulary_figure(vocabulary: np.ndarray, cfg: CoPhyConfig, title: str = "tr
     return fig
 
 
-def save(fig, path: str) -> str:
-    """Save a figure atomically (temp file, then rename) and close it."""
+def save(fig, path: str, dpi: int = 110, reproducible: bool = False) -> str:
+    """Save a figure atomically (temp file, then rename) and close it; ``reproducible`` leaves out the software
+    stamp, so that the same drawing gives the same bytes (pictures committed to docs/)."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=110)
+    fig.savefig(tmp, dpi=dpi, metadata={"Software": None} if reproducible else None)
     plt.close(fig)
     os.replace(tmp, path)
     return path

@@ -18,6 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import FancyBboxPatch  # noqa: E402
 
+from cophy_agent.viz import save  # noqa: E402
+
 # (title, module lines) of the main chain, left to right
 CHAIN = (
     ("data", ("synthetic/ (world, storage,", "openscene_export)", "or OpenScene logs", "via navsim_api/")),
@@ -122,10 +124,7 @@ def draw(path: str) -> str:
     for i, (title, lines) in enumerate(SCORERS):
         _box(ax, (0.2 + i * (sw + 0.2), 0.1), (sw, 1.45), title, lines, SCORER_COLOR)
     fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=110, metadata={"Software": None})
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=110, reproducible=True)
 
 
 def main(argv=None) -> int:

@@ -18,6 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import FancyBboxPatch  # noqa: E402
 
+from cophy_agent.viz import save  # noqa: E402
+
 W, H = 2.1, 1.45  # box size
 COL = [0.2 + i * 2.5 for i in range(6)]  # x of the six columns
 Y_MAIN, Y_TOP = 2.35, 4.25  # y of the main row and of the cognitive row
@@ -126,10 +128,7 @@ def draw(path: str) -> str:
         ax.text(0.35, y + 0.25, title, fontsize=9.2, fontweight="bold", va="center")
         ax.text(4.6, y + 0.25, detail, fontsize=8.6, va="center")
     fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=100, metadata={"Software": None})
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=100, reproducible=True)
 
 
 def main(argv=None) -> int:
