@@ -364,6 +364,10 @@ class CoPhyConfig:
             # that are imagined to collide or leave the road
             decoder_lidar_skip=True,
             safety_top_k=8,
+            # and the other agents' boxes from a LiDAR detector, moved by their motion between the last two
+            # sweeps into the imagined maps (docs/results.md, "Agent foresight")
+            lidar_history_frames=2,
+            agent_forecast=True,
         )
         values.update(overrides)
         return cls(**values)

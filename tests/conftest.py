@@ -132,6 +132,8 @@ def small_config(**kw) -> CoPhyConfig:
         phy_sigma=CoPhyConfig.phy_sigma,
         decoder_lidar_skip=False,
         safety_top_k=0,
+        lidar_history_frames=1,
+        agent_forecast=False,
     )
     values.update(kw)
     return CoPhyConfig.tiny(**values)

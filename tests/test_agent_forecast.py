@@ -54,8 +54,8 @@ def test_detector_targets_decode_back_to_the_box(fcfg):
     reg = torch.zeros(1, REG_CHANNELS, 64 * 64)
     reg[0, :, t["cell"][0, 0]] = t["reg"][0, 0]
     boxes = decode_boxes({"agent_heat": logits, "agent_reg": reg.view(1, REG_CHANNELS, 64, 64)}, fcfg)
-    assert int(boxes["class_index"][0, 0]) == channel
-    assert torch.allclose(boxes["boxes"][0, 0], torch.tensor(state), atol=1e-4)
+    assert int(boxes["agent_class_index"][0, 0]) == channel
+    assert torch.allclose(boxes["agent_boxes"][0, 0], torch.tensor(state), atol=1e-4)
 
 
 def test_detector_loss_falls_when_the_detector_fits_one_scene(fcfg):
@@ -136,7 +136,7 @@ def test_imagined_collision_reads_the_forecast(fcfg):
 
 def test_agent_forecast_needs_two_sweeps():
     with pytest.raises(ValueError, match="lidar_history_frames >= 2"):
-        CoPhyConfig.tiny(agent_forecast=True)
+        CoPhyConfig.tiny(lidar_history_frames=1)  # the tiny preset has agent_forecast on
     with pytest.raises(ValueError, match="agent_detector_stride"):
         CoPhyConfig.tiny(agent_forecast=True, lidar_history_frames=2, agent_detector_stride=3)
 

@@ -347,9 +347,12 @@ def test_run_training_writes_a_checkpoint_of_our_agent(checkpoint):
 
 
 @needs_navsim
-def test_run_training_with_two_lidar_sweeps_from_navsims_agent_input(export, checkpoint):
-    """lidar_history_frames=2 through NAVSIM's run_training.py: the older sweep from NAVSIM's AgentInput, cached
-    beside the one-sweep features of the ``checkpoint`` run under another name (NAVSIM keys its cache by it)."""
+def test_run_training_with_one_lidar_sweep_beside_the_tiny_presets_two(export, checkpoint):
+    """The tiny preset reads two sweeps from NAVSIM's AgentInput (agent_forecast, the ``checkpoint`` run); one sweep
+    (the paper preset's, no forecast) through run_training.py is cached beside them under another name (NAVSIM
+    keys its cache by it)."""
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)["state_dict"]
+    assert any(k.startswith("agent.model.agent_detector.") for k in state)
     _run(
         [
             "bash",
@@ -358,15 +361,17 @@ def test_run_training_with_two_lidar_sweeps_from_navsims_agent_input(export, che
             "dataloader.params.batch_size=2",
             "trainer.params.limit_train_batches=2",
             "trainer.params.limit_val_batches=1",
-            "agent.config.lidar_history_frames=2",
+            "agent.config.lidar_history_frames=1",
+            "agent.config.agent_forecast=false",
         ],
-        dict(export["env"], SPLIT="synthetic_trainval", EXPERIMENT="il_two_sweeps"),
+        dict(export["env"], SPLIT="synthetic_trainval", EXPERIMENT="il_one_sweep"),
     )
-    found = glob.glob(str(export["root"] / "exp" / "il_two_sweeps" / "**" / "*.ckpt"), recursive=True)
+    found = glob.glob(str(export["root"] / "exp" / "il_one_sweep" / "**" / "*.ckpt"), recursive=True)
     assert len(found) == 1, found
     state = torch.load(found[0], map_location="cpu", weights_only=False)["state_dict"]
     stem = [v for k, v in state.items() if k.endswith("decoder.skip_stem.0.weight")]
-    assert [tuple(v.shape[:2]) for v in stem] == [(CoPhyConfig.tiny().decoder_skip_channels, 2)]  # two sweeps
+    assert [tuple(v.shape[:2]) for v in stem] == [(CoPhyConfig.tiny().decoder_skip_channels, 1)]  # one sweep
+    assert not any(k.startswith("agent.model.agent_detector.") for k in state)
     cache = export["root"] / "exp" / "training_cache_synthetic_trainval"
     assert glob.glob(str(cache / "**" / "cophy_feature.gz"), recursive=True)
     assert glob.glob(str(cache / "**" / "cophy_feature_L2.gz"), recursive=True)

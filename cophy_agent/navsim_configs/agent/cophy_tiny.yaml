@@ -31,3 +31,6 @@ config:
   # foresight (docs/results.md): the decoder reads the forward LiDAR histogram; selection skips imagined hazards
   decoder_lidar_skip: true
   safety_top_k: 8
+  # agent foresight (docs/results.md): LiDAR-detected boxes moved by their motion between the last two sweeps
+  lidar_history_frames: 2
+  agent_forecast: true
