@@ -1,0 +1,97 @@
+"""Train CoPhy on a synthetic world and measure it as `cophy demo` measures CoPhy IL: open-loop metrics, proxy PDMS /
+EPDMS, the world model's foresight (``eval.imagination``) and the intent commands' report.
+
+The runs of docs/results.md ("Agent foresight", and the foresight sections above it) are this script on 500-scene
+worlds (``cophy synth --out W --scenes 500 --seed S --split-fractions 0.8,0.1,0.1 --camera-hw 270x480``):
+
+    python scripts/measure_foresight.py W RUN                              # the tiny preset
+    python scripts/measure_foresight.py W RUN --set agent_forecast=false   # its control
+
+``--eval-only`` measures RUN's finished checkpoint again (e.g. after a change of the evaluation).  Writes
+RUN/result.json and prints a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import torch  # noqa: E402
+
+from cophy_agent.cognition.intent import INTENT_COMMANDS  # noqa: E402
+from cophy_agent.config import CoPhyConfig  # noqa: E402
+from cophy_agent.data.dataset import cached_dataset  # noqa: E402
+from cophy_agent.eval.imagination import imagination_markdown, imagination_metrics  # noqa: E402
+from cophy_agent.eval.intent_eval import intent_report, plan_with_commands  # noqa: E402
+from cophy_agent.io_utils import atomic_write_text  # noqa: E402
+from cophy_agent.synthetic.storage import SyntheticDataset  # noqa: E402
+from cophy_agent.training.pipeline import evaluate_agent, load_trained_agent, prepare, train_planner  # noqa: E402
+
+
+def parse_overrides(items):
+    """``KEY=JSON`` strings -> a dict of CoPhyConfig overrides (``agent_forecast=false``, ``lr=1e-3``)."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects KEY=VALUE (a JSON value), got {item!r}")
+        out[key] = json.loads(value)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    p.add_argument("world", help="a dataset folder written by `cophy synth --out`")
+    p.add_argument("run", help="the run folder (checkpoints, result.json)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=JSON", help="CoPhyConfig overrides of the tiny preset")
+    p.add_argument("--epochs", type=int, default=8, help="IL epochs")
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--eval-only", action="store_true", help="measure RUN's finished checkpoint, do not train")
+    p.add_argument("--no-intent", action="store_true", help="skip the intent commands' report")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    cfg = CoPhyConfig.tiny(max_epochs=args.epochs, **parse_overrides(args.set))
+    data = SyntheticDataset(args.world)
+    prepared = prepare(data, cfg, ["train", "val", "test"], progress=False)
+    if args.eval_only:
+        agent = load_trained_agent(os.path.join(args.run, "checkpoints", "last.ckpt"))
+        info = {"epochs": None, "train_seconds": None}
+    else:
+        info = train_planner("cophy", data, cfg, args.run, prepared, progress=False)
+        agent = info["agent"]
+    metrics = evaluate_agent(agent, data, "test", prepared["cache_dir"])
+    test_set = cached_dataset(agent, prepared["cache_dir"], data.tokens("test"), in_memory=True)
+    result = {
+        "epochs": info.get("epochs"),
+        "max_epochs": cfg.max_epochs,
+        "train_seconds": info.get("train_seconds"),
+        "metrics": metrics,
+        "world_model": imagination_metrics(agent, test_set),
+    }
+    if not args.no_intent:
+        plans = plan_with_commands(agent, test_set, INTENT_COMMANDS)
+        result["intent"] = intent_report(plans, data.loader("test"), agent.config)
+    atomic_write_text(os.path.join(args.run, "result.json"), json.dumps(result, indent=1, default=str))
+    proxy = metrics["proxy"]
+    print(f"epochs {result['epochs']} of {cfg.max_epochs}, {result['train_seconds']} s of training")
+    print(
+        f"collision {metrics['collision']:.3f}, off-road {metrics['off_road']:.3f}, "
+        f"proxy PDMS / EPDMS {proxy['pdms']:.3f} / {proxy['epdms']:.3f}"
+    )
+    print(imagination_markdown(result["world_model"]))
+    for command, row in result.get("intent", {}).items():
+        print(
+            f"{command}: collisions {row['collision_with']:.2f} (none {row['collision_without']:.2f}), "
+            f"compliance {row['compliance_with']:.2f} (none {row['compliance_without']:.2f})"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
