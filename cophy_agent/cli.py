@@ -9,7 +9,7 @@ import sys
 import time
 from typing import Optional, Sequence
 
-from cophy_agent.cli_common import add_scene_arguments, parse_camera_hw, parse_split_fractions
+from cophy_agent.cli_common import add_scene_arguments, parse_camera_hw, parse_overrides, parse_split_fractions
 from cophy_agent.synthetic.scene_items import one_per_family, scene_items
 from cophy_agent.synthetic.splits import split_counts
 
@@ -163,26 +163,6 @@ def cmd_viz(args) -> int:
         raise SystemExit("cophy viz: nothing to draw; pass --families, --token T, --index I or --vocab FILE")
     print("\n".join(written))
     return 0
-
-
-def parse_overrides(pairs: Sequence[str]) -> dict:
-    """``key=value`` pairs (YAML values) for CoPhyConfig fields."""
-    import dataclasses
-
-    import yaml
-
-    from cophy_agent.config import CoPhyConfig
-
-    names = {f.name for f in dataclasses.fields(CoPhyConfig)}
-    out = {}
-    for pair in pairs or []:
-        if "=" not in pair:
-            raise ValueError(f"--set expects key=value, got {pair!r}")
-        key, value = pair.split("=", 1)
-        if key not in names:
-            raise ValueError(f"--set {key}: not a CoPhyConfig field")
-        out[key] = yaml.safe_load(value)
-    return out
 
 
 def cmd_train(args) -> int:

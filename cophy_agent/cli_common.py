@@ -4,9 +4,9 @@
 from __future__ import annotations
 
 import argparse
-from typing import Tuple
+from typing import Optional, Sequence, Tuple
 
-from cophy_agent.config import NAVSIM_LOG_SETS
+from cophy_agent.config import NAVSIM_LOG_SETS, CoPhyConfig
 
 
 def parse_camera_hw(text: str) -> Tuple[int, int]:
@@ -56,3 +56,21 @@ def add_scene_arguments(parser, what: str, logs_default: str) -> None:
         metavar="KEY=VALUE",
         help="with --navsim-split: a Hydra override of NAVSIM's training config (a scene filter, train_logs=[...])",
     )
+
+
+def parse_overrides(pairs: Optional[Sequence[str]]) -> dict:
+    """``--set key=value`` pairs (YAML values) as CoPhyConfig overrides; an unknown field is refused by name."""
+    import dataclasses
+
+    import yaml
+
+    names = {f.name for f in dataclasses.fields(CoPhyConfig)}
+    out = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise ValueError(f"--set expects key=value, got {pair!r}")
+        key, value = pair.split("=", 1)
+        if key not in names:
+            raise ValueError(f"--set {key}: not a CoPhyConfig field")
+        out[key] = yaml.safe_load(value)
+    return out

@@ -1,14 +1,14 @@
 """Train CoPhy on a synthetic world and measure it as `cophy demo` measures CoPhy IL: open-loop metrics, proxy PDMS /
 EPDMS, the world model's foresight (``eval.imagination``) and the intent commands' report.
 
-The runs of docs/results.md ("Agent foresight", and the foresight sections above it) are this script on 500-scene
+The runs of docs/results.md's "Agent foresight" tables are this script on 500-scene
 worlds (``cophy synth --out W --scenes 500 --seed S --split-fractions 0.8,0.1,0.1 --camera-hw 270x480``):
 
     python scripts/measure_foresight.py W RUN                              # the tiny preset
     python scripts/measure_foresight.py W RUN --set agent_forecast=false   # its control
 
-``--eval-only`` measures RUN's finished checkpoint again (e.g. after a change of the evaluation).  Writes
-RUN/result.json and prints a summary.
+``--set`` takes YAML values as ``cophy train --set`` does; ``--eval-only`` measures RUN's finished checkpoint
+again (e.g. after a change of the evaluation).  Writes RUN/result.json and prints a summary.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import torch  # noqa: E402
 
+from cophy_agent.cli_common import parse_overrides  # noqa: E402
 from cophy_agent.cognition.intent import INTENT_COMMANDS  # noqa: E402
 from cophy_agent.config import CoPhyConfig  # noqa: E402
 from cophy_agent.data.dataset import cached_dataset  # noqa: E402
@@ -32,24 +33,13 @@ from cophy_agent.synthetic.storage import SyntheticDataset  # noqa: E402
 from cophy_agent.training.pipeline import evaluate_agent, load_trained_agent, prepare, train_planner  # noqa: E402
 
 
-def parse_overrides(items):
-    """``KEY=JSON`` strings -> a dict of CoPhyConfig overrides (``agent_forecast=false``, ``lr=1e-3``)."""
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set expects KEY=VALUE (a JSON value), got {item!r}")
-        out[key] = json.loads(value)
-    return out
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
     p.add_argument("world", help="a dataset folder written by `cophy synth --out`")
     p.add_argument("run", help="the run folder (checkpoints, result.json)")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=JSON", help="CoPhyConfig overrides of the tiny preset")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="CoPhyConfig overrides of the tiny preset")
     p.add_argument("--epochs", type=int, default=8, help="IL epochs")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--eval-only", action="store_true", help="measure RUN's finished checkpoint, do not train")
