@@ -30,7 +30,13 @@ from tqdm import tqdm
 from cophy_agent.data.features import status_velocity
 from cophy_agent.eval.rewards_eval import scoring_config, to_device
 from cophy_agent.losses import world_model_targets
-from cophy_agent.rl.rewards import collision_scores, ground_truth_rewards, offroad_scores, physical_rewards
+from cophy_agent.rl.rewards import (
+    bev_pixel_index,
+    collision_scores,
+    ground_truth_rewards,
+    offroad_scores,
+    physical_rewards,
+)
 
 IOU_CLASSES: Sequence[str] = ("vehicle", "pedestrian", "static_object", "road")
 
@@ -78,12 +84,6 @@ def forecast_hits(pred: torch.Tensor, keep: torch.Tensor, truth: torch.Tensor, l
     )
 
 
-def in_window(xy: torch.Tensor, cfg) -> torch.Tensor:
-    """Ego-frame points (..., 2) inside the BEV map's forward window -> bool (...)."""
-    half = cfg.bev_pixel_width * cfg.bev_pixel_size / 2
-    return (xy[..., 0] >= 0) & (xy[..., 0] < cfg.bev_pixel_height * cfg.bev_pixel_size) & (xy[..., 1].abs() < half)
-
-
 def forecast_counts(encoded: Dict, targets: Dict, cfg, radius: float = 1.5) -> np.ndarray:
     """``forecast_hits`` now (the detections) and at every t_k (the boxes moved by their measured motion) against
     ``agent_states`` / ``future_agent_states``: (K + 1, 4)."""
@@ -91,15 +91,17 @@ def forecast_counts(encoded: Dict, targets: Dict, cfg, radius: float = 1.5) -> n
     keep = encoded["agent_scores"] >= cfg.agent_score_threshold
     rows = []
     times = (0.0,) + tuple(cfg.wm_step_times)
+
+    def inside(xy: torch.Tensor) -> torch.Tensor:  # points (..., 2) inside the BEV map's window -> bool (...)
+        return bev_pixel_index(xy, cfg)[1]
+
     for k, t in enumerate(times):
         pred = boxes[..., :2] + velocity * t
         if k == 0:
             truth, labels = targets["agent_states"][..., :2], targets["agent_labels"].bool()
         else:
             truth, labels = targets["future_agent_states"][:, k - 1, :, :2], targets["future_agent_labels"][:, k - 1]
-        rows.append(
-            forecast_hits(pred, keep & in_window(pred, cfg), truth, labels.bool() & in_window(truth, cfg), radius)
-        )
+        rows.append(forecast_hits(pred, keep & inside(pred), truth, labels.bool() & inside(truth), radius))
     return np.stack(rows)
 
 

@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 from typing import Dict
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -32,7 +31,6 @@ from torch import nn
 
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
-from cophy_agent.geometry import box_corners
 
 REG_CHANNELS = 6  # offset row / col (cells), log length, log width, sin 2 theta, cos 2 theta
 
@@ -88,8 +86,8 @@ def detector_targets(targets: Dict[str, torch.Tensor], cfg: CoPhyConfig, shape) 
     col = (states[..., 1] - cfg.lidar_min_y) / size
     r0, c0 = row.floor(), col.floor()
     ids = torch.tensor([cfg.bev_class_ids[n] for n in cfg.reward_obstacle_classes], device=device)
-    channel = (classes[..., None] == ids).float().argmax(-1)  # (B, A)
-    known = (classes[..., None] == ids).any(-1)
+    match = classes[..., None] == ids  # (B, A, C_obs)
+    channel, known = match.float().argmax(-1), match.any(-1)  # (B, A) each
     mask = labels.bool() & known & (r0 >= 0) & (r0 < h) & (c0 >= 0) & (c0 < w)
     # Gaussian peaks: sigma from the box width in cells (a pedestrian ~0.6 cells, a car ~0.7)
     sigma = (0.35 * states[..., 4] / size).clamp(min=0.6)  # (B, A)
@@ -224,7 +222,7 @@ def forecast_occupancy(
     """Boxes (B, M, 5), scores (B, M), class_index (B, M), velocity (B, M, 2) -> soft occupancy
     (B, K, C_obs, H, W) at the world model's times t_1..t_K: per obstacle class, the highest score of a box
     (moved by velocity x t_k, heading kept) over each BEV pixel; scores under ``agent_score_threshold`` draw
-    nothing.  Drawn with OpenCV as the ground-truth maps are (``BEVRasterizer``), so that a forecast box and the
+    nothing.  Drawn by ``BEVRasterizer.boxes_mask``, as the ground-truth maps are, so that a forecast box and the
     logged box at the same pose cover the same pixels."""
     raster = BEVRasterizer(cfg)
     b, k, c = boxes.shape[0], cfg.wm_steps, len(cfg.reward_obstacle_classes)
@@ -235,9 +233,9 @@ def forecast_occupancy(
         order = [j for j in np.argsort(score[i]) if score[i, j] >= cfg.agent_score_threshold]  # the strongest last
         for step, t in enumerate(cfg.wm_step_times):
             for j in order:
-                x, y = box[i, j, :2] + vel[i, j] * t
-                corners = box_corners(x, y, box[i, j, 2], box[i, j, 3], box[i, j, 4])  # (4, 2)
-                cv2.fillPoly(out[i, step, cls[i, j]], [raster.to_pixels(corners).reshape(-1, 1, 2)], float(score[i, j]))
+                moved = box[i, j].copy()  # (5,) x, y, heading, length, width
+                moved[:2] += vel[i, j] * t
+                out[i, step, cls[i, j]][raster.boxes_mask(moved[None])] = score[i, j]
     return torch.from_numpy(out).to(boxes.device)
 
 

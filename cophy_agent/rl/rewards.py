@@ -76,7 +76,7 @@ def footprint_points(poses: torch.Tensor, cfg: CoPhyConfig, margin: float = 0.0)
     return torch.stack([x, y], dim=-1)  # (..., P, 2)
 
 
-def _pixel_index(points: torch.Tensor, cfg: CoPhyConfig):
+def bev_pixel_index(points: torch.Tensor, cfg: CoPhyConfig):
     """Ego-frame points (..., 2) -> flat pixel index (...) and a validity mask (inside the BEV window)."""
     h, w, size = cfg.bev_pixel_height, cfg.bev_pixel_width, cfg.bev_pixel_size
     row = torch.floor(points[..., 0] / size).long()
@@ -94,7 +94,7 @@ def sample_at_poses(
     maps (B, S, M, H, W), map_index (T,) the map each pose reads, poses (B, S, T, 3)
     -> values (B, S, T, P) and valid (B, S, T, P) (footprint point inside the BEV window).
     """
-    flat, valid = _pixel_index(footprint_points(poses, cfg, margin), cfg)  # (B, S, T, P)
+    flat, valid = bev_pixel_index(footprint_points(poses, cfg, margin), cfg)  # (B, S, T, P)
     hw = maps.shape[-1] * maps.shape[-2]
     flat = flat + (map_index * hw)[:, None]  # offset into the matched map
     return _gather(maps.flatten(-3), flat), valid
@@ -117,7 +117,7 @@ def sample_now_and_later(
 
     now (B, 1, H, W), later (B, S or 1, K, H, W), map_index (T,) into (now, t_1 .. t_K), poses (B, S, T, 3)
     -> values (B, S, T, P) and valid (B, S, T, P)."""
-    flat, valid = _pixel_index(footprint_points(poses, cfg), cfg)  # (B, S, T, P)
+    flat, valid = bev_pixel_index(footprint_points(poses, cfg), cfg)  # (B, S, T, P)
     hw = now.shape[-1] * now.shape[-2]
     from_now = _gather(now.flatten(-2), flat)
     from_later = _gather(later.flatten(-3), flat + ((map_index - 1).clamp(min=0) * hw)[:, None])
