@@ -223,6 +223,12 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
             self._command_cache[command] = torch.from_numpy(vec)
         return self._command_cache[command]
 
+    def command_vectors(self) -> Dict[str, torch.Tensor]:
+        """The intent commands' vectors (command -> (cognitive_dim,)) for L_cmd (``w_cmd``)."""
+        from cophy_agent.cognition.intent import INTENT_COMMANDS
+
+        return {command: self.encode_command(command)[0].float() for command in INTENT_COMMANDS}
+
     # ------------------------------------------------------------------ NAVSIM interface
     def forward(self, features: Dict[str, torch.Tensor], command: Optional[str] = None) -> Dict[str, torch.Tensor]:
         if self.training:
@@ -256,7 +262,8 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         prior = targets["cognitive_prior"].to(predictions["bev_tokens"].device).float()
         cond = self.planner_condition(prior, predictions["cognitive_vector"])
         plan = self.model.plan(predictions, cond)
-        losses = il_losses(self._config, self.model, predictions, plan, targets, prior)
+        commands = self.command_vectors() if self._config.w_cmd > 0 else None
+        losses = il_losses(self._config, self.model, predictions, plan, targets, prior, commands)
         self.last_loss_terms = {k: float(v.detach()) for k, v in losses.items() if k != "loss"}
         if self._config.stage == "il":
             return losses["loss"]

@@ -133,6 +133,16 @@ class CoPhyConfig:
     cognitive_proj_dim: int = 256  # MLP_t / MLP_c output size of the cognitive scorer
     command: str = ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
     command_top_k: int = 8  # with a command: the k candidates of highest s_co are eligible, argmax s_phy wins
+    # what a command conditions: "all" (the paper: C = text_encoder(command) for the refiner, the world model and
+    # s_co) or "score" (only s_co: the candidates and their imagined futures stay those of C = BE(B0), which the
+    # networks were trained on; the command picks among them)
+    command_conditioning: str = "all"
+    # with a command and the safety check on, an eligible candidate is taken only if it is imagined safe and its
+    # imagined collision score is at most the no-command choice's + this margin; else the command is declined
+    command_safety_margin: float = 0.0
+    # L_cmd (0: off, the paper): s_co under each intent command's text ranks the candidates that comply with it
+    # (relative to the expert, the checks of cognition.intent) first; the synthetic teacher never speaks in commands
+    w_cmd: float = 0.0
     # intent compliance checks (synthetic world), relative to the logged expert at the last pose
     intent_speed_delta: float = 0.5  # m/s faster ("speed up") or slower ("slow down", "pull over")
     intent_lateral_offset: float = 1.75  # m to the left / right (half a lane) for lane changes and pulling over
@@ -379,6 +389,15 @@ class CoPhyConfig:
         return getattr(cls, name)(**overrides)
 
     def __post_init__(self) -> None:
+        """Lists from Hydra / JSON become tuples; then every field is checked, by concern."""
+        self._lists_to_tuples()
+        self._check_planner_options()
+        self._check_rewards_and_rl()
+        self._check_network_shapes()
+        self._check_foresight()
+        self.future_frame_offsets()
+
+    def _lists_to_tuples(self) -> None:
         for name in (
             "image_token_grid",
             "decoder_channels",
@@ -398,6 +417,9 @@ class CoPhyConfig:
             value = getattr(self, name)
             if isinstance(value, list):  # Hydra / JSON give lists
                 setattr(self, name, tuple(value))
+
+    def _check_planner_options(self) -> None:
+        """The mode switches of the refiner, losses and commands."""
         if len(self.kinematic_gate_init) != 2:
             raise ValueError(
                 f"kinematic_gate_init takes two gate logits (first pose, last pose), got {self.kinematic_gate_init!r}"
@@ -413,10 +435,18 @@ class CoPhyConfig:
             )
         if self.cognition_input not in ("prior", "distilled", "mixed"):
             raise ValueError(f"cognition_input must be prior, distilled or mixed, got {self.cognition_input!r}")
+        if self.command_conditioning not in ("all", "score"):
+            raise ValueError(f"command_conditioning must be 'all' or 'score', got {self.command_conditioning!r}")
+        if self.command_safety_margin < 0 or self.w_cmd < 0:
+            raise ValueError(
+                f"command_safety_margin ({self.command_safety_margin}) and w_cmd ({self.w_cmd}) must be >= 0"
+            )
         if self.wm_loss_steps not in ("all", "last"):
             raise ValueError(f"wm_loss_steps must be 'all' or 'last', got {self.wm_loss_steps!r}")
         if self.stage not in ("il", "rl"):
             raise ValueError(f"stage must be 'il' or 'rl', got {self.stage!r}")
+
+    def _check_rewards_and_rl(self) -> None:
         for name in ("reward_obstacle_classes", "reward_agent_classes", "reward_drivable_classes"):
             unknown = set(getattr(self, name)) - set(self.bev_class_names)
             if unknown:
@@ -441,6 +471,8 @@ class CoPhyConfig:
                 f"rl_init_std {outside} lies outside exp(rl_log_std_min)..exp(rl_log_std_max) = "
                 f"{math.exp(self.rl_log_std_min):.2g}..{math.exp(self.rl_log_std_max):.2g}; widen the bounds"
             )
+
+    def _check_network_shapes(self) -> None:
         if self.d_model % self.num_heads:
             raise ValueError(f"d_model={self.d_model} must be divisible by num_heads={self.num_heads}")
         if self.bev_grid % 2:
@@ -452,6 +484,17 @@ class CoPhyConfig:
                 f"{upsampled}, but bev_pixel_height is {self.bev_pixel_height}; use "
                 f"log2({self.bev_pixel_height} / {self.bev_grid // 2}) stages"
             )
+        if self.co_num_negatives >= self.num_prototypes:
+            raise ValueError(f"co_num_negatives={self.co_num_negatives} must be < num_prototypes={self.num_prototypes}")
+        if self.num_poses <= 0:
+            raise ValueError(f"num_poses must be positive, got {self.num_poses}")
+        if self.wm_steps <= 0:
+            raise ValueError(f"wm_steps must be positive, got {self.wm_steps}")
+        if not (self.use_camera or self.use_lidar):
+            raise ValueError("use_camera and use_lidar are both False: the encoder needs at least one modality")
+
+    def _check_foresight(self) -> None:
+        """The safety check, the decoder's LiDAR skip and agent_forecast."""
         for name in ("safety_collision_threshold", "safety_offroad_threshold"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in (0, 1] (a soft score's threshold), got {getattr(self, name)}")
@@ -493,15 +536,6 @@ class CoPhyConfig:
                 )
             if not 0.0 <= self.agent_score_threshold < 1.0:
                 raise ValueError(f"agent_score_threshold must be in [0, 1), got {self.agent_score_threshold}")
-        if self.co_num_negatives >= self.num_prototypes:
-            raise ValueError(f"co_num_negatives={self.co_num_negatives} must be < num_prototypes={self.num_prototypes}")
-        if self.num_poses <= 0:
-            raise ValueError(f"num_poses must be positive, got {self.num_poses}")
-        if self.wm_steps <= 0:
-            raise ValueError(f"wm_steps must be positive, got {self.wm_steps}")
-        if not (self.use_camera or self.use_lidar):
-            raise ValueError("use_camera and use_lidar are both False: the encoder needs at least one modality")
-        self.future_frame_offsets()
 
     def replace(self, **changes) -> CoPhyConfig:
         return dataclasses.replace(self, **changes)

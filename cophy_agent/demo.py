@@ -168,8 +168,9 @@ def _evaluate(runs: Dict[str, Dict], data, cfg: CoPhyConfig, prepared: Dict, pro
     results["cophy"]["reward_agreement"] = reward_agreement(runs["cophy"]["agent"], test_set)
     results["cophy_rl"]["reward_agreement"] = reward_agreement(runs["cophy_rl"]["agent"], test_set)
     results["cophy"]["world_model"] = imagination_metrics(runs["cophy"]["agent"], test_set, progress=progress)
-    plans = plan_with_commands(runs["cophy"]["agent"], test_set, INTENT_COMMANDS, progress=progress)
-    results["intent"] = intent_report(plans, data.loader("test"), cfg)
+    declined: Dict = {}
+    plans = plan_with_commands(runs["cophy"]["agent"], test_set, INTENT_COMMANDS, progress=progress, declined=declined)
+    results["intent"] = intent_report(plans, data.loader("test"), cfg, declined=declined)
     return results, predictions, test_set
 
 

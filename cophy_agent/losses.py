@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Dict
+from typing import Dict, Optional, Sequence
 
 import torch
 import torch.nn.functional as F
 
+from cophy_agent.cognition.intent import compliance
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.agent_forecast import detector_loss
 
@@ -78,10 +79,37 @@ def agent_detector_loss(model, encoded: Dict[str, torch.Tensor], targets: Dict, 
     return detector_loss(model.agent_detector(lidar), boxes, cfg)
 
 
+def command_loss(
+    scorer, candidates: torch.Tensor, expert: torch.Tensor, commands: Sequence[str], vectors: torch.Tensor, cfg
+) -> torch.Tensor:
+    """L_cmd: for each intent command q (its text's vector, ``vectors`` (Q, cognitive_dim)), the InfoNCE of
+    s_co(., q) / co_temperature with every candidate that complies with q (relative to the expert,
+    ``cognition.intent.compliance``) as a positive: -log sum_{complying} softmax_N.  Candidates (B, N, T, 3),
+    expert (B, T, 3); pairs (sample, command) with no complying or no other candidate do not count."""
+    ok = torch.stack([compliance(q, candidates, expert[:, None], cfg) for q in commands], dim=1)  # (B, Q, N)
+    counted = ok.any(dim=2) & ~ok.all(dim=2)  # (B, Q)
+    if not counted.any():
+        return candidates.new_zeros(())
+    traj = scorer.embed_trajectories(candidates)  # (B, N, P)
+    cmd = scorer.embed_cognition(vectors.to(traj))  # (Q, P)
+    logits = torch.einsum("bnp,qp->bqn", traj, cmd) / cfg.co_temperature  # (B, Q, N)
+    logp = F.log_softmax(logits, dim=2)
+    # a finite fill: the rows where none complies are dropped below, and -inf there would give NaN gradients
+    nll = -torch.logsumexp(logp.masked_fill(~ok, -1e9), dim=2)  # (B, Q)
+    return nll[counted].mean()
+
+
 def il_losses(
-    cfg: CoPhyConfig, model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict, prior: torch.Tensor
+    cfg: CoPhyConfig,
+    model,
+    encoded: Dict[str, torch.Tensor],
+    plan: Dict,
+    targets: Dict,
+    prior: torch.Tensor,
+    commands: Optional[Dict[str, torch.Tensor]] = None,
 ) -> Dict[str, torch.Tensor]:
-    """All IL terms and their weighted sum ``loss``.  ``plan`` was computed with C = ``prior``.
+    """All IL terms and their weighted sum ``loss``.  ``plan`` was computed with C = ``prior``.  ``commands``
+    (command text -> its vector (cognitive_dim,)) enables L_cmd where ``w_cmd`` > 0.
 
     Every term is computed in fp32 from the network's outputs (which autocast may give in bf16 / fp16): the
     logits are cast before log-softmax, the trajectories before distances and the ego-box raster."""
@@ -135,6 +163,10 @@ def il_losses(
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
     if getattr(model, "agent_detector", None) is not None:  # L_det: the agent detector of agent_forecast
         terms["det"] = agent_detector_loss(model, encoded, targets, cfg)
+    if cfg.w_cmd > 0:  # L_cmd: s_co under each intent command ranks the complying candidates first
+        if not commands:
+            raise ValueError("w_cmd > 0 needs the intent commands' vectors (il_losses(..., commands=...))")
+        terms["cmd"] = command_loss(scorer, scored, expert, list(commands), torch.stack(list(commands.values())), cfg)
     if "kinematic_trajectory" in plan:  # L_kin: the refiner's kinematic prior regresses the expert
         terms["kin"] = F.l1_loss(plan["kinematic_trajectory"].float(), expert)
     weights = {
@@ -146,6 +178,7 @@ def il_losses(
         "map": cfg.w_map,
         "kin": cfg.w_kin,
         "det": cfg.w_det,
+        "cmd": cfg.w_cmd,
     }
     out = {f"loss_{k}": v for k, v in terms.items()}
     out["loss"] = sum(weights[k] * v for k, v in terms.items())

@@ -36,7 +36,7 @@ def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
     kinematic = model.kinematic_prior(encoded)  # T_kin (B, T, 3) or None
     cands = model.refine(encoded, c, kinematic)  # (B, N, T, 3)
     e0 = model.traj_encoder(cands)  # (B, N, d): shared by the WM and the physical score, as in plan()
-    maps, egos = model.world_model(enc_bev, e0, c)  # K x (B, N, T, d), K x (B, N, d)
+    maps, egos = model.world_model(enc_bev, e0, c)  # (B, N, K, L, d), (B, N, K, d)
     offset = model.kinematic_offset(cands, kinematic)  # (B, N, T, 3) or None
     s_phy_logits = model.physical_head(maps, egos, enc_status, e0, offset)  # (B, N)
     s_co = model.cognitive_scorer(cands, c)  # (B, N)

@@ -65,8 +65,9 @@ def main(argv=None) -> int:
         "world_model": imagination_metrics(agent, test_set),
     }
     if not args.no_intent:
-        plans = plan_with_commands(agent, test_set, INTENT_COMMANDS)
-        result["intent"] = intent_report(plans, data.loader("test"), agent.config)
+        declined = {}
+        plans = plan_with_commands(agent, test_set, INTENT_COMMANDS, declined=declined)
+        result["intent"] = intent_report(plans, data.loader("test"), agent.config, declined=declined)
     atomic_write_text(os.path.join(args.run, "result.json"), json.dumps(result, indent=1, default=str))
     proxy = metrics["proxy"]
     print(f"epochs {result['epochs']} of {cfg.max_epochs}, {result['train_seconds']} s of training")

@@ -35,7 +35,8 @@ def test_every_output_has_the_documented_shape(batch):
     assert out["cognitive_vector"].shape == (b, cfg.cognitive_dim)
     assert out["bev_semantic_map"].shape == (b, 8, 128, 256)
     assert out["imagined_maps"].shape == (b, cfg.wm_steps, 8, 128, 256)
-    assert len(out["wm_states"]) == cfg.wm_steps and out["wm_states"][0].shape == (b, N, cfg.bev_grid**2, cfg.d_model)
+    assert out["wm_states"].shape == (b, N, cfg.wm_steps, cfg.bev_grid**2, cfg.d_model)
+    assert out["wm_egos"].shape == (b, N, cfg.wm_steps, cfg.d_model)
     rows = torch.arange(b)
     torch.testing.assert_close(out["trajectory"], out["candidates"][rows, out["selected_index"]])
     # untrained refiner: zero-initialised offsets, so T_hat = T_p (no kinematic prior by default)
@@ -438,11 +439,12 @@ def test_safety_check_moves_the_choice_off_an_imagined_collision(batch):
     # the plain choice imagined colliding, the next in order clear: the next one is taken
     seen = {}
 
-    def hazard(encoded, plan, index):
+    def scores(encoded, plan, index):
         seen["index"] = index
-        return torch.tensor([[1.8, 0.2, 0.0, 0.0]]).expand(index.shape[0], -1)  # over / under its thresholds
+        collision = torch.tensor([[0.9, 0.1, 0.0, 0.0]]).expand(index.shape[0], -1)  # hazard 1.8, 0.2, 0, 0
+        return collision, torch.zeros_like(collision)
 
-    agent.model.imagined_hazard = hazard
+    agent.model.imagined_scores = scores
     with torch.no_grad():
         moved = agent(features)
     assert torch.equal(seen["index"][:, 0], base["selected_index"])

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, Mapping, Sequence
+from typing import Dict, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
@@ -16,9 +16,16 @@ from cophy_agent.eval.metrics import SceneGeometry
 
 @torch.no_grad()
 def plan_with_commands(
-    agent, dataset, commands: Sequence[str], batch_size: int = 16, progress: bool = False
+    agent,
+    dataset,
+    commands: Sequence[str],
+    batch_size: int = 16,
+    progress: bool = False,
+    declined: Optional[Dict[str, Dict[str, bool]]] = None,
 ) -> Dict[str, Dict[str, np.ndarray]]:
-    """token -> trajectory (T, 3) for no command ("") and for each command, over a (features, targets) set."""
+    """token -> trajectory (T, 3) for no command ("") and for each command, over a (features, targets) set.
+    ``declined`` (a dict, filled where the safety check reports it): command -> token -> whether the command was
+    declined (none of its candidates imagined safe enough; ``CoPhyModel.select``)."""
     agent.eval()
     out: Dict[str, Dict[str, np.ndarray]] = {c: {} for c in ("",) + tuple(commands)}
     device = next(agent.parameters()).device
@@ -27,17 +34,26 @@ def plan_with_commands(
     ):
         features = {k: v.to(device) for k, v in features.items()}
         for command in out:
-            traj = agent.forward(features, command=command)["trajectory"].cpu().numpy()
+            planned = agent.forward(features, command=command)
+            traj = planned["trajectory"].cpu().numpy()
             for token, t in zip(targets["token"], traj):
                 out[command][token] = t
+            if declined is not None and command and "command_declined" in planned:
+                flags = planned["command_declined"].tolist()
+                declined.setdefault(command, {}).update(zip(targets["token"], flags))
     return out
 
 
 def intent_report(
-    plans: Mapping[str, Mapping[str, np.ndarray]], scene_loader, cfg: CoPhyConfig, progress: bool = False
+    plans: Mapping[str, Mapping[str, np.ndarray]],
+    scene_loader,
+    cfg: CoPhyConfig,
+    progress: bool = False,
+    declined: Optional[Mapping[str, Mapping[str, bool]]] = None,
 ) -> Dict[str, Dict[str, float]]:
     """Per command: compliance rate with the command and without it (the no-command plan judged by the same
-    check), collision rates with and without, and the share of scenes whose plan moved by > 0.5 m."""
+    check), collision rates with and without, the share of scenes whose plan moved by > 0.5 m and, with
+    ``declined`` (``plan_with_commands``), the share of scenes where the safety check declined the command."""
     base = plans[""]
     report: Dict[str, Dict[str, float]] = {}
     geometry = {
@@ -68,4 +84,6 @@ def intent_report(
             "plan_changed": float(a[:, 4].mean()),
             "scenes": len(rows),
         }
+        if declined and command in declined:
+            report[command]["declined"] = float(np.mean([declined[command][t] for t in planned]))
     return report

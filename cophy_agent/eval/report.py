@@ -68,14 +68,16 @@ def agreement_table(results: Dict[str, Dict]) -> str:
 
 
 def intent_table(report: Dict[str, Dict]) -> str:
-    """Compliance and collision rates with and without each command."""
+    """Compliance and collision rates with and without each command (and how often the safety check declined
+    it, where the report has it)."""
     lines = [
-        "| command | compliance with | without | collision with | without | plan changed | scenes |",
-        "|---|---|---|---|---|---|---|",
+        "| command | compliance with | without | collision with | without | plan changed | declined | scenes |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for command, r in report.items():
+        declined = f"{r['declined']:.2f}" if "declined" in r else "-"
         lines.append(
             f"| {command} | {r['compliance_with']:.2f} | {r['compliance_without']:.2f} | {r['collision_with']:.2f} | "
-            f"{r['collision_without']:.2f} | {r['plan_changed']:.2f} | {r['scenes']} |"
+            f"{r['collision_without']:.2f} | {r['plan_changed']:.2f} | {declined} | {r['scenes']} |"
         )
     return "\n".join(lines)

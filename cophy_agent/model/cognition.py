@@ -21,7 +21,7 @@ def mlp(dims, act=nn.GELU) -> nn.Sequential:
 
 
 class BEVTokenizer(nn.Module):
-    """BE: attention-pools B0 (B, T, d) with a learned query into c_hat (B, cognitive_dim)."""
+    """BE: attention-pools B0 (B, L, d) with a learned query into c_hat (B, cognitive_dim)."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -11,10 +11,11 @@ from torch import nn
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.agent_forecast import AgentDetector, agent_forecast
 from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
+from cophy_agent.model.contracts import EncodedState, Plan, Selection
 from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
 from cophy_agent.model.scoring import PhysicalScoreHead
-from cophy_agent.model.selection import command_eligible, first_safe, preference, threshold_eligible
+from cophy_agent.model.selection import command_choice, command_eligible, first_safe, preference, threshold_eligible
 from cophy_agent.model.trajectory import Refiner, TrajectoryEncoder
 from cophy_agent.model.world_model import WorldModel
 from cophy_agent.rl.rewards import collision_scores, offroad_scores
@@ -42,8 +43,8 @@ class CoPhyModel(nn.Module):
         self.agent_detector = AgentDetector(cfg) if cfg.agent_forecast else None
         self.register_buffer("prototypes", prototypes.detach().float().clone())
 
-    def encode(self, features: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
-        """B0 (B, T, d), status token (B, d), the raw ego status (B, 8), c_hat = BE(B0) (B, c) and the decoded
+    def encode(self, features: Dict[str, torch.Tensor]) -> EncodedState:
+        """B0 (B, L, d), status token (B, d), the raw ego status (B, 8), c_hat = BE(B0) (B, c) and the decoded
         current map (B, classes, H, W)."""
         bev, status = self.encoder(features)
         skip = self.decoder.skip_features(features)  # None without decoder_lidar_skip
@@ -84,7 +85,7 @@ class CoPhyModel(nn.Module):
             return None
         return scored - kinematic.detach()[:, None]
 
-    def plan(self, encoded: Dict[str, torch.Tensor], c: torch.Tensor) -> Dict:
+    def plan(self, encoded: EncodedState, c: torch.Tensor) -> Plan:
         """Refine the N prototypes, imagine K steps for each, score them.  c: (B, cognitive_dim)."""
         bev, status = encoded["bev_tokens"], encoded["status_token"]
         kinematic = self.kinematic_prior(encoded)  # computed once, for the refiner and for L_kin
@@ -98,20 +99,22 @@ class CoPhyModel(nn.Module):
         return {
             **out,
             "candidates": candidates,
-            "wm_states": maps,  # K x (B, N, T, d)
-            "wm_egos": egos,  # K x (B, N, d)
+            "wm_states": maps,  # (B, N, K, L, d): B_1..B_K of every candidate
+            "wm_egos": egos,  # (B, N, K, d): e_1..e_K
             "s_phy_logits": s_phy_logits,
             "s_phy": F.softmax(s_phy_logits.float(), dim=-1),  # fp32 under autocast: selection compares them
             "s_co": self.cognitive_scorer(scored, c),
         }
 
-    def decode_candidates(self, wm_states, index: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """Imagined maps of candidates ``index`` (B,) or (B, k) [, the scenes' decoder skip (B, c, h, w)] -> logits
-        (B, K, classes, H, W) or (B, k, K, classes, H, W), in one decoder call."""
-        steps = len(wm_states)
+    def decode_candidates(
+        self, wm_states: torch.Tensor, index: torch.Tensor, skip: Optional[torch.Tensor] = None
+    ) -> torch.Tensor:
+        """Imagined maps of candidates ``index`` (B,) or (B, k) of a rollout (B, N, K, L, d) [, the scenes'
+        decoder skip (B, c, h, w)] -> logits (B, K, C, H, W) or (B, k, K, C, H, W), in one decoder call."""
+        steps = wm_states.shape[2]
         lead = index.shape  # (B,) or (B, k)
         rows = torch.arange(lead[0], device=index.device).view(-1, *([1] * (index.dim() - 1)))
-        picked = torch.stack([state[rows, index] for state in wm_states], dim=index.dim())  # (*lead, K, T, d)
+        picked = wm_states[rows, index]  # (*lead, K, L, d)
         per_scene = picked.shape[1 : index.dim() + 1].numel()  # maps per scene: K, or k * K
         skip = None if skip is None else skip.repeat_interleave(per_scene, dim=0)  # (B * maps per scene, c, h, w)
         logits = self.decoder(picked.flatten(0, index.dim()), skip)
@@ -153,31 +156,55 @@ class CoPhyModel(nn.Module):
         current = encoded["bev_semantic_map"].float().softmax(dim=1)  # (B, C, H, W)
         return collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg)
 
-    def imagined_hazard(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor) -> torch.Tensor:
-        """The imagined hazard (B, k) of candidates ``index`` (B, k): the larger of the collision and off-road
-        scores, each over its threshold (``safety_*_threshold``): below 1 is imagined safe."""
-        collision, offroad = self.imagined_scores(encoded, plan, index)
+    def hazard(self, collision: torch.Tensor, offroad: torch.Tensor) -> torch.Tensor:
+        """The imagined hazard of collision and off-road scores (``imagined_scores``): the larger of the two, each
+        over its threshold (``safety_*_threshold``): below 1 is imagined safe."""
         cfg = self.cfg
         return torch.maximum(collision / cfg.safety_collision_threshold, offroad / cfg.safety_offroad_threshold)
 
+    def imagined_hazard(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor) -> torch.Tensor:
+        """The imagined hazard (B, k) of candidates ``index`` (B, k) (``hazard`` of ``imagined_scores``)."""
+        return self.hazard(*self.imagined_scores(encoded, plan, index))
+
     def selection_order(self, plan: Dict, command: bool = False) -> torch.Tensor:
         """The selection's order over the candidates (B, N) (``selection.preference``): VLM-free, the candidates
-        with s_co >= psi first; with a command, the ``command_top_k`` best-matching ones; each group by s_phy."""
+        with s_co >= psi first; with a command, the ``command_top_k`` best-matching ones (by ``s_co_command``
+        where the command conditions the score only, else ``s_co``); each group by s_phy."""
         if command:
-            eligible = command_eligible(plan["s_co"], self.cfg.command_top_k)
+            eligible = command_eligible(plan.get("s_co_command", plan["s_co"]), self.cfg.command_top_k)
         else:
             eligible = threshold_eligible(plan["s_co"], self.cfg.selection_threshold)
         return preference(plan["s_phy"], eligible)
 
-    def select(self, encoded: Dict[str, torch.Tensor], plan: Dict, command: bool = False):
-        """The selected candidate (B,) of a plan, and ``safety_hazard`` (B, k) in a dict with ``safety_top_k``:
-        the first of the order's top k whose imagined hazard is below 1, else the least hazardous of them."""
-        order = self.selection_order(plan, command)  # (B, N)
+    def select(self, encoded: EncodedState, plan: Plan, command: bool = False) -> Tuple[torch.Tensor, Selection]:
+        """The selected candidate (B,) of a plan and a dict of what the safety check saw (``safety_top_k`` > 0):
+        ``safety_hazard`` (B, k), the imagined hazard of the first k of the order without a command, whose first
+        imagined-safe one (else the least hazardous) is the choice without a command; with a command,
+        ``command_declined`` (B,): where none of the command's ``command_top_k`` candidates is imagined safe and
+        at most ``command_safety_margin`` more colliding than that choice, which is then kept."""
         if self.cfg.safety_top_k <= 0:
-            return order.argmax(dim=1), {}
-        top = order.topk(min(self.cfg.safety_top_k, order.shape[1]), dim=1).indices  # (B, k)
-        hazard = self.imagined_hazard(encoded, plan, top)  # (B, k)
-        return first_safe(top, hazard, 1.0), {"safety_hazard": hazard}
+            return self.selection_order(plan, command).argmax(dim=1), {}
+        base = self.selection_order(plan)  # (B, N)
+        top = base.topk(min(self.cfg.safety_top_k, base.shape[1]), dim=1).indices  # (B, k)
+        collision, offroad = self.imagined_scores(encoded, plan, top)  # (B, k) each
+        hazard = self.hazard(collision, offroad)
+        reference = first_safe(top, hazard, 1.0)  # (B,)
+        extra: Selection = {"safety_hazard": hazard}
+        if not command:
+            return reference, extra
+        reference_collision = collision.gather(1, (top == reference[:, None]).float().argmax(1, keepdim=True))[:, 0]
+        order = self.selection_order(plan, command=True)
+        eligible = order.topk(min(self.cfg.command_top_k, order.shape[1]), dim=1).indices  # (B, k), by s_phy
+        cmd_collision, cmd_offroad = self.imagined_scores(encoded, plan, eligible)
+        index, extra["command_declined"] = command_choice(
+            eligible,
+            self.hazard(cmd_collision, cmd_offroad),
+            cmd_collision,
+            reference,
+            reference_collision,
+            self.cfg.command_safety_margin,
+        )
+        return index, extra
 
     def forward(
         self,
@@ -188,11 +215,13 @@ class CoPhyModel(nn.Module):
         """Inference: C = ``c`` (an encoded command) or BE(B0); returns the selected trajectory (B, T, 3)
         plus candidates, scores and (optionally) the selected candidate's imagined maps."""
         encoded = self.encode(features)
-        cond = encoded["cognitive_vector"] if c is None else c.to(encoded["cognitive_vector"].device).float()
-        if cond.shape[0] == 1 and encoded["bev_tokens"].shape[0] > 1:
-            cond = cond.expand(encoded["bev_tokens"].shape[0], -1)
-        out = self.plan(encoded, cond)
-        index, extra = self.select(encoded, out, command=c is not None)
+        distilled = encoded["cognitive_vector"]  # (B, cognitive_dim)
+        command = None if c is None else c.to(distilled.device).float().expand(distilled.shape[0], -1)
+        score_only = command is not None and self.cfg.command_conditioning == "score"
+        out = self.plan(encoded, distilled if command is None or score_only else command)
+        if score_only:  # the command picks among the candidates of C = BE(B0)
+            out["s_co_command"] = self.cognitive_scorer(out["candidates"], command)  # (B, N)
+        index, extra = self.select(encoded, out, command=command is not None)
         rows = torch.arange(index.shape[0], device=index.device)
         result = {**encoded, **out, **extra, "selected_index": index, "trajectory": out["candidates"][rows, index]}
         if self.cfg.decode_imagined if decode_imagined is None else decode_imagined:

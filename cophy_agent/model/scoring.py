@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import List, Optional
+from typing import Optional
 
 import torch
 from torch import nn
@@ -12,7 +12,8 @@ from cophy_agent.model.cognition import mlp
 
 
 class PhysicalScoreHead(nn.Module):
-    """Maps K imagined states (B, N, T, d), the ego features e_0 = TE(T_hat) and e_1..e_K (B, N, d) and the
+    """Maps the imagined states B_1..B_K (B, N, K, L, d), the ego features e_0 = TE(T_hat) (B, N, d) and
+    e_1..e_K (B, N, K, d) and the
     ego-status token (B, d) to logits (B, N) (softmax over N).  e_0 and the status token let the score check
     a candidate's own kinematics against the current speed and command; with ``score_kinematic_offset`` it
     also reads an embedding of the candidate's offset from the kinematic prior, T_hat - T_kin (B, N, T, 3)."""
@@ -36,18 +37,18 @@ class PhysicalScoreHead(nn.Module):
 
     def forward(
         self,
-        maps: List[torch.Tensor],
-        egos: List[torch.Tensor],
+        maps: torch.Tensor,
+        egos: torch.Tensor,
         status: torch.Tensor,
         e0: torch.Tensor,
         kinematic_offset: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
-        b, n, t, d = maps[0].shape
+        b, n, k, tokens, d = maps.shape
         g = self.cfg.bev_grid
-        stacked = torch.cat(maps, dim=-1)  # (B, N, T, K*d): temporal concatenation
-        grid = stacked.reshape(b * n, t, -1).transpose(1, 2).reshape(b * n, -1, g, g)
+        stacked = maps.transpose(2, 3).reshape(b * n, tokens, k * d)  # (B*N, L, K*d): temporal concatenation
+        grid = stacked.transpose(1, 2).reshape(b * n, k * d, g, g)
         vec = self.compress(grid).flatten(1)  # (B*N, c)
-        ego = torch.cat([e0] + list(egos), dim=-1).reshape(b * n, -1)  # (B*N, (K+1)*d)
+        ego = torch.cat([e0, egos.flatten(2)], dim=-1).reshape(b * n, -1)  # (B*N, (K+1)*d)
         state = status[:, None].expand(b, n, -1).reshape(b * n, -1)  # (B*N, d)
         parts = [vec, ego, state]
         if self.offset_proj is not None:

@@ -2,7 +2,9 @@
 s_phy.  With a user command: the ``k`` candidates that best match the command (highest s_co) are eligible and
 the highest s_phy among them wins.  Both are an order over the candidates (``preference``: eligible first, by
 s_phy); the optional safety check walks the first ``safety_top_k`` of that order and takes the first whose
-imagined hazard is below a threshold, so that neither psi nor a command can pick an imagined collision."""
+imagined hazard is below a threshold, so that neither psi nor a command can pick an imagined collision.  With a
+command and the check on, the command's choice must also not be imagined to collide more than the choice without
+it (``command_choice``); where none of its candidates passes, the command is declined."""
 
 from __future__ import annotations
 
@@ -36,3 +38,21 @@ def first_safe(order: torch.Tensor, hazard: torch.Tensor, threshold: float) -> t
     safe = hazard < threshold
     pick = torch.where(safe.any(dim=1), safe.float().argmax(dim=1), hazard.argmin(dim=1))  # position in order
     return order.gather(1, pick[:, None])[:, 0]
+
+
+def command_choice(
+    order: torch.Tensor,
+    hazard: torch.Tensor,
+    collision: torch.Tensor,
+    reference: torch.Tensor,
+    reference_collision: torch.Tensor,
+    margin: float,
+):
+    """order (B, k) the command's eligible candidates in preference order, their imagined hazard and collision
+    scores (B, k); the choice without the command (B,) and its collision score (B,) -> the first eligible
+    candidate (B,) that is imagined safe (hazard < 1) and collides at most ``margin`` more than the reference,
+    and whether the command was declined (B,) (none passed: the reference is kept)."""
+    ok = (hazard < 1.0) & (collision <= reference_collision[:, None] + margin)  # (B, k)
+    declined = ~ok.any(dim=1)
+    first = order.gather(1, ok.float().argmax(dim=1, keepdim=True))[:, 0]
+    return torch.where(declined, reference, first), declined

@@ -55,11 +55,10 @@ def clipped_surrogate(logp_new: torch.Tensor, logp_old: torch.Tensor, adv: torch
 
 
 def imagined_probabilities(model, wm_states, skip=None, chunk: int = 256) -> torch.Tensor:
-    """Decode every imagined step of every trajectory: K x (B, S, T, d) [, the scenes' decoder skip (B, c, h, w)]
-    -> probabilities (B, S, K, C, H, W)."""
-    stacked = torch.stack(list(wm_states), dim=2)  # (B, S, K, T, d)
-    b, s, k = stacked.shape[:3]
-    flat = stacked.flatten(0, 2)
+    """Decode every imagined step of every trajectory: a rollout (B, S, K, L, d) [, the scenes' decoder skip
+    (B, c, h, w)] -> probabilities (B, S, K, C, H, W)."""
+    b, s, k = wm_states.shape[:3]
+    flat = wm_states.flatten(0, 2)
     scene = torch.arange(b, device=flat.device).repeat_interleave(s * k)  # the scene of each flat row
     probs = []
     for i in range(0, len(flat), chunk):
@@ -70,7 +69,7 @@ def imagined_probabilities(model, wm_states, skip=None, chunk: int = 256) -> tor
 
 @torch.no_grad()
 def rewards_from_states(model, encoded: Dict, wm_states, traj: torch.Tensor, co_cond: torch.Tensor, cfg) -> Dict:
-    """Score trajectories (B, S, T, 3) on the decoded imagined maps of their WM states K x (B, S, T_tok, d).
+    """Score trajectories (B, S, T, 3) on the decoded imagined maps of their WM rollout (B, S, K, L, d).
 
     ``co_cond`` is the C of the cognitive reward.  Returns the reward components (B, S), ``co`` and the total
     ``reward``, all fp32."""
@@ -115,7 +114,7 @@ class GRPOTrainer:
         samples = policy.sample(mean, cfg.rl_group_size, generator=self._generator_for(mean.device))
         rewards = imagined_rewards(model, encoded, cond, co_cond, samples, cfg)
         # the selected candidate was already rolled out by the plan: decode its states instead of a second rollout
-        mean_states = [state.detach()[rows, index][:, None] for state in plan["wm_states"]]  # K x (B, 1, T_tok, d)
+        mean_states = plan["wm_states"].detach()[rows, index][:, None]  # (B, 1, K, L, d)
         mean_reward = rewards_from_states(model, encoded, mean_states, mean[:, None], co_cond, cfg)["reward"][:, 0]
         return {
             "memory": {k: encoded[k].detach() for k in ("bev_tokens", "status_token", "ego_status")},

@@ -1,0 +1,143 @@
+"""Intent commands: the compliance checks, L_cmd, and the selection rule that keeps a command from trading
+imagined safety for compliance."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+import pytest
+import torch
+
+from cophy_agent.agent import CoPhyAgent
+from cophy_agent.cognition.intent import INTENT_COMMANDS, compliance, complies
+from cophy_agent.config import CoPhyConfig
+from cophy_agent.losses import command_loss
+from cophy_agent.model.cognition import CognitiveScorer
+from cophy_agent.model.selection import command_choice
+
+from .conftest import small_config
+
+
+def straight(speed: float, lateral: float = 0.0, cfg: Optional[CoPhyConfig] = None) -> np.ndarray:
+    """A trajectory (T, 3) at ``speed`` m/s along x, ending ``lateral`` m to the left."""
+    cfg = cfg or CoPhyConfig()
+    t = np.arange(1, cfg.num_poses + 1) * cfg.interval_length
+    y = lateral * t / t[-1]
+    return np.stack([speed * t, y, np.zeros_like(t)], axis=-1)
+
+
+def test_compliance_is_one_check_for_numpy_and_torch_trajectories_and_batches():
+    cfg = CoPhyConfig()
+    expert = straight(8.0)
+    cases = {
+        "speed up": (straight(9.0), straight(8.2)),
+        "slow down": (straight(7.0), straight(7.8)),
+        "change lanes to the left": (straight(8.0, 2.0), straight(8.0, 1.0)),
+        "change lanes to the right": (straight(8.0, -2.0), straight(8.0, -1.0)),
+        "pull over": (straight(6.0, -2.0), straight(8.0, -2.0)),
+        "stop": (straight(0.2), straight(1.0)),
+    }
+    assert set(cases) == set(INTENT_COMMANDS)
+    for command, (yes, no) in cases.items():
+        assert complies(command, yes, expert, cfg) and not complies(command, no, expert, cfg), command
+        batch = torch.from_numpy(np.stack([yes, no]))[None]  # (1, 2, T, 3): candidates of one scene
+        got = compliance(command, batch, torch.from_numpy(expert)[None, None], cfg)
+        assert got.tolist() == [[True, False]], command
+    with pytest.raises(ValueError, match="no compliance check for command 'fly'"):
+        complies("fly", expert, expert, cfg)
+
+
+def test_command_loss_ranks_the_complying_candidates_first():
+    torch.manual_seed(0)
+    cfg = small_config()
+    scorer = CognitiveScorer(cfg)
+    expert = torch.from_numpy(straight(8.0, cfg=cfg)).float()[None]  # (1, T, 3)
+    speeds = [2.0, 6.0, 8.0, 10.0, 12.0, 0.1]
+    candidates = torch.from_numpy(np.stack([straight(v, cfg=cfg) for v in speeds])).float()[None]  # (1, 6, T, 3)
+    commands = ["speed up", "slow down"]
+    vectors = torch.randn(2, cfg.cognitive_dim)
+    before = command_loss(scorer, candidates, expert, commands, vectors, cfg)
+    opt = torch.optim.Adam(scorer.parameters(), lr=1e-2)
+    for _ in range(100):
+        opt.zero_grad()
+        command_loss(scorer, candidates, expert, commands, vectors, cfg).backward()
+        opt.step()
+    after = command_loss(scorer, candidates, expert, commands, vectors, cfg)
+    assert after < 0.5 * before
+    with torch.no_grad():
+        s_co = torch.stack([scorer(candidates, v[None])[0] for v in vectors])  # (2, 6)
+    faster = torch.tensor([v >= 8.5 for v in speeds])
+    slower = torch.tensor([v <= 7.5 for v in speeds])
+    assert s_co[0, faster].min() > s_co[0, ~faster].max()  # "speed up": 10 and 12 m/s above the rest
+    assert s_co[1, slower].min() > s_co[1, ~slower].max()  # "slow down": 0.1, 2 and 6 m/s above the rest
+    # a command no candidate complies with does not count (and gives no NaN)
+    none = command_loss(scorer, candidates[:, 2:3], expert, commands, vectors, cfg)
+    assert none.item() == 0.0
+
+
+def test_a_command_takes_its_first_imagined_safe_candidate_not_colliding_more_than_the_plain_choice():
+    order = torch.tensor([[4, 5, 6], [4, 5, 6], [4, 5, 6]])
+    hazard = torch.tensor([[1.5, 0.4, 0.2], [0.3, 0.3, 0.3], [1.2, 1.1, 0.9]])
+    collision = torch.tensor([[0.6, 0.2, 0.1], [0.25, 0.3, 0.1], [0.6, 0.5, 0.4]])
+    reference, reference_collision = torch.tensor([1, 1, 1]), torch.tensor([0.2, 0.2, 0.2])
+    index, declined = command_choice(order, hazard, collision, reference, reference_collision, margin=0.0)
+    # row 0: 4 is unsafe, 5 is safe and collides no more than the reference: 5; row 1: 4 and 5 collide more
+    # than the reference (0.25, 0.3 > 0.2), 6 does not: 6; row 2: 4, 5 unsafe, 6 colliding more: declined
+    assert index.tolist() == [5, 6, 1] and declined.tolist() == [False, False, True]
+    index, _ = command_choice(order, hazard, collision, reference, reference_collision, margin=0.06)
+    assert index.tolist() == [5, 4, 1]
+
+
+@pytest.fixture(scope="module")
+def score_only(batch):
+    torch.manual_seed(0)
+    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=4, command_top_k=3, command_conditioning="score")
+    features = {k: v[:2] for k, v in batch["features"].items()}
+    return CoPhyAgent(cfg).eval(), features
+
+
+def test_a_score_only_command_keeps_the_plain_candidates_and_picks_among_them(score_only):
+    agent, features = score_only
+    with torch.no_grad():
+        plain = agent(features)
+        slow = agent(features, command="slow down")
+    # the refiner and the world model saw C = BE(B0) in both: the same candidates and s_phy
+    assert torch.equal(slow["candidates"], plain["candidates"]) and torch.equal(slow["s_phy"], plain["s_phy"])
+    # the command's own s_co, beside the plain one
+    assert torch.equal(slow["s_co"], plain["s_co"]) and not torch.allclose(slow["s_co_command"], plain["s_co"])
+    top = slow["s_co_command"].topk(3, dim=1).indices  # (2, 3)
+    taken = slow["selected_index"]
+    declined = slow["command_declined"]
+    assert all((taken[b] == plain["selected_index"][b]) if declined[b] else (taken[b] in top[b]) for b in range(2))
+
+
+def test_a_command_is_declined_where_its_candidates_are_imagined_to_collide(score_only):
+    agent, features = score_only
+    model = agent.model
+    with torch.no_grad():
+        plain = agent(features)
+    chosen = plain["selected_index"]  # (B,)
+    real = model.imagined_scores
+
+    def scores(encoded, plan, index):  # the plain choice imagined clear, every other candidate on a vehicle
+        collision = torch.where(index == chosen[:, None], 0.1, 0.9)
+        return collision, torch.zeros_like(collision)
+
+    model.imagined_scores = scores
+    try:
+        with torch.no_grad():
+            out = agent(features, command="speed up")
+    finally:
+        model.imagined_scores = real
+    # the plain choice is kept: taken as the command's own where it is among its top 3, else by declining
+    assert torch.equal(out["selected_index"], chosen)
+    top = out["s_co_command"].topk(3, dim=1).indices
+    assert out["command_declined"].tolist() == [bool(chosen[b] not in top[b]) for b in range(len(chosen))]
+
+
+def test_command_fields_are_checked():
+    with pytest.raises(ValueError, match="command_conditioning must be 'all' or 'score'"):
+        CoPhyConfig(command_conditioning="text")
+    with pytest.raises(ValueError, match="w_cmd"):
+        CoPhyConfig(w_cmd=-1.0)
