@@ -110,6 +110,16 @@ config:
   cognitive_proj_dim: 256  # MLP_t / MLP_c output size of the cognitive scorer
   command: ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
   command_top_k: 8  # with a command: the k candidates of highest s_co are eligible, argmax s_phy wins
+  # what a command conditions: "all" (the paper: C = text_encoder(command) for the refiner, the world model and
+  # s_co) or "score" (only s_co: the candidates and their imagined futures stay those of C = BE(B0), which the
+  # networks were trained on; the command picks among them)
+  command_conditioning: "all"
+  # with a command and the safety check on, an eligible candidate is taken only if it is imagined safe and its
+  # imagined collision score is at most the no-command choice's + this margin; else the command is declined
+  command_safety_margin: 0.0
+  # L_cmd (0: off, the paper): s_co under each intent command's text ranks the candidates that comply with it
+  # (relative to the expert, the checks of cognition.intent) first; the synthetic teacher never speaks in commands
+  w_cmd: 0.0
   # intent compliance checks (synthetic world), relative to the logged expert at the last pose
   intent_speed_delta: 0.5  # m/s faster ("speed up") or slower ("slow down", "pull over")
   intent_lateral_offset: 1.75  # m to the left / right (half a lane) for lane changes and pulling over
