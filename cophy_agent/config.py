@@ -133,10 +133,6 @@ class CoPhyConfig:
     cognitive_proj_dim: int = 256  # MLP_t / MLP_c output size of the cognitive scorer
     command: str = ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
     command_top_k: int = 8  # with a command: the k candidates of highest s_co are eligible, argmax s_phy wins
-    # what a command conditions: "all" (the paper: C = text_encoder(command) for the refiner, the world model and
-    # s_co) or "score" (only s_co: the candidates and their imagined futures stay those of C = BE(B0), which the
-    # networks were trained on; the command picks among them)
-    command_conditioning: str = "all"
     # with a command and the safety check on, an eligible candidate is taken only if it is imagined safe and its
     # imagined collision score is at most the no-command choice's + this margin; else the command is declined
     command_safety_margin: float = 0.0
@@ -378,6 +374,9 @@ class CoPhyConfig:
             # sweeps into the imagined maps (docs/results.md, "Agent foresight")
             lidar_history_frames=2,
             agent_forecast=True,
+            # commands: L_cmd teaches s_co the six intent commands, which the synthetic teacher never says
+            # (docs/results.md, "Commands")
+            w_cmd=0.5,
         )
         values.update(overrides)
         return cls(**values)
@@ -435,8 +434,6 @@ class CoPhyConfig:
             )
         if self.cognition_input not in ("prior", "distilled", "mixed"):
             raise ValueError(f"cognition_input must be prior, distilled or mixed, got {self.cognition_input!r}")
-        if self.command_conditioning not in ("all", "score"):
-            raise ValueError(f"command_conditioning must be 'all' or 'score', got {self.command_conditioning!r}")
         if self.command_safety_margin < 0 or self.w_cmd < 0:
             raise ValueError(
                 f"command_safety_margin ({self.command_safety_margin}) and w_cmd ({self.w_cmd}) must be >= 0"

@@ -134,7 +134,6 @@ def small_config(**kw) -> CoPhyConfig:
         safety_top_k=0,
         lidar_history_frames=1,
         agent_forecast=False,
-        command_conditioning="all",
         w_cmd=0.0,
     )
     values.update(kw)

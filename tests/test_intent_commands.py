@@ -90,38 +90,33 @@ def test_a_command_takes_its_first_imagined_safe_candidate_not_colliding_more_th
 
 
 @pytest.fixture(scope="module")
-def score_only(batch):
+def commanded(batch):
     torch.manual_seed(0)
-    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=4, command_top_k=3, command_conditioning="score")
+    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=4, command_top_k=3)
     features = {k: v[:2] for k, v in batch["features"].items()}
     return CoPhyAgent(cfg).eval(), features
 
 
-def test_a_score_only_command_keeps_the_plain_candidates_and_picks_among_them(score_only):
-    agent, features = score_only
+def test_a_command_takes_one_of_its_best_matches_or_keeps_the_plain_choice(commanded):
+    agent, features = commanded
     with torch.no_grad():
-        plain = agent(features)
-        slow = agent(features, command="slow down")
-    # the refiner and the world model saw C = BE(B0) in both: the same candidates and s_phy
-    assert torch.equal(slow["candidates"], plain["candidates"]) and torch.equal(slow["s_phy"], plain["s_phy"])
-    # the command's own s_co, beside the plain one
-    assert torch.equal(slow["s_co"], plain["s_co"]) and not torch.allclose(slow["s_co_command"], plain["s_co"])
-    top = slow["s_co_command"].topk(3, dim=1).indices  # (2, 3)
-    taken = slow["selected_index"]
-    declined = slow["command_declined"]
-    assert all((taken[b] == plain["selected_index"][b]) if declined[b] else (taken[b] in top[b]) for b in range(2))
+        out = agent(features, command="slow down")
+        reference, _ = agent.model.select(out, out, command=False)  # the same plan's choice without the command
+    top = out["s_co"].topk(3, dim=1).indices  # (B, 3): the command's eligible candidates
+    for b in range(2):
+        if out["command_declined"][b]:
+            assert out["selected_index"][b] == reference[b]
+        else:
+            assert out["selected_index"][b] in top[b]
 
 
-def test_a_command_is_declined_where_its_candidates_are_imagined_to_collide(score_only):
-    agent, features = score_only
+def test_a_command_is_declined_where_its_candidates_are_imagined_to_collide(commanded):
+    agent, features = commanded
     model = agent.model
-    with torch.no_grad():
-        plain = agent(features)
-    chosen = plain["selected_index"]  # (B,)
     real = model.imagined_scores
 
-    def scores(encoded, plan, index):  # the plain choice imagined clear, every other candidate on a vehicle
-        collision = torch.where(index == chosen[:, None], 0.1, 0.9)
+    def scores(encoded, plan, index):  # every candidate imagined on a vehicle (hazard 1.8)
+        collision = torch.full(index.shape, 0.9)
         return collision, torch.zeros_like(collision)
 
     model.imagined_scores = scores
@@ -130,14 +125,13 @@ def test_a_command_is_declined_where_its_candidates_are_imagined_to_collide(scor
             out = agent(features, command="speed up")
     finally:
         model.imagined_scores = real
-    # the plain choice is kept: taken as the command's own where it is among its top 3, else by declining
-    assert torch.equal(out["selected_index"], chosen)
-    top = out["s_co_command"].topk(3, dim=1).indices
-    assert out["command_declined"].tolist() == [bool(chosen[b] not in top[b]) for b in range(len(chosen))]
+    # none is imagined safe: the command is declined and the plain order's least hazardous (its first) is kept
+    assert out["command_declined"].all()
+    assert torch.equal(out["selected_index"], model.selection_order(out).argmax(dim=1))
 
 
 def test_command_fields_are_checked():
-    with pytest.raises(ValueError, match="command_conditioning must be 'all' or 'score'"):
-        CoPhyConfig(command_conditioning="text")
     with pytest.raises(ValueError, match="w_cmd"):
         CoPhyConfig(w_cmd=-1.0)
+    with pytest.raises(ValueError, match="command_safety_margin"):
+        CoPhyConfig(command_safety_margin=-0.1)

@@ -37,7 +37,6 @@ class Plan(TypedDict, total=False):
     s_phy_logits: torch.Tensor  # (B, N)
     s_phy: torch.Tensor  # (B, N): softmax over N, fp32
     s_co: torch.Tensor  # (B, N): cognitive score under the plan's C, in [-1, 1]
-    s_co_command: torch.Tensor  # (B, N): under a command (command_conditioning: score)
     kinematic_trajectory: torch.Tensor  # (B, T, 3): T_kin (refiner_kinematic_prior)
 
 

@@ -168,10 +168,10 @@ class CoPhyModel(nn.Module):
 
     def selection_order(self, plan: Dict, command: bool = False) -> torch.Tensor:
         """The selection's order over the candidates (B, N) (``selection.preference``): VLM-free, the candidates
-        with s_co >= psi first; with a command, the ``command_top_k`` best-matching ones (by ``s_co_command``
-        where the command conditions the score only, else ``s_co``); each group by s_phy."""
+        with s_co >= psi first; with a command (the plan's C), the ``command_top_k`` best-matching ones (highest
+        s_co); each group by s_phy."""
         if command:
-            eligible = command_eligible(plan.get("s_co_command", plan["s_co"]), self.cfg.command_top_k)
+            eligible = command_eligible(plan["s_co"], self.cfg.command_top_k)
         else:
             eligible = threshold_eligible(plan["s_co"], self.cfg.selection_threshold)
         return preference(plan["s_phy"], eligible)
@@ -217,10 +217,7 @@ class CoPhyModel(nn.Module):
         encoded = self.encode(features)
         distilled = encoded["cognitive_vector"]  # (B, cognitive_dim)
         command = None if c is None else c.to(distilled.device).float().expand(distilled.shape[0], -1)
-        score_only = command is not None and self.cfg.command_conditioning == "score"
-        out = self.plan(encoded, distilled if command is None or score_only else command)
-        if score_only:  # the command picks among the candidates of C = BE(B0)
-            out["s_co_command"] = self.cognitive_scorer(out["candidates"], command)  # (B, N)
+        out = self.plan(encoded, distilled if command is None else command)
         index, extra = self.select(encoded, out, command=command is not None)
         rows = torch.arange(index.shape[0], device=index.device)
         result = {**encoded, **out, **extra, "selected_index": index, "trajectory": out["candidates"][rows, index]}

@@ -110,10 +110,6 @@ config:
   cognitive_proj_dim: 256  # MLP_t / MLP_c output size of the cognitive scorer
   command: ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
   command_top_k: 8  # with a command: the k candidates of highest s_co are eligible, argmax s_phy wins
-  # what a command conditions: "all" (the paper: C = text_encoder(command) for the refiner, the world model and
-  # s_co) or "score" (only s_co: the candidates and their imagined futures stay those of C = BE(B0), which the
-  # networks were trained on; the command picks among them)
-  command_conditioning: "all"
   # with a command and the safety check on, an eligible candidate is taken only if it is imagined safe and its
   # imagined collision score is at most the no-command choice's + this margin; else the command is declined
   command_safety_margin: 0.0

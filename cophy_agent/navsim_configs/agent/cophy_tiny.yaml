@@ -34,3 +34,5 @@ config:
   # agent foresight (docs/results.md): LiDAR-detected boxes moved by their motion between the last two sweeps
   lidar_history_frames: 2
   agent_forecast: true
+  # commands (docs/results.md): L_cmd teaches s_co the six intent commands, which the synthetic teacher never says
+  w_cmd: 0.5
