@@ -13,7 +13,8 @@ export PYTHONUNBUFFERED := 1
 # versions need the same packages, so the script switches NAVSIM in place for the second one.
 NAVSIM_VARIANTS ?= main v1.1
 NAVSIM_ENV      ?= .navsim/env
-NAVSIM_TESTS    := tests/test_navsim_scripts.py tests/test_navsim_integration.py tests/test_navsim_api.py
+NAVSIM_TESTS    := tests/test_navsim_scripts.py tests/test_navsim_integration.py tests/test_navsim_api.py \
+                   tests/test_navsim_human.py
 # the official-score guard (CoPhy above constant velocity after NAVSIM's run_training.py): NAVSIM main only
 NAVSIM_GUARD    := tests/test_navsim_official.py
 

@@ -12,10 +12,12 @@ from cophy_agent import navsim_api as nav
 from cophy_agent.config import SCENARIO_FAMILIES, SyntheticWorldConfig
 from cophy_agent.geometry import box_corners, global_to_local
 from cophy_agent.synthetic.paths import Path
+from cophy_agent.synthetic.scenarios import MAX_YAW_RATE, build_scenario
 from cophy_agent.synthetic.world import (
     SyntheticSceneLoader,
     generate_record,
     record_to_scene,
+    scene_rng,
     scene_token_of,
 )
 
@@ -116,14 +118,33 @@ def test_expert_goes_on_green_and_follows_the_command(world_cfg):
         end = _future(world_cfg, record)[-1]
         one_hot = record.driving_command
         assert one_hot.sum() == 1.0
+        # the turn is under way 4 s ahead (taken within max_lateral_accel and MAX_YAW_RATE, a tight right turn at
+        # 2 to 3 m/s may still be in the junction; its heading has turned by then)
         if record.command == "left":
-            assert end[1] > 2.0 and end[2] > 0.3, end
+            assert end[1] > 1.0 and end[2] > 0.3, end
         elif record.command == "right":
-            assert end[1] < -2.0 and end[2] < -0.3, end
+            assert end[1] < -1.0 and end[2] < -0.3, end
         else:
             assert abs(end[1]) < 1.5 and abs(end[2]) < 0.2, end
         seen.add(record.command)
     assert seen == {"left", "straight", "right"}
+
+
+def test_expert_keeps_its_curve_limits_and_stops_within_nuplans_comfort_bound(world_cfg):
+    """Curves and turns within ``max_lateral_accel`` and ``MAX_YAW_RATE``; stops at crosswalks and red lights (no
+    vehicle waiting at the line) braking no harder than nuPlan's comfort bound, 4.05 m/s^2.  IDM alone took junction
+    turns at twice ``max_lateral_accel`` (NAVSIM's tracker then left the road with the logged human) and braked
+    at up to 4.4 m/s^2 when it first met an occupied crosswalk (NAVSIM's history comfort failed the human)."""
+    for seed in range(3):
+        for index in range(6):
+            for family in ("lane_follow_curve", "static_obstacle", "turn", "pedestrian_crossing", "red_light"):
+                sc = build_scenario(family, world_cfg, scene_rng(seed, "test", index))
+                kappa = np.abs(sc.route.curvature(sc.ego_s, ds=2.0))  # (T,) as the expert's speed limits see it
+                where = f"{family}, seed {seed}, scene {index}"
+                assert np.max(sc.ego_v**2 * kappa) <= 1.1 * world_cfg.max_lateral_accel, where
+                assert np.max(sc.ego_v * kappa) <= 1.1 * MAX_YAW_RATE, where
+                if family in ("pedestrian_crossing", "red_light") and not sc.facts.get("waiting_lead"):
+                    assert np.min(sc.ego_a) > -4.05, where
 
 
 def test_expert_yields_brakes_and_changes_lanes(world_cfg):

@@ -20,8 +20,11 @@ ids), for comparing NAVSIM's loaded scenes with in-memory ones.
 
 Lane graph: consecutive lane pieces of the synthetic world become one nuPlan lane (nuPlan joins lanes only
 through lane connectors); parallel lanes of one direction form one lane group (roadblock); every lane
-connector has its own lane-group connector.  The frames' ``roadblock_ids`` are the roadblocks along the
-expert's route.  geopandas (the ``navsim-export`` extra) writes the GPKG files.
+connector has its own lane-group connector.  As in nuPlan, a lane into a junction ends at its stop line and its
+connectors begin there (the piece in between joins the exported intersection, so it stays drivable area); the
+slivers that lanes sampled along their own centrelines leave between each other on curves are closed.  Lanes and
+connectors carry the scene's cruise speed as their speed limit.  The frames' ``roadblock_ids`` are the roadblocks
+along the expert's route.  geopandas (the ``navsim-export`` extra) writes the GPKG files.
 """
 
 from __future__ import annotations
@@ -66,7 +69,7 @@ DATA_SPLIT_OF = {"train": TRAINVAL_SPLIT, "val": TRAINVAL_SPLIT, "test": TEST_SP
 SPLITS_FILE = "cophy_splits.json"
 FORMAT = "cophy-openscene-export-v1"
 SLOT_SPACING = 2000.0  # metres between the current ego positions of scenes sharing a map
-SPEED_LIMIT_MPS = 15.0
+SPEED_LIMIT_MPS = 15.0  # lanes of records that do not say their expert's cruise speed (see speed_limit_of)
 JPEG_QUALITY = 95
 LIDAR_FOLDER = "MergedPointCloud"
 # Every log holds one simulated scene plus EXTRA_FRAMES more future frames, so a test log yields two scenes
@@ -74,6 +77,7 @@ LIDAR_FOLDER = "MergedPointCloud"
 EXTRA_FRAMES = 1
 _JOIN_TOL = 1e-3  # metres: lane pieces / connectors whose end and start points meet
 _ROUTE_TOL = 1.0  # metres: a lane is on the route when enough route points are this close to its centreline
+_GAP_TOL = 0.1  # metres: slivers between lane polygons up to twice this wide are closed (see _close_lane_gaps)
 
 GEOPANDAS_HINT = (
     "the nuPlan map export needs geopandas: pip install 'cophy-agent[navsim-export]' "
@@ -171,6 +175,7 @@ class _Lane:
     lane_index: int = 0
     exit_lane: int = -1  # connectors: the lane it leaves
     entry_lane: int = -1  # connectors: the lane it enters
+    junction_stub: Optional[Polygon] = None  # lanes cut at a stop line: the piece their connectors took over
 
     @property
     def width(self) -> float:
@@ -210,6 +215,7 @@ def build_lane_graph(record: SceneRecord, next_fid: _FidCounter) -> List[_Lane]:
         points = np.concatenate([chain[0].centerline] + [p.centerline[1:] for p in chain[1:]])
         polygon = _as_polygon(unary_union([Polygon(p.polygon).buffer(0) for p in chain]))
         lanes.append(_Lane(next_fid(), points, polygon, False, [p.id for p in chain]))
+    _close_lane_gaps(lanes)
     connectors = []
     for element in record.map_elements:
         if element.layer != roads.LANE_CONNECTOR or element.centerline is None:
@@ -223,10 +229,71 @@ def build_lane_graph(record: SceneRecord, next_fid: _FidCounter) -> List[_Lane]:
         if lane.exit_lane < 0 or lane.entry_lane < 0:
             raise ValueError(f"lane connector {element.id} of scene {record.token} does not join two lanes")
         connectors.append(lane)
+    _start_connectors_at_stop_lines(record, lanes, connectors)
     _group_parallel_lanes(lanes, next_fid)
     for connector in connectors:
         connector.group = next_fid()
     return lanes + connectors
+
+
+def _start_connectors_at_stop_lines(record: SceneRecord, lanes: List[_Lane], connectors: List[_Lane]) -> None:
+    """Cut each lane that leads into a junction at its stop line; its connectors begin there (as in nuPlan).
+
+    The world's lanes end at the junction's edge, past the crosswalk, and its stop lines lie before the crosswalk;
+    NAVSIM stops at the start of a red lane connector, so PDM-Closed (which normalises ego progress) stopped on the
+    crosswalk, 5 m past the line where the world's drivers stop.  The piece between the stop line and the junction
+    moves from the lane to every connector leaving it, and is kept as ``junction_stub`` (drivable area: the
+    exported intersection covers it, as nuPlan's intersections reach the stop lines).
+    """
+    stop_lines = [Polygon(e.polygon) for e in record.map_elements if e.layer == roads.STOP_LINE]
+    for lane in lanes:
+        leaving = [c for c in connectors if c.exit_lane == lane.fid]
+        if not leaving:
+            continue
+        line = LineString(lane.centerline)
+        crossing = [stop for stop in stop_lines if stop.intersects(line)]
+        if not crossing:
+            continue
+        s_cut = min(line.project(Point(v)) for stop in crossing for v in np.asarray(stop.exterior.coords))
+        if not 0.5 < s_cut < line.length - 0.5:
+            continue
+        s_points = np.array([line.project(Point(v)) for v in lane.centerline])  # (P,)
+        cut = np.array(line.interpolate(s_cut).coords[0])  # (2,)
+        ahead = lane.centerline[min(int(np.searchsorted(s_points, s_cut + 1e-6)), len(lane.centerline) - 1)]
+        direction = (ahead - cut) / max(float(np.linalg.norm(ahead - cut)), 1e-9)
+        normal = np.array([-direction[1], direction[0]])
+        far = 1e4
+        behind = Polygon(
+            [cut + far * normal, cut - far * normal, cut - far * (normal + direction), cut + far * (normal - direction)]
+        )
+        stub_line = np.concatenate([cut[None], lane.centerline[s_points > s_cut + 1e-6]])  # (Q, 2)
+        stub = lane.polygon.difference(behind).intersection(LineString(stub_line).buffer(2.0 * lane.width))
+        lane.centerline = np.concatenate([lane.centerline[s_points < s_cut - 1e-6], cut[None]])
+        lane.polygon = _as_polygon(lane.polygon.intersection(behind))
+        lane.junction_stub = _as_polygon(stub)
+        for connector in leaving:
+            connector.centerline = np.concatenate([stub_line[:-1], connector.centerline])
+            connector.polygon = _as_polygon(unary_union([lane.junction_stub, connector.polygon]))
+
+
+def _close_lane_gaps(lanes: List[_Lane], tol: float = _GAP_TOL) -> None:
+    """Give the slivers between adjacent lane polygons to the nearest lane, so that the road has no holes.
+
+    Each lane's polygon is sampled along its own centreline, so on curves neighbouring lanes' edges are different
+    polylines with slivers (centimetres) between them; NAVSIM's drivable-area check needs every corner of the ego box
+    inside a roadblock or intersection, and a corner in a sliver counted as leaving the road (DAC 0 for the logged
+    human on curved roads).  The road's outline is kept: the slivers are what a closing by ``tol`` adds.
+    """
+    if len(lanes) < 2:
+        return
+    union = unary_union([lane.polygon for lane in lanes])
+    closed = union.buffer(tol, join_style=2).buffer(-tol, join_style=2)  # join_style 2: mitre, keeps corners
+    gaps = closed.difference(union)
+    pieces = [g for g in getattr(gaps, "geoms", [gaps]) if g.geom_type == "Polygon" and g.area > 1e-6]
+    for piece in pieces:
+        nearest = min(lanes, key=lambda lane: lane.polygon.distance(piece))
+        # a millimetre more, so that the sliver overlaps both lanes it lies between (it only touches them)
+        nearest.polygon = _as_polygon(unary_union([nearest.polygon, piece.buffer(1e-3, join_style=2)]))
 
 
 def _group_parallel_lanes(lanes: List[_Lane], next_fid: _FidCounter) -> None:
@@ -335,6 +402,17 @@ _ELEMENT_LAYERS = {
 }
 
 
+def speed_limit_of(record: SceneRecord) -> float:
+    """The speed limit (m/s) of a scene's lanes: the cruise speed its expert holds on a free road.
+
+    PDM-Closed, which NAVSIM's ego progress is normalised by, drives at the lane's speed limit; one limit for every
+    scene (15 m/s) had it outpace the world's drivers (cruising at 6 to 15 m/s by scene) on free roads, and the
+    logged human lost ego progress for keeping to the speed of its own world.
+    """
+    cruise = record.facts.get("cruise")
+    return float(cruise) if isinstance(cruise, (int, float)) and cruise > 0 else SPEED_LIMIT_MPS
+
+
 def map_tables(records: Sequence[SceneRecord], first_fid: int) -> Tuple[Dict[str, List[dict]], Dict[str, List[str]]]:
     """Rows of every nuPlan vector layer for the records of one map, and the route roadblocks per scene token."""
     next_fid = _FidCounter(first_fid)
@@ -345,18 +423,18 @@ def map_tables(records: Sequence[SceneRecord], first_fid: int) -> Tuple[Dict[str
         groups: Dict[int, List[_Lane]] = {}
         for lane in lanes:
             groups.setdefault(lane.group, []).append(lane)
-            _add_lane_rows(t, lane, next_fid)
+            _add_lane_rows(t, lane, next_fid, speed_limit_of(record))
         intersections = [e for e in record.map_elements if e.layer == roads.INTERSECTION]
         intersection_fid = int(intersections[0].id) if intersections else -1
         _add_group_rows(t, groups, {lane.fid: lane for lane in lanes}, intersection_fid, next_fid)
-        _add_element_rows(t, record)
+        _add_element_rows(t, record, [lane.junction_stub for lane in lanes if lane.junction_stub is not None])
         routes[record.token] = route_roadblocks(record, [lane for lane in lanes])
     return t, routes
 
 
-def _add_lane_rows(t: Dict[str, List[dict]], lane: _Lane, next_fid: _FidCounter) -> None:
+def _add_lane_rows(t: Dict[str, List[dict]], lane: _Lane, next_fid: _FidCounter, speed_limit: float) -> None:
     """The rows of one lane or lane connector: its two boundaries, its baseline path, and its lane polygon or its
-    connector line and scaled-width polygon (fids drawn in that order)."""
+    connector line and scaled-width polygon (fids drawn in that order); ``speed_limit`` in m/s."""
     (left_fid, left), (right_fid, right) = _boundaries(lane, next_fid)
     t["boundaries"] += [{"fid": left_fid, "geometry": left}, {"fid": right_fid, "geometry": right}]
     t["baseline_paths"].append(
@@ -367,7 +445,7 @@ def _add_lane_rows(t: Dict[str, List[dict]], lane: _Lane, next_fid: _FidCounter)
             "geometry": LineString(lane.centerline),
         }
     )
-    common = {"speed_limit_mps": SPEED_LIMIT_MPS}
+    common = {"speed_limit_mps": float(speed_limit)}
     if lane.is_connector:
         t["lane_connectors"].append(
             {
@@ -430,13 +508,17 @@ def _add_group_rows(
             t["road_segments"].append({"fid": next_fid(), "geometry": polygon})
 
 
-def _add_element_rows(t: Dict[str, List[dict]], record: SceneRecord) -> None:
-    """The record's intersections, crosswalks, walkways and stop lines as polygon rows."""
+def _add_element_rows(t: Dict[str, List[dict]], record: SceneRecord, junction_stubs: Sequence[Polygon] = ()) -> None:
+    """The record's intersections (grown by ``junction_stubs``, the lane pieces between stop lines and the junction),
+    crosswalks, walkways and stop lines as polygon rows."""
     for element in record.map_elements:
         name = _ELEMENT_LAYERS.get(element.layer)
         if name is None:
             continue
-        row = {"fid": int(element.id), "geometry": _as_polygon(Polygon(element.polygon))}
+        polygon = Polygon(element.polygon)
+        if name == "intersections" and junction_stubs:
+            polygon = unary_union([polygon.buffer(0)] + [stub.buffer(1e-3, join_style=2) for stub in junction_stubs])
+        row = {"fid": int(element.id), "geometry": _as_polygon(polygon)}
         if name == "stop_polygons":
             row["stop_polygon_type_fid"] = 3  # StopLineType.TRAFFIC_LIGHT
         if name == "intersections":

@@ -19,6 +19,9 @@ from cophy_agent.synthetic import roads
 from cophy_agent.synthetic.paths import Path
 
 COMMANDS = ("left", "straight", "right", "unknown")  # NAVSIM driving-command one-hot order
+# the expert's yaw-rate limit in curves and turns (rad/s): tight junction turns at max_lateral_accel alone turned
+# faster than nuPlan's comfort bound (0.95 rad/s) once NAVSIM's tracker followed them
+MAX_YAW_RATE = 0.6
 
 
 @dataclass
@@ -90,6 +93,29 @@ def speed_envelope(route: Path, cruise: float, cfg: SyntheticWorldConfig) -> Cal
     return v_des
 
 
+def curve_braking(route: Path, cfg: SyntheticWorldConfig) -> Callable[[float, float], float]:
+    """The deceleration (m/s^2) at arc length s and speed v that reaches each curve ahead at its speed limit.
+
+    A curve's limit keeps the lateral acceleration within ``max_lateral_accel`` and the yaw rate within
+    ``MAX_YAW_RATE``; the returned value is the largest constant deceleration that brings v down to the limit of
+    every route point ahead by the time it is reached (<= 0 where none needs braking).  :func:`speed_envelope` alone
+    does not hold the limit: IDM runs well above a falling desired speed while it slows down (junction turns were
+    taken at twice ``max_lateral_accel``, beyond nuPlan's comfort bounds).
+    """
+    s_grid = route.sample_s(1.0)
+    kappa = np.maximum(np.abs(route.curvature(s_grid, ds=2.0)), 1e-6)  # (S,)
+    v_lim_sq = np.minimum(cfg.max_lateral_accel / kappa, (MAX_YAW_RATE / kappa) ** 2)  # (S,)
+
+    def decel(s: float, v: float) -> float:
+        ahead = s_grid >= s
+        if not np.any(ahead):
+            return 0.0
+        dist = np.maximum(s_grid[ahead] - s, 1.0)
+        return float(np.max((v**2 - v_lim_sq[ahead]) / (2.0 * dist)))
+
+    return decel
+
+
 def drive_expert(
     route: Path,
     s0: float,
@@ -101,6 +127,7 @@ def drive_expert(
 ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """IDM along the route; returns arc length, speed and acceleration (T,) each."""
     v_des = speed_envelope(route, cruise, cfg)
+    curve_decel = curve_braking(route, cfg)
     n = len(times)
     s, v, a = np.zeros(n), np.zeros(n), np.zeros(n)
     s[0], v[0] = s0, v0
@@ -108,6 +135,7 @@ def drive_expert(
     for k in range(n):
         vd = v_des(s[k])
         acc = cfg.max_accel * (1.0 - (v[k] / vd) ** cfg.idm_delta)
+        acc = min(acc, -curve_decel(s[k], v[k]))
         for obs in obstacles:
             if not obs.active[k]:
                 continue
@@ -116,16 +144,18 @@ def drive_expert(
                 continue
             dv = v[k] - obs.speed[k]
             s_star = obs.min_gap + max(0.0, v[k] * cfg.idm_time_headway + v[k] * dv / (2.0 * root_ab))
-            acc = min(acc, cfg.max_accel * (1.0 - (v[k] / vd) ** cfg.idm_delta - (s_star / max(gap, 0.2)) ** 2))
+            idm = cfg.max_accel * (1.0 - (v[k] / vd) ** cfg.idm_delta - (s_star / max(gap, 0.2)) ** 2)
             if obs.speed[k] < 0.1:
                 # stationary obstacle (stop line, occupied crosswalk, standing vehicle): once the constant
                 # deceleration that stops at min_gap exceeds half the comfortable one, brake at exactly that
-                # rate, so the expert comes to a clean stop instead of IDM's slow creep to the line
+                # rate, so the expert comes to a clean stop instead of IDM's slow creep to the line (or IDM's
+                # harder braking when the obstacle is first seen close, beyond nuPlan's -4.05 m/s^2 comfort bound)
                 room = gap - obs.min_gap
-                if room < 0.2:
-                    acc = min(acc, -min(v[k] / (times[1] - times[0]), cfg.max_decel))
+                if room < 0.01:
+                    idm = min(idm, -min(v[k] / (times[1] - times[0]), cfg.max_decel))
                 elif v[k] ** 2 / (2.0 * room) > 0.5 * cfg.comfort_decel:
-                    acc = min(acc, -(v[k] ** 2) / (2.0 * room))
+                    idm = -(v[k] ** 2) / (2.0 * room)
+            acc = min(acc, idm)
         acc = float(np.clip(acc, -cfg.max_decel, cfg.max_accel))
         a[k] = acc
         if k + 1 < n:
@@ -281,6 +311,7 @@ def car_follow_braking(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> S
         "topology": "a straight road",
         "lanes": n_same,
         "maneuver": "follow_braking_lead",
+        "cruise": cruise,
         "lead": lead,
         "lead_brakes_at": t_brake,
     }
@@ -325,6 +356,7 @@ def pedestrian_crossing(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> 
         "topology": "a straight road with a crosswalk",
         "lanes": 1,
         "maneuver": "yield_pedestrians",
+        "cruise": cruise,
         "crosswalk_s": s_cw,
         "crossing": len(peds),
         "occupied_t0": bool(occupied[frame_step_indices(cfg)[cfg.num_history_frames - 1]]),
@@ -371,6 +403,7 @@ def static_obstacle(cfg: SyntheticWorldConfig, rng: np.random.Generator) -> Scen
         "topology": "a straight road with two lanes in our direction",
         "lanes": 2,
         "maneuver": "change_lane_left",
+        "cruise": cruise,
         "obstacle_kind": str(kind),
         "obstacle_s": s_obs,
     }
@@ -404,7 +437,7 @@ def _junction(
     if ego_red:
         d_t0 = float(rng.uniform(4.0, 20.0))
     elif maneuver in ("turn_left", "turn_right"):
-        d_t0 = float(rng.uniform(0.0, 10.0))  # close enough that the turn happens within the horizon
+        d_t0 = float(rng.uniform(0.0, 3.0))  # close enough that the (slow) turn happens within the horizon
     else:
         d_t0 = float(rng.uniform(5.0, 30.0))
     s_t0 = s_stop - cfg.ego_front - d_t0
@@ -453,6 +486,7 @@ def _junction(
         "lanes": 1,
         "maneuver": maneuver,
         "light_red": ego_red,
+        "cruise": cruise,
         "stop_s": s_stop,
         "waiting_lead": ego_red and len(obstacles) > 1,
     }
