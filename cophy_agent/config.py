@@ -44,6 +44,28 @@ def is_path_field(name: str) -> bool:
     return name.endswith(("_path", "_dir", "_checkpoint"))
 
 
+# CoPhyConfig fields that were removed: name -> (the value the code now always behaves as, why). A checkpoint or
+# config that sets one to that value still loads; another value fails naming the change (``drop_retired``).
+RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
+    "command_conditioning": ("all", "the score-only command variant gave the same figures (docs/results.md)"),
+}
+
+
+def drop_retired(values: Dict) -> Dict:
+    """``values`` (CoPhyConfig fields) without the retired fields that hold their surviving value; a retired
+    field with another value raises, naming the change."""
+    out = dict(values)
+    for name, (kept, why) in RETIRED_FIELDS.items():
+        if name in out:
+            value = out.pop(name)
+            if value != kept:
+                raise ValueError(
+                    f"CoPhyConfig field {name!r} was removed ({why}); only {name}={kept!r} remains, got {value!r}: "
+                    "retrain with this version or use the commit that had it"
+                )
+    return out
+
+
 @dataclass
 class CoPhyConfig:
     """Every constant of the CoPhy agent.  Units: metres, seconds, radians."""

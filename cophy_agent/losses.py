@@ -99,6 +99,32 @@ def command_loss(
     return nll[counted].mean()
 
 
+def cognitive_loss(scorer, scored, expert, prior, dist, cfg: CoPhyConfig) -> torch.Tensor:
+    """L_co: InfoNCE of s_co under the teacher's C (``prior`` (B, cognitive_dim)), the expert (B, T, 3) positive and
+    the ``co_num_negatives`` candidates farthest from it (by ``dist`` (B, N)) of ``scored`` (B, N, T, 3) negative."""
+    rows = torch.arange(scored.shape[0], device=scored.device)
+    anchor = scorer.embed_cognition(prior)  # (B, P), fp32
+    far = dist.topk(cfg.co_num_negatives, dim=1).indices  # (B, n_neg)
+    negatives = scored[rows[:, None], far]  # (B, n_neg, T, 3)
+    embedded = scorer.embed_trajectories(torch.cat([expert[:, None], negatives], dim=1))  # (B, 1 + n_neg, P)
+    logits = (embedded * anchor[:, None]).sum(-1) / cfg.co_temperature
+    return F.cross_entropy(logits, torch.zeros(len(rows), dtype=torch.long, device=logits.device))
+
+
+def world_model_loss(model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict, cfg) -> torch.Tensor:
+    """L_WM: the focal loss of one random candidate's imagined maps per sample against the future maps with its
+    ego box drawn at its poses (``world_model_targets``); every step, or B_K only (``wm_loss_steps``)."""
+    candidates = plan["candidates"].float()  # (B, N, T, 3)
+    b, n = candidates.shape[:2]
+    j = torch.randint(0, n, (b,), device=candidates.device)
+    imagined = model.decode_candidates(plan["wm_states"], j, encoded.get("bev_skip"))  # (B, K, C, H, W)
+    chosen = candidates[torch.arange(b, device=candidates.device), j].detach()  # (B, T, 3)
+    wm_target = world_model_targets(targets["future_bev_semantic_maps"].to(candidates.device), chosen, cfg)
+    if cfg.wm_loss_steps == "last":
+        imagined, wm_target = imagined[:, -1:], wm_target[:, -1:]
+    return focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma)
+
+
 def il_losses(
     cfg: CoPhyConfig,
     model,
@@ -137,25 +163,10 @@ def il_losses(
     target_phy = F.softmax(-dist / cfg.phy_sigma, dim=-1)
     l_phy = -(target_phy * F.log_softmax(plan["s_phy_logits"].float(), dim=-1)).sum(-1).mean()
 
-    # L_co: InfoNCE, expert positive, the farthest candidates negative
     scorer = model.cognitive_scorer
-    anchor = scorer.embed_cognition(prior)  # (B, P), fp32
-    far = dist.topk(cfg.co_num_negatives, dim=1).indices  # (B, n_neg)
     scored = candidates if cfg.score_gradient_to_refiner else candidates.detach()
-    negatives = scored[rows[:, None], far]  # (B, n_neg, T, 3)
-    embedded = scorer.embed_trajectories(torch.cat([expert[:, None], negatives], dim=1))  # (B, 1 + n_neg, P)
-    logits = (embedded * anchor[:, None]).sum(-1) / cfg.co_temperature
-    l_co = F.cross_entropy(logits, torch.zeros(b, dtype=torch.long, device=logits.device))
-
-    # L_WM: focal loss on one sampled candidate's imagined maps (ego box drawn at its poses)
-    j = torch.randint(0, n, (b,), device=candidates.device)
-    imagined = model.decode_candidates(plan["wm_states"], j, encoded.get("bev_skip"))  # (B, K, C, H, W)
-    wm_target = world_model_targets(
-        targets["future_bev_semantic_maps"].to(candidates.device), candidates[rows, j].detach(), cfg
-    )
-    if cfg.wm_loss_steps == "last":
-        imagined, wm_target = imagined[:, -1:], wm_target[:, -1:]
-    l_wm = focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma)
+    l_co = cognitive_loss(scorer, scored, expert, prior, dist, cfg)
+    l_wm = world_model_loss(model, encoded, plan, targets, cfg)
 
     # current-map auxiliary loss on the decoded B0
     l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device), cfg.focal_gamma)

@@ -135,3 +135,11 @@ def test_command_fields_are_checked():
         CoPhyConfig(w_cmd=-1.0)
     with pytest.raises(ValueError, match="command_safety_margin"):
         CoPhyConfig(command_safety_margin=-0.1)
+
+
+def test_a_checkpoint_config_with_the_retired_command_switch_loads_at_its_surviving_value():
+    from cophy_agent.training.pipeline import config_from_dict
+
+    assert config_from_dict({"command_conditioning": "all", "w_cmd": 0.5}).w_cmd == 0.5
+    with pytest.raises(ValueError, match="'command_conditioning' was removed .* only command_conditioning='all'"):
+        config_from_dict({"command_conditioning": "score"})

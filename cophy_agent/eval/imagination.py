@@ -106,69 +106,31 @@ def forecast_counts(encoded: Dict, targets: Dict, cfg, radius: float = 1.5) -> n
 
 
 # ----------------------------------------------------------------------------- the evaluation
-@torch.no_grad()
-def imagination_metrics(
-    agent,
-    dataset,
-    candidates_per_scene: int = 16,
-    batch_size: int = 8,
-    seed: int = 0,
-    progress: bool = False,
-) -> Dict:
-    """World-model foresight metrics of a trained CoPhy ``agent`` on a cached ``dataset`` (see the module
-    docstring).  Returns a JSON-ready dict: ``iou`` (group -> class -> per-step list), ``collision`` and
-    ``offroad`` (pooled and within-scene AUROC, imagined and ground-truth rates at the reward threshold),
-    ``spearman_phy`` (within-scene), ``pearson_phy`` (pooled) and counts."""
-    agent.eval()
-    cfg, model = scoring_config(agent.config), agent.model
-    device = next(agent.parameters()).device
-    gen = torch.Generator().manual_seed(seed)
-    ids = [cfg.bev_class_ids[c] for c in IOU_CLASSES]
-    counts = {g: np.zeros((len(IOU_CLASSES), cfg.wm_steps, 2)) for g in ("selected", "random")}
-    rows: Dict[str, list] = {k: [] for k in ("coll_score", "coll_gt", "off_score", "off_gt", "phy_im", "phy_gt")}
-    hits = np.zeros((cfg.wm_steps + 1, 4))  # agent_forecast: recall / precision counts now and at every t_k
-    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
-    for features, targets in tqdm(loader, desc="imagination", unit="batch", disable=not progress):
-        features, targets = to_device(features, device), to_device(targets, device)
-        out = model(features, decode_imagined=False)
-        cands = out["candidates"]  # (B, N, T, 3)
-        b, n = cands.shape[:2]
-        k = min(candidates_per_scene, n)
-        others = []
-        for i in range(b):  # k - 1 random candidates other than the selected one
-            perm = torch.randperm(n, generator=gen).to(device)
-            others.append(perm[perm != out["selected_index"][i]][: k - 1])
-        index = torch.cat([out["selected_index"][:, None], torch.stack(others)], dim=1)  # (B, k)
-        traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
+def scored_candidates(selected: torch.Tensor, n: int, k: int, gen: torch.Generator) -> torch.Tensor:
+    """The candidates a scene is measured on (B, k): the selected one (B,) first, then k - 1 random others."""
+    others = []
+    for chosen in selected:
+        perm = torch.randperm(n, generator=gen).to(selected.device)
+        others.append(perm[perm != chosen][: k - 1])
+    return torch.cat([selected[:, None], torch.stack(others)], dim=1)
 
-        probs = model.decode_candidates(out["wm_states"], index, out.get("bev_skip")).softmax(dim=3)
-        probs = model.with_forecast(out, probs)  # (B, k, K, C, H, W)
-        if "agent_forecast" in out:
-            hits += forecast_counts(out, targets, cfg)
-        current = out["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
-        velocity = status_velocity(features["status_feature"])
 
-        # maps: imagined argmax vs M_k^j (the future scene with candidate j's ego box)
-        future = targets["future_bev_semantic_maps"]
-        pred_ids = probs.argmax(dim=3)  # (B, k, K, H, W)
-        for j in range(k):
-            target = world_model_targets(future, traj[:, j], cfg)  # (B, K, H, W)
-            group = counts["selected" if j == 0 else "random"]
-            for c, cid in enumerate(ids):
-                for step in range(cfg.wm_steps):
-                    group[c, step] += class_iou_counts(pred_ids[:, j, step], target[:, step], cid)
+def add_iou_counts(counts: Dict[str, np.ndarray], probs, traj, future, ids, cfg) -> None:
+    """Add the imagined argmax vs M_k^j (the future scene with candidate j's ego box) intersection / union counts
+    of candidates ``traj`` (B, k, T, 3) with imagined probabilities (B, k, K, C, H, W) to ``counts`` (group ->
+    (classes, K, 2)): the first candidate is the selected one, the rest random."""
+    pred_ids = probs.argmax(dim=3)  # (B, k, K, H, W)
+    for j in range(traj.shape[1]):
+        target = world_model_targets(future, traj[:, j], cfg)  # (B, K, H, W)
+        group = counts["selected" if j == 0 else "random"]
+        for c, cid in enumerate(ids):
+            for step in range(cfg.wm_steps):
+                group[c, step] += class_iou_counts(pred_ids[:, j, step], target[:, step], cid)
 
-        gt = ground_truth_rewards(traj, targets, velocity, cfg)
-        imagined = physical_rewards(traj, current, probs, velocity, cfg)
-        rows["coll_score"].append(collision_scores(traj, current, probs, cfg).cpu().numpy())
-        rows["coll_gt"].append((gt["nc"] < 0.5).cpu().numpy())
-        rows["off_score"].append(offroad_scores(traj, current, cfg).cpu().numpy())
-        rows["off_gt"].append((gt["dac"] < 0.5).cpu().numpy())
-        rows["phy_im"].append(imagined["phy"].cpu().numpy())
-        rows["phy_gt"].append(gt["phy"].cpu().numpy())
 
-    arr = {key: np.concatenate(v, axis=0) for key, v in rows.items()}  # (scenes, k)
-    width = arr["phy_gt"].shape[1]
+def summarize(arr: Dict[str, np.ndarray], counts: Dict[str, np.ndarray], hits: np.ndarray, cfg) -> Dict:
+    """The JSON-ready result of ``imagination_metrics`` from its per-candidate rows (scenes, k), IoU counts
+    and forecast hit counts."""
     tau = cfg.reward_prob_threshold
 
     def binary(score_key: str, gt_key: str) -> Dict[str, float]:
@@ -204,9 +166,59 @@ def imagination_metrics(
         "spearman_phy": within_scene_spearman(arr["phy_im"], arr["phy_gt"]),
         "pearson_phy": pearson,
         "scenes": int(arr["phy_gt"].shape[0]),
-        "candidates_per_scene": int(width),
+        "candidates_per_scene": int(arr["phy_gt"].shape[1]),
         "step_times": list(cfg.wm_step_times),
     }
+
+
+@torch.no_grad()
+def imagination_metrics(
+    agent,
+    dataset,
+    candidates_per_scene: int = 16,
+    batch_size: int = 8,
+    seed: int = 0,
+    progress: bool = False,
+) -> Dict:
+    """World-model foresight metrics of a trained CoPhy ``agent`` on a cached ``dataset`` (see the module
+    docstring).  Returns a JSON-ready dict: ``iou`` (group -> class -> per-step list), ``collision`` and
+    ``offroad`` (pooled and within-scene AUROC, imagined and ground-truth rates at the reward threshold),
+    ``spearman_phy`` (within-scene), ``pearson_phy`` (pooled) and counts."""
+    agent.eval()
+    cfg, model = scoring_config(agent.config), agent.model
+    device = next(agent.parameters()).device
+    gen = torch.Generator().manual_seed(seed)
+    ids = [cfg.bev_class_ids[c] for c in IOU_CLASSES]
+    counts = {g: np.zeros((len(IOU_CLASSES), cfg.wm_steps, 2)) for g in ("selected", "random")}
+    rows: Dict[str, list] = {k: [] for k in ("coll_score", "coll_gt", "off_score", "off_gt", "phy_im", "phy_gt")}
+    hits = np.zeros((cfg.wm_steps + 1, 4))  # agent_forecast: recall / precision counts now and at every t_k
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    for features, targets in tqdm(loader, desc="imagination", unit="batch", disable=not progress):
+        features, targets = to_device(features, device), to_device(targets, device)
+        out = model(features, decode_imagined=False)
+        cands = out["candidates"]  # (B, N, T, 3)
+        b, n = cands.shape[:2]
+        k = min(candidates_per_scene, n)
+        index = scored_candidates(out["selected_index"], n, k, gen)  # (B, k)
+        traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
+
+        probs = model.decode_candidates(out["wm_states"], index, out.get("bev_skip")).softmax(dim=3)
+        probs = model.with_forecast(out, probs)  # (B, k, K, C, H, W)
+        if "agent_forecast" in out:
+            hits += forecast_counts(out, targets, cfg)
+        current = out["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
+        velocity = status_velocity(features["status_feature"])
+        add_iou_counts(counts, probs, traj, targets["future_bev_semantic_maps"], ids, cfg)
+
+        gt = ground_truth_rewards(traj, targets, velocity, cfg)
+        imagined = physical_rewards(traj, current, probs, velocity, cfg)
+        rows["coll_score"].append(collision_scores(traj, current, probs, cfg).cpu().numpy())
+        rows["coll_gt"].append((gt["nc"] < 0.5).cpu().numpy())
+        rows["off_score"].append(offroad_scores(traj, current, cfg).cpu().numpy())
+        rows["off_gt"].append((gt["dac"] < 0.5).cpu().numpy())
+        rows["phy_im"].append(imagined["phy"].cpu().numpy())
+        rows["phy_gt"].append(gt["phy"].cpu().numpy())
+    return summarize({key: np.concatenate(v, axis=0) for key, v in rows.items()}, counts, hits, cfg)
 
 
 def imagination_markdown(result: Dict) -> str:

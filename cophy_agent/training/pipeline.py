@@ -17,7 +17,7 @@ import numpy as np
 from cophy_agent.baseline_agents import agent_class
 from cophy_agent.cognition.synthetic_priors import build_caption_priors
 from cophy_agent.cognition.text_encoder import encoder_for_config
-from cophy_agent.config import CoPhyConfig
+from cophy_agent.config import CoPhyConfig, drop_retired
 from cophy_agent.data.cache import cache_scenes
 from cophy_agent.data.dataset import cached_dataset
 from cophy_agent.data.features import CoPhyFeatureBuilder
@@ -34,6 +34,7 @@ from cophy_agent.training.train import fit
 
 
 def config_from_dict(values: Dict) -> CoPhyConfig:
+    values = drop_retired(values)
     names = {f.name for f in dataclasses.fields(CoPhyConfig)}
     unknown = set(values) - names
     if unknown:
