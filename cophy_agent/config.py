@@ -51,6 +51,60 @@ RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
 }
 
 
+# The tiny preset's size: a model of about a million parameters.
+TINY_SIZE: Dict[str, object] = dict(
+    image_backbone="tiny_resnet",
+    lidar_backbone="tiny_resnet",
+    image_downsample=4,
+    image_token_grid=(2, 8),
+    d_model=64,
+    num_heads=4,
+    ffn_dim=128,
+    fusion_layers=1,
+    refiner_layers=1,
+    wm_layers=1,
+    decoder_channels=(16, 16, 8, 8, 8),
+    score_channels=32,
+    cognitive_proj_dim=64,
+    num_prototypes=64,
+    lr=2e-3,
+    max_epochs=8,
+    warmup_epochs=0.5,
+    batch_size=16,
+)
+
+# Our additions to the paper's planner for a CPU budget (the tiny preset's method; "paper" leaves them at the
+# class defaults, which are the paper's).  Each is measured in docs/results.md.
+CPU_METHOD: Dict[str, object] = dict(
+    # the plan's first seconds on a CPU budget (docs/results.md, "The tiny preset's selection"): every
+    # candidate starts from the kinematic prior T_kin (gate 0.99 at 0.5 s, 0.83 at 2 s, 0.05 at
+    # 4 s), the physical score reads T_hat - T_kin, and its target is sharper than the paper's exp(-d)
+    refiner_kinematic_prior=True,
+    kinematic_gate_init=(5.0, -3.0),
+    score_kinematic_offset=True,
+    phy_sigma=0.5,
+    # foresight (docs/results.md, "The world model's foresight, measured"): the decoder reads the forward
+    # LiDAR histogram beside the 8 m tokens, and selection passes over the first of its top 8 candidates
+    # that are imagined to collide or leave the road
+    decoder_lidar_skip=True,
+    safety_top_k=8,
+    # and the other agents' boxes from a LiDAR detector, moved by their motion between the last two
+    # sweeps into the imagined maps (docs/results.md, "Agent foresight")
+    lidar_history_frames=2,
+    agent_forecast=True,
+    # commands: L_cmd teaches s_co the six intent commands, which the synthetic teacher never says
+    # (docs/results.md, "Commands")
+    w_cmd=0.5,
+)
+
+
+def method_values(method: str) -> Dict[str, object]:
+    """The fields of a preset's ``method``: "paper" (none: the class defaults) or "cpu" (``CPU_METHOD``)."""
+    if method not in ("paper", "cpu"):
+        raise ValueError(f"unknown method {method!r}; use 'paper' (the paper's planner) or 'cpu' (our additions)")
+    return dict(CPU_METHOD) if method == "cpu" else {}
+
+
 def drop_retired(values: Dict) -> Dict:
     """``values`` (CoPhyConfig fields) without the retired fields that hold their surviving value; a retired
     field with another value raises, naming the change."""
@@ -353,55 +407,17 @@ class CoPhyConfig:
         return tuple(offsets)
 
     @classmethod
-    def paper(cls, **overrides) -> CoPhyConfig:
-        """The paper's settings: ResNet-34 branches, N=256, K=2, lr 5e-5, 30 epochs (CLIP text: set text_encoder)."""
-        return cls(**overrides)
+    def paper(cls, method: str = "paper", **overrides) -> CoPhyConfig:
+        """The paper's settings: ResNet-34 branches, N=256, K=2, lr 5e-5, 30 epochs (CLIP text: set text_encoder).
+        ``method``: "paper" (the paper's planner) or "cpu" (with our additions, ``CPU_METHOD``)."""
+        return cls(**{**method_values(method), **overrides})
 
     @classmethod
-    def tiny(cls, **overrides) -> CoPhyConfig:
-        """A model of about a million parameters that trains on a CPU in minutes, with the kinematic prior and
-        a sharper physical-score target (what its short training needs to select well)."""
-        values = dict(
-            image_backbone="tiny_resnet",
-            lidar_backbone="tiny_resnet",
-            image_downsample=4,
-            image_token_grid=(2, 8),
-            d_model=64,
-            num_heads=4,
-            ffn_dim=128,
-            fusion_layers=1,
-            refiner_layers=1,
-            wm_layers=1,
-            decoder_channels=(16, 16, 8, 8, 8),
-            score_channels=32,
-            cognitive_proj_dim=64,
-            num_prototypes=64,
-            lr=2e-3,
-            max_epochs=8,
-            warmup_epochs=0.5,
-            batch_size=16,
-            # the plan's first seconds on a CPU budget (docs/results.md, "The tiny preset's selection"): every
-            # candidate starts from the kinematic prior T_kin (gate 0.99 at 0.5 s, 0.83 at 2 s, 0.05 at
-            # 4 s), the physical score reads T_hat - T_kin, and its target is sharper than the paper's exp(-d)
-            refiner_kinematic_prior=True,
-            kinematic_gate_init=(5.0, -3.0),
-            score_kinematic_offset=True,
-            phy_sigma=0.5,
-            # foresight (docs/results.md, "The world model's foresight, measured"): the decoder reads the forward
-            # LiDAR histogram beside the 8 m tokens, and selection passes over the first of its top 8 candidates
-            # that are imagined to collide or leave the road
-            decoder_lidar_skip=True,
-            safety_top_k=8,
-            # and the other agents' boxes from a LiDAR detector, moved by their motion between the last two
-            # sweeps into the imagined maps (docs/results.md, "Agent foresight")
-            lidar_history_frames=2,
-            agent_forecast=True,
-            # commands: L_cmd teaches s_co the six intent commands, which the synthetic teacher never says
-            # (docs/results.md, "Commands")
-            w_cmd=0.5,
-        )
-        values.update(overrides)
-        return cls(**values)
+    def tiny(cls, method: str = "cpu", **overrides) -> CoPhyConfig:
+        """A model of about a million parameters that trains on a CPU in minutes (``TINY_SIZE``).  ``method``:
+        "cpu" (the default: our additions, ``CPU_METHOD``, what its short training needs to select and foresee
+        well) or "paper" (the paper's planner at this size)."""
+        return cls(**{**TINY_SIZE, **method_values(method), **overrides})
 
     @classmethod
     def preset(cls, name: str, **overrides) -> CoPhyConfig:

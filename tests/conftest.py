@@ -125,19 +125,10 @@ def small_config(**kw) -> CoPhyConfig:
         image_token_grid=(1, 4),
         lr=3e-3,
         co_num_negatives=3,
-        # the paper's planner (tiny() turns the kinematic prior on): tests that need those options set them
-        refiner_kinematic_prior=False,
-        kinematic_gate_init=CoPhyConfig.kinematic_gate_init,
-        score_kinematic_offset=False,
-        phy_sigma=CoPhyConfig.phy_sigma,
-        decoder_lidar_skip=False,
-        safety_top_k=0,
-        lidar_history_frames=1,
-        agent_forecast=False,
-        w_cmd=0.0,
     )
     values.update(kw)
-    return CoPhyConfig.tiny(**values)
+    # the paper's planner at a test size (tiny's CPU additions off): tests that need one of them set it
+    return CoPhyConfig.tiny(method="paper", **values)
 
 
 @pytest.fixture(scope="session")

@@ -464,3 +464,16 @@ def test_the_hazard_is_each_score_over_its_threshold(batch):
     torch.testing.assert_close(hazard, torch.tensor([[0.875, 1.5]]))
     with pytest.raises(ValueError, match="safety_collision_threshold"):
         CoPhyConfig(safety_collision_threshold=0.0)
+
+
+def test_presets_are_a_size_and_a_method():
+    from cophy_agent.config import CPU_METHOD, TINY_SIZE
+
+    tiny, plain = CoPhyConfig.tiny(), CoPhyConfig.tiny(method="paper")
+    for name, value in TINY_SIZE.items():  # the same size either way
+        assert getattr(tiny, name) == getattr(plain, name) == value, name
+    for name, value in CPU_METHOD.items():  # the method: our additions, or the paper's class defaults
+        assert getattr(tiny, name) == value and getattr(plain, name) == getattr(CoPhyConfig(), name), name
+    assert CoPhyConfig.paper(method="cpu").agent_forecast and CoPhyConfig.paper().d_model == CoPhyConfig().d_model
+    with pytest.raises(ValueError, match="unknown method 'fast'"):
+        CoPhyConfig.tiny(method="fast")
