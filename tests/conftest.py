@@ -111,6 +111,19 @@ def lane_element(element_id, polygon, centerline=None):
 N = 16
 
 
+def navsim_environ(data, exp_root, devkit_root, **extra) -> dict:
+    """The environment NAVSIM's scripts run under on an export at ``data`` (maps in ``data/maps``)."""
+    return dict(
+        os.environ,
+        HF_HUB_OFFLINE="1",
+        OPENSCENE_DATA_ROOT=str(data),
+        NUPLAN_MAPS_ROOT=str(data / "maps"),
+        NAVSIM_EXP_ROOT=str(exp_root),
+        NAVSIM_DEVKIT_ROOT=str(devkit_root),
+        **extra,
+    )
+
+
 def small_config(**kw) -> CoPhyConfig:
     values = dict(
         num_prototypes=N,

@@ -15,7 +15,6 @@ on v1.1); the human's mean over the test tokens must reach 0.95.
 from __future__ import annotations
 
 import glob
-import os
 import subprocess
 from pathlib import Path
 from typing import Dict, List
@@ -32,6 +31,8 @@ from cophy_agent.geometry import box_corners
 from cophy_agent.synthetic import openscene_export as ox
 from cophy_agent.synthetic import roads
 from cophy_agent.synthetic.world import SceneRecord, generate_record
+
+from .conftest import navsim_environ
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_navsim = pytest.mark.skipif(
@@ -144,14 +145,7 @@ def test_the_logged_human_scores_near_perfect_on_every_seed(seed, tmp_path):
         for record in ox.exported_records(WORLD, seed, counts)
         for k, token in enumerate(ox.scene_tokens(record))
     }
-    env = dict(
-        os.environ,
-        HF_HUB_OFFLINE="1",
-        OPENSCENE_DATA_ROOT=str(data),
-        NUPLAN_MAPS_ROOT=str(data / "maps"),
-        NAVSIM_EXP_ROOT=str(tmp_path / "exp"),
-        NAVSIM_DEVKIT_ROOT=navsim_env.root,
-    )
+    env = navsim_environ(data, tmp_path / "exp", navsim_env.root)
     cache = tmp_path / "metric_cache"
     key = "cache.cache_path" if navsim_env.is_v1 else "metric_cache_path"  # v1.1's and main's names
     _run(

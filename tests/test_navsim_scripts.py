@@ -30,6 +30,8 @@ from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
 from cophy_agent.synthetic import openscene_export as ox
 from cophy_agent.synthetic.world import SCENARIO_FAMILIES, generate_record
 
+from .conftest import navsim_environ
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "cophy_agent" / "navsim_configs"
 needs_navsim = pytest.mark.skipif(
@@ -159,13 +161,10 @@ def export(tmp_path_factory):
     embeddings = rng.normal(size=(len(tokens), cfg.cognitive_dim)).astype(np.float32)
     write_prior_store(str(root / "priors"), tokens, ["synthetic"] * len(tokens), embeddings, "random-test")
     np.save(root / "vocab.npy", rng.normal(size=(cfg.num_prototypes, cfg.num_poses, 3)).astype(np.float32))
-    env = dict(
-        os.environ,
-        HF_HUB_OFFLINE="1",
-        OPENSCENE_DATA_ROOT=str(data),
-        NUPLAN_MAPS_ROOT=str(data / "maps"),
-        NAVSIM_EXP_ROOT=str(root / "exp"),
-        NAVSIM_DEVKIT_ROOT=str(_navsim_root()),
+    env = navsim_environ(
+        data,
+        root / "exp",
+        _navsim_root(),
         COPHY_VOCAB_PATH=str(root / "vocab.npy"),
         COPHY_PRIOR_STORE=str(root / "priors"),
         COPHY_CPU="1",
