@@ -142,10 +142,9 @@ def _evaluate(runs: Dict[str, Dict], data, cfg: CoPhyConfig, prepared: Dict, pro
     """Every planner and the expert on the test split (open-loop metrics, raster driving score, proxy, training
     facts), the imagined-vs-ground-truth reward agreement, CoPhy IL's world-model metrics and the intent report.
     Returns (results, predictions: kind -> token -> (8, 3) poses, the in-memory test set)."""
-    from cophy_agent.cognition.intent import INTENT_COMMANDS
     from cophy_agent.data.dataset import cached_dataset
     from cophy_agent.eval.imagination import imagination_metrics
-    from cophy_agent.eval.intent_eval import intent_report, plan_with_commands
+    from cophy_agent.eval.intent_eval import command_report
     from cophy_agent.eval.rewards_eval import reward_agreement
     from cophy_agent.training.pipeline import evaluate_agent, expert_metrics
 
@@ -168,9 +167,7 @@ def _evaluate(runs: Dict[str, Dict], data, cfg: CoPhyConfig, prepared: Dict, pro
     results["cophy"]["reward_agreement"] = reward_agreement(runs["cophy"]["agent"], test_set)
     results["cophy_rl"]["reward_agreement"] = reward_agreement(runs["cophy_rl"]["agent"], test_set)
     results["cophy"]["world_model"] = imagination_metrics(runs["cophy"]["agent"], test_set, progress=progress)
-    declined: Dict = {}
-    plans = plan_with_commands(runs["cophy"]["agent"], test_set, INTENT_COMMANDS, progress=progress, declined=declined)
-    results["intent"] = intent_report(plans, data.loader("test"), cfg, declined=declined)
+    results["intent"] = command_report(runs["cophy"]["agent"], test_set, data.loader("test"), progress=progress)
     return results, predictions, test_set
 
 

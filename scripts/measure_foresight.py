@@ -23,11 +23,10 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import torch  # noqa: E402
 
 from cophy_agent.cli_common import parse_overrides  # noqa: E402
-from cophy_agent.cognition.intent import INTENT_COMMANDS  # noqa: E402
 from cophy_agent.config import CoPhyConfig  # noqa: E402
 from cophy_agent.data.dataset import cached_dataset  # noqa: E402
 from cophy_agent.eval.imagination import imagination_markdown, imagination_metrics  # noqa: E402
-from cophy_agent.eval.intent_eval import intent_report, plan_with_commands  # noqa: E402
+from cophy_agent.eval.intent_eval import command_report  # noqa: E402
 from cophy_agent.io_utils import atomic_write_text  # noqa: E402
 from cophy_agent.synthetic.storage import SyntheticDataset  # noqa: E402
 from cophy_agent.training.pipeline import evaluate_agent, load_trained_agent, prepare, train_planner  # noqa: E402
@@ -65,9 +64,7 @@ def main(argv=None) -> int:
         "world_model": imagination_metrics(agent, test_set),
     }
     if not args.no_intent:
-        declined = {}
-        plans = plan_with_commands(agent, test_set, INTENT_COMMANDS, declined=declined)
-        result["intent"] = intent_report(plans, data.loader("test"), agent.config, declined=declined)
+        result["intent"] = command_report(agent, test_set, data.loader("test"))
     atomic_write_text(os.path.join(args.run, "result.json"), json.dumps(result, indent=1, default=str))
     proxy = metrics["proxy"]
     print(f"epochs {result['epochs']} of {cfg.max_epochs}, {result['train_seconds']} s of training")

@@ -9,7 +9,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from cophy_agent.cognition.intent import complies
+from cophy_agent.cognition.intent import INTENT_COMMANDS, complies
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.eval.metrics import SceneGeometry
 
@@ -87,3 +87,11 @@ def intent_report(
         if declined and command in declined:
             report[command]["declined"] = float(np.mean([declined[command][t] for t in planned]))
     return report
+
+
+def command_report(agent, dataset, scene_loader, progress: bool = False) -> Dict[str, Dict[str, float]]:
+    """The intent report of ``agent`` over a cached ``dataset`` for every command of ``INTENT_COMMANDS``
+    (``plan_with_commands``, then ``intent_report`` with the declined shares)."""
+    declined: Dict[str, Dict[str, bool]] = {}
+    plans = plan_with_commands(agent, dataset, INTENT_COMMANDS, progress=progress, declined=declined)
+    return intent_report(plans, scene_loader, agent.config, progress=progress, declined=declined)

@@ -15,7 +15,13 @@ from cophy_agent.model.contracts import EncodedState, Plan, Selection
 from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
 from cophy_agent.model.scoring import PhysicalScoreHead
-from cophy_agent.model.selection import command_choice, command_eligible, first_safe, preference, threshold_eligible
+from cophy_agent.model.selection import (
+    command_choice,
+    command_eligible,
+    first_safe_position,
+    preference,
+    threshold_eligible,
+)
 from cophy_agent.model.trajectory import Refiner, TrajectoryEncoder
 from cophy_agent.model.world_model import WorldModel
 from cophy_agent.rl.rewards import collision_scores, offroad_scores
@@ -184,27 +190,29 @@ class CoPhyModel(nn.Module):
         at most ``command_safety_margin`` more colliding than that choice, which is then kept."""
         if self.cfg.safety_top_k <= 0:
             return self.selection_order(plan, command).argmax(dim=1), {}
-        base = self.selection_order(plan)  # (B, N)
-        top = base.topk(min(self.cfg.safety_top_k, base.shape[1]), dim=1).indices  # (B, k)
-        collision, offroad = self.imagined_scores(encoded, plan, top)  # (B, k) each
+        n = plan["s_phy"].shape[1]
+        top = self.selection_order(plan).topk(min(self.cfg.safety_top_k, n), dim=1).indices  # (B, k)
+        k = top.shape[1]
+        index = top
+        if command:  # the command's eligible candidates in its order (by s_phy), scored in the same decoder call
+            eligible = self.selection_order(plan, command=True).topk(min(self.cfg.command_top_k, n), dim=1).indices
+            index = torch.cat([top, eligible], dim=1)  # (B, k + k')
+        collision, offroad = self.imagined_scores(encoded, plan, index)  # (B, k [+ k']) each
         hazard = self.hazard(collision, offroad)
-        reference = first_safe(top, hazard, 1.0)  # (B,)
-        extra: Selection = {"safety_hazard": hazard}
+        first = first_safe_position(hazard[:, :k], 1.0)[:, None]  # (B, 1): the plain choice's place in top
+        reference = top.gather(1, first)[:, 0]  # (B,)
+        extra: Selection = {"safety_hazard": hazard[:, :k]}
         if not command:
             return reference, extra
-        reference_collision = collision.gather(1, (top == reference[:, None]).float().argmax(1, keepdim=True))[:, 0]
-        order = self.selection_order(plan, command=True)
-        eligible = order.topk(min(self.cfg.command_top_k, order.shape[1]), dim=1).indices  # (B, k), by s_phy
-        cmd_collision, cmd_offroad = self.imagined_scores(encoded, plan, eligible)
-        index, extra["command_declined"] = command_choice(
+        chosen, extra["command_declined"] = command_choice(
             eligible,
-            self.hazard(cmd_collision, cmd_offroad),
-            cmd_collision,
+            hazard[:, k:],
+            collision[:, k:],
             reference,
-            reference_collision,
+            collision[:, :k].gather(1, first)[:, 0],
             self.cfg.command_safety_margin,
         )
-        return index, extra
+        return chosen, extra
 
     def forward(
         self,

@@ -32,12 +32,17 @@ def hierarchical_select(s_phy: torch.Tensor, s_co: torch.Tensor, psi: float) -> 
     return preference(s_phy, threshold_eligible(s_co, psi)).argmax(dim=1)
 
 
+def first_safe_position(hazard: torch.Tensor, threshold: float) -> torch.Tensor:
+    """hazard (B, k) of candidates in preference order -> the position (B,) of the first whose hazard is below
+    ``threshold``; of the least hazardous one where none is."""
+    safe = hazard < threshold
+    return torch.where(safe.any(dim=1), safe.float().argmax(dim=1), hazard.argmin(dim=1))
+
+
 def first_safe(order: torch.Tensor, hazard: torch.Tensor, threshold: float) -> torch.Tensor:
     """order (B, k) candidate indices in preference order, hazard (B, k) -> the first candidate (B,) whose hazard
     is below ``threshold``; the least hazardous one where none is."""
-    safe = hazard < threshold
-    pick = torch.where(safe.any(dim=1), safe.float().argmax(dim=1), hazard.argmin(dim=1))  # position in order
-    return order.gather(1, pick[:, None])[:, 0]
+    return order.gather(1, first_safe_position(hazard, threshold)[:, None])[:, 0]
 
 
 def command_choice(
