@@ -15,7 +15,7 @@ from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
 from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import load_vocabulary
 from cophy_agent.io_utils import load_torch
-from cophy_agent.losses import il_losses
+from cophy_agent.losses import il_losses, nearest_prototype
 from cophy_agent.model.cophy import CoPhyModel
 
 
@@ -261,7 +261,10 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         # fp32 whatever autocast made of the network's outputs: C is the teacher's vector, not an activation
         prior = targets["cognitive_prior"].to(predictions["bev_tokens"].device).float()
         cond = self.planner_condition(prior, predictions["cognitive_vector"])
-        plan = self.model.plan(predictions, cond)
+        keep = None  # with a shortlist (wm_candidates), it holds L_traj's candidate, the expert-nearest prototype
+        if self.model.pre_score is not None:
+            keep = nearest_prototype(self.model.prototypes, targets["trajectory"])[:, None]  # (B, 1)
+        plan = self.model.plan(predictions, cond, keep=keep)
         commands = self.command_vectors() if self._config.w_cmd > 0 else None
         losses = il_losses(self._config, self.model, predictions, plan, targets, prior, commands)
         self.last_loss_terms = {k: float(v.detach()) for k, v in losses.items() if k != "loss"}

@@ -284,6 +284,12 @@ class CoPhyConfig:
     safety_collision_threshold: float = 0.5
     safety_offroad_threshold: float = 0.5
     decode_imagined: bool = True  # decode the selected candidate's imagined maps at inference
+    # foresight on a shortlist: a light pre-score on e_0, the status token and the pooled B0 (trained by L_pre to
+    # the physical score's target) keeps this many candidates, and only they are rolled out by the world model and
+    # scored by s_phy (the others get s_phy = 0); the expert-nearest prototype in training and a command's
+    # command_top_k matches are always kept besides.  0: every candidate (the paper).  The world model is most of
+    # the paper preset's cost (docs/benchmarks.md); its recall is measured in docs/results.md
+    wm_candidates: int = 0
 
     # ---- losses (L_IL = sum of weighted terms) -----------------------------------
     # nearest: the candidate whose prototype is nearest the expert | all | nearest+selected: the mean of the
@@ -306,6 +312,7 @@ class CoPhyConfig:
     w_co: float = 1.0
     w_map: float = 1.0  # current-map auxiliary loss on the decoded B0
     w_det: float = 1.0  # the agent detector's CenterNet loss (with agent_forecast)
+    w_pre: float = 1.0  # L_pre: the pre-score's soft cross-entropy to the s_phy target (with wm_candidates)
 
     # ---- rewards from BEV maps (RL stage; on ground-truth maps: the raster driving score) ----------
     # DAC reads the current map (the static layout does not move in the current ego frame); NC and TTC read
@@ -465,6 +472,16 @@ class CoPhyConfig:
             raise ValueError(
                 "score_kinematic_offset reads T_hat - T_kin, which needs refiner_kinematic_prior: true "
                 "(set both, or score_kinematic_offset: false)"
+            )
+        if not 0 <= self.wm_candidates <= self.num_prototypes:
+            raise ValueError(
+                f"wm_candidates must be 0 (every candidate) or at most num_prototypes={self.num_prototypes}, got "
+                f"{self.wm_candidates}"
+            )
+        if 0 < self.wm_candidates < self.safety_top_k:
+            raise ValueError(
+                f"wm_candidates={self.wm_candidates} is under safety_top_k={self.safety_top_k}: the safety check "
+                "walks the shortlist's first safety_top_k candidates; raise wm_candidates or lower safety_top_k"
             )
         if self.traj_loss_candidates not in ("nearest", "all", "nearest+selected"):
             raise ValueError(

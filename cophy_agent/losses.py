@@ -20,9 +20,19 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor, gamma: float) -> torc
     return (-((1.0 - logp_t.exp()) ** gamma) * logp_t).mean()
 
 
+def soft_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean over rows of the cross-entropy of logits (B, n) to a distribution target (B, n)."""
+    return -(target * F.log_softmax(logits, dim=-1)).sum(-1).mean()
+
+
 def trajectory_distance(candidates: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
     """Mean L2 (m) over poses between candidates (B, N, T, 3) and the expert (B, T, 3) -> (B, N)."""
     return (candidates[..., :2] - expert[:, None, :, :2]).norm(dim=-1).mean(-1)
+
+
+def nearest_prototype(prototypes: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
+    """The prototype (B,) of ``prototypes`` (N, T, 3) nearest each expert trajectory (B, T, 3): L_traj's candidate."""
+    return trajectory_distance(prototypes[None].expand(expert.shape[0], -1, -1, -1), expert.to(prototypes)).argmin(1)
 
 
 def ego_box_mask(poses: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
@@ -112,13 +122,14 @@ def cognitive_loss(scorer, scored, expert, prior, dist, cfg: CoPhyConfig) -> tor
 
 
 def world_model_loss(model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict, cfg) -> torch.Tensor:
-    """L_WM: the focal loss of one random candidate's imagined maps per sample against the future maps with its
-    ego box drawn at its poses (``world_model_targets``); every step, or B_K only (``wm_loss_steps``)."""
+    """L_WM: the focal loss of one random rolled-out candidate's imagined maps per sample against the future maps
+    with its ego box drawn at its poses (``world_model_targets``); every step, or B_K only (``wm_loss_steps``)."""
     candidates = plan["candidates"].float()  # (B, N, T, 3)
-    b, n = candidates.shape[:2]
-    j = torch.randint(0, n, (b,), device=candidates.device)
-    imagined = model.decode_candidates(plan["wm_states"], j, encoded.get("bev_skip"))  # (B, K, C, H, W)
-    chosen = candidates[torch.arange(b, device=candidates.device), j].detach()  # (B, T, 3)
+    b, m = plan["wm_states"].shape[:2]  # R = N without a shortlist
+    slot = torch.randint(0, m, (b,), device=candidates.device)  # a random place in the rollout
+    imagined = model.decode_candidates(plan["wm_states"], slot, encoded.get("bev_skip"))  # (B, K, C, H, W)
+    rows = torch.arange(b, device=candidates.device)
+    chosen = candidates[rows, model.rolled(plan)[rows, slot]].detach()  # (B, T, 3)
     wm_target = world_model_targets(targets["future_bev_semantic_maps"].to(candidates.device), chosen, cfg)
     if cfg.wm_loss_steps == "last":
         imagined, wm_target = imagined[:, -1:], wm_target[:, -1:]
@@ -149,7 +160,7 @@ def il_losses(
     if cfg.traj_loss_candidates == "all":
         l_traj = F.l1_loss(candidates, expert[:, None].expand_as(candidates))
     else:
-        nearest = trajectory_distance(model.prototypes[None].expand(b, -1, -1, -1), expert).argmin(dim=1)
+        nearest = nearest_prototype(model.prototypes, expert)
         l_traj = F.l1_loss(candidates[rows, nearest], expert)
         if cfg.traj_loss_candidates == "nearest+selected":  # also the candidate s_phy would pick now
             selected = plan["s_phy_logits"].detach().argmax(dim=1)
@@ -158,10 +169,14 @@ def il_losses(
     # L_distill = 1 - cos(BE(B0), C)
     l_distill = (1.0 - F.cosine_similarity(encoded["cognitive_vector"].float(), prior, dim=-1)).mean()
 
-    # L_phy: soft cross-entropy to softmax(-d / sigma)
+    # L_phy: soft cross-entropy to softmax(-d / sigma), over the world model's shortlist where there is one;
+    # L_pre: the pre-score that makes the shortlist, to the same target over all N
     dist = trajectory_distance(candidates.detach(), expert)  # (B, N)
     target_phy = F.softmax(-dist / cfg.phy_sigma, dim=-1)
-    l_phy = -(target_phy * F.log_softmax(plan["s_phy_logits"].float(), dim=-1)).sum(-1).mean()
+    logits_phy, dist_phy = plan["s_phy_logits"].float(), dist
+    if "rolled" in plan:
+        logits_phy, dist_phy = logits_phy.gather(1, plan["rolled"]), dist.gather(1, plan["rolled"])  # (B, R)
+    l_phy = soft_cross_entropy(logits_phy, F.softmax(-dist_phy / cfg.phy_sigma, dim=-1))
 
     scorer = model.cognitive_scorer
     scored = candidates if cfg.score_gradient_to_refiner else candidates.detach()
@@ -172,6 +187,8 @@ def il_losses(
     l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device), cfg.focal_gamma)
 
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
+    if "pre_logits" in plan:
+        terms["pre"] = soft_cross_entropy(plan["pre_logits"].float(), target_phy)
     if getattr(model, "agent_detector", None) is not None:  # L_det: the agent detector of agent_forecast
         terms["det"] = agent_detector_loss(model, encoded, targets, cfg)
     if cfg.w_cmd > 0:  # L_cmd: s_co under each intent command ranks the complying candidates first
@@ -190,6 +207,7 @@ def il_losses(
         "kin": cfg.w_kin,
         "det": cfg.w_det,
         "cmd": cfg.w_cmd,
+        "pre": cfg.w_pre,
     }
     out = {f"loss_{k}": v for k, v in terms.items()}
     out["loss"] = sum(weights[k] * v for k, v in terms.items())

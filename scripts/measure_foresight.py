@@ -27,6 +27,7 @@ from cophy_agent.config import CoPhyConfig  # noqa: E402
 from cophy_agent.data.dataset import cached_dataset  # noqa: E402
 from cophy_agent.eval.imagination import imagination_markdown, imagination_metrics  # noqa: E402
 from cophy_agent.eval.intent_eval import command_report  # noqa: E402
+from cophy_agent.eval.shortlist import shortlist_recall  # noqa: E402
 from cophy_agent.io_utils import atomic_write_text  # noqa: E402
 from cophy_agent.synthetic.storage import SyntheticDataset  # noqa: E402
 from cophy_agent.training.pipeline import evaluate_agent, load_trained_agent, prepare, train_planner  # noqa: E402
@@ -63,6 +64,8 @@ def main(argv=None) -> int:
         "metrics": metrics,
         "world_model": imagination_metrics(agent, test_set),
     }
+    if cfg.wm_candidates > 0:  # how often the full rollout's choice is on the shortlist
+        result["shortlist"] = shortlist_recall(agent, test_set)
     if not args.no_intent:
         result["intent"] = command_report(agent, test_set, data.loader("test"))
     atomic_write_text(os.path.join(args.run, "result.json"), json.dumps(result, indent=1, default=str))
@@ -73,6 +76,8 @@ def main(argv=None) -> int:
         f"proxy PDMS / EPDMS {proxy['pdms']:.3f} / {proxy['epdms']:.3f}"
     )
     print(imagination_markdown(result["world_model"]))
+    if "shortlist" in result:
+        print("shortlist:", json.dumps(result["shortlist"]))
     for command, row in result.get("intent", {}).items():
         print(
             f"{command}: collisions {row['collision_with']:.2f} (none {row['collision_without']:.2f}), "

@@ -26,8 +26,9 @@ def load_script(name: str):
     [
         CoPhyConfig.tiny(num_prototypes=8),  # kinematic prior and offset embedding on
         CoPhyConfig.tiny(num_prototypes=8, refiner_kinematic_prior=False, score_kinematic_offset=False),
+        CoPhyConfig.tiny(num_prototypes=16, wm_candidates=8),  # the world model's shortlist
     ],
-    ids=["tiny", "tiny-without-kinematic-prior"],
+    ids=["tiny", "tiny-without-kinematic-prior", "tiny-shortlist"],
 )
 def test_latency_stages_reproduce_plan(cfg):
     bench = load_script("bench_latency")
@@ -41,7 +42,9 @@ def test_latency_stages_reproduce_plan(cfg):
     torch.testing.assert_close(st["cands"], plan["candidates"])
     torch.testing.assert_close(st["s_phy_logits"], plan["s_phy_logits"])
     torch.testing.assert_close(st["s_co"], plan["s_co"])
-    assert set(times) >= {"encoder", "world model (+TE)", "physical score"}
+    assert set(times) >= {"encoder", "world model", "physical score"}
+    assert ("pre-score" in times) == (cfg.wm_candidates > 0)
+    assert st["maps"].shape[1] == (cfg.wm_candidates or cfg.num_prototypes)  # only the shortlist is rolled out
     assert all(t > 0 for t in times.values())
     # the tiny preset's decoder skip and safety check are timed, and the current map is the plan's
     assert ("decoder LiDAR skip" in times) == cfg.decoder_lidar_skip

@@ -196,13 +196,13 @@ def imagination_metrics(
     for features, targets in tqdm(loader, desc="imagination", unit="batch", disable=not progress):
         features, targets = to_device(features, device), to_device(targets, device)
         out = model(features, decode_imagined=False)
-        cands = out["candidates"]  # (B, N, T, 3)
-        b, n = cands.shape[:2]
-        k = min(candidates_per_scene, n)
-        index = scored_candidates(out["selected_index"], n, k, gen)  # (B, k)
+        cands, rolled = out["candidates"], model.rolled(out)  # (B, N, T, 3), (B, R): the rolled-out ones
+        m = rolled.shape[1]
+        slots = scored_candidates(model.slots(out, out["selected_index"]), m, min(candidates_per_scene, m), gen)
+        index = rolled.gather(1, slots)  # (B, k) candidates, at places ``slots`` of the rollout
         traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
 
-        probs = model.decode_candidates(out["wm_states"], index, out.get("bev_skip")).softmax(dim=3)
+        probs = model.decode_candidates(out["wm_states"], slots, out.get("bev_skip")).softmax(dim=3)
         probs = model.with_forecast(out, probs)  # (B, k, K, C, H, W)
         if "agent_forecast" in out:
             hits += forecast_counts(out, targets, cfg)
@@ -277,11 +277,12 @@ def scene_imagination(agent, features: Dict, targets: Dict, count: int = 4) -> D
     cands = out["candidates"]  # (1, N, T, 3)
     gt = ground_truth_rewards(cands, t, status_velocity(f["status_feature"]), cfg)
     selected = int(out["selected_index"][0])
-    colliding = [int(i) for i in torch.nonzero(gt["nc"][0] < 0.5).flatten() if int(i) != selected]
-    rest = [int(i) for i in gt["phy"][0].argsort(descending=True) if int(i) != selected and int(i) not in colliding]
+    pool = set(model.rolled(out)[0].tolist())  # candidates with a rollout (all N without a shortlist)
+    colliding = [int(i) for i in torch.nonzero(gt["nc"][0] < 0.5).flatten() if int(i) != selected and int(i) in pool]
+    rest = [int(i) for i in gt["phy"][0].argsort(descending=True) if int(i) in pool - {selected} - set(colliding)]
     picked = ([selected] + colliding[:1] + rest)[:count]
     index = torch.tensor(picked)[None]  # (1, k)
-    logits = model.decode_candidates(out["wm_states"], index, out.get("bev_skip"))
+    logits = model.decode_candidates(out["wm_states"], model.slots(out, index), out.get("bev_skip"))
     imagined = model.with_forecast(out, logits.softmax(dim=3))[0].argmax(dim=2)  # (k, K, H, W)
     traj = cands[0, index[0]]  # (k, T, 3)
     truth = torch.cat(

@@ -2,8 +2,8 @@
 
 They are ``TypedDict``s, so they stay the plain dicts NAVSIM's ``forward`` / ``compute_loss`` pass around
 (``AbstractAgent`` returns a dict of tensors) while a reader and a type checker know every key and shape.
-Letters as in docs/model.md ("Shapes"): B scenes, N candidates, k a subset of them, K imagined steps, T poses,
-L BEV tokens, d model width, C classes, H x W a BEV raster, M boxes.
+Letters as in docs/model.md ("Shapes"): B scenes, N candidates, k a subset of them, R the candidates the world
+model rolls out, K imagined steps, T poses, L BEV tokens, d model width, C classes, H x W a BEV raster, M boxes.
 """
 
 from __future__ import annotations
@@ -32,10 +32,12 @@ class Plan(TypedDict, total=False):
     """``CoPhyModel.plan``: the N refined candidates, their world-model rollout and both scores."""
 
     candidates: torch.Tensor  # (B, N, T, 3)
-    wm_states: torch.Tensor  # (B, N, K, L, d): the rollout's imagined states B_1..B_K
-    wm_egos: torch.Tensor  # (B, N, K, d): its ego features e_1..e_K
-    s_phy_logits: torch.Tensor  # (B, N)
-    s_phy: torch.Tensor  # (B, N): softmax over N, fp32
+    wm_states: torch.Tensor  # (B, R, K, L, d): the rollout's imagined states B_1..B_K (R = N, or the shortlist)
+    wm_egos: torch.Tensor  # (B, R, K, d): its ego features e_1..e_K
+    rolled: torch.Tensor  # (B, R): the shortlist's candidates in the rollout's order (wm_candidates)
+    pre_logits: torch.Tensor  # (B, N): the pre-score that made the shortlist (wm_candidates)
+    s_phy_logits: torch.Tensor  # (B, N): -inf outside the shortlist
+    s_phy: torch.Tensor  # (B, N): softmax over N, fp32 (0 outside the shortlist)
     s_co: torch.Tensor  # (B, N): cognitive score under the plan's C, in [-1, 1]
     kinematic_trajectory: torch.Tensor  # (B, T, 3): T_kin (refiner_kinematic_prior)
 

@@ -14,17 +14,26 @@ from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
 from cophy_agent.model.contracts import EncodedState, Plan, Selection
 from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
-from cophy_agent.model.scoring import PhysicalScoreHead
+from cophy_agent.model.scoring import PhysicalScoreHead, PreScoreHead
 from cophy_agent.model.selection import (
     command_choice,
     command_eligible,
     first_safe_position,
     preference,
+    shortlist,
+    shortlisted_only,
     threshold_eligible,
 )
 from cophy_agent.model.trajectory import Refiner, TrajectoryEncoder
 from cophy_agent.model.world_model import WorldModel
 from cophy_agent.rl.rewards import collision_scores, offroad_scores
+
+
+def gather_candidates(values: Optional[torch.Tensor], index: torch.Tensor) -> Optional[torch.Tensor]:
+    """Per-candidate values (B, N, ...) at candidates ``index`` (B, k) -> (B, k, ...); None stays None."""
+    if values is None:
+        return None
+    return values.gather(1, index.view(*index.shape, *([1] * (values.dim() - 2))).expand(-1, -1, *values.shape[2:]))
 
 
 class CoPhyModel(nn.Module):
@@ -46,6 +55,7 @@ class CoPhyModel(nn.Module):
         self.decoder = SpatialDecoder(cfg)
         self.physical_head = PhysicalScoreHead(cfg)
         self.cognitive_scorer = CognitiveScorer(cfg)
+        self.pre_score = PreScoreHead(cfg) if cfg.wm_candidates > 0 else None
         self.agent_detector = AgentDetector(cfg) if cfg.agent_forecast else None
         self.register_buffer("prototypes", prototypes.detach().float().clone())
 
@@ -91,26 +101,64 @@ class CoPhyModel(nn.Module):
             return None
         return scored - kinematic.detach()[:, None]
 
-    def plan(self, encoded: EncodedState, c: torch.Tensor) -> Plan:
-        """Refine the N prototypes, imagine K steps for each, score them.  c: (B, cognitive_dim)."""
+    def plan(
+        self, encoded: EncodedState, c: torch.Tensor, keep: Optional[torch.Tensor] = None, command: bool = False
+    ) -> Plan:
+        """Refine the N prototypes, imagine K steps for each (with ``wm_candidates``: for the pre-score's
+        shortlist, ``rolled``), score them.  c: (B, cognitive_dim).  ``keep`` (B, j): candidates the shortlist
+        must hold (training: the expert-nearest prototype); ``command``: C is a user command, whose
+        ``command_top_k`` matches (highest s_co) the shortlist holds too."""
         bev, status = encoded["bev_tokens"], encoded["status_token"]
         kinematic = self.kinematic_prior(encoded)  # computed once, for the refiner and for L_kin
         candidates = self.refine(encoded, c, kinematic)  # (B, N, T, 3)
         scored = candidates if self.cfg.score_gradient_to_refiner else candidates.detach()
         e0 = self.traj_encoder(scored)  # (B, N, d)
-        maps, egos = self.world_model(bev, e0, c)
-        offset = self.kinematic_offset(scored, kinematic)
-        s_phy_logits = self.physical_head(maps, egos, status, e0, offset)  # (B, N)
+        offset = self.kinematic_offset(scored, kinematic)  # (B, N, T, 3) or None
+        s_co = self.cognitive_scorer(scored, c)  # (B, N)
         out = {} if kinematic is None else {"kinematic_trajectory": kinematic}
+        if self.pre_score is not None:
+            out["pre_logits"] = self.pre_score(e0, status, bev)  # (B, N)
+            if command:
+                top = s_co.topk(min(self.cfg.command_top_k, s_co.shape[1]), dim=1).indices
+                keep = top if keep is None else torch.cat([keep, top], dim=1)
+            out["rolled"] = shortlist(out["pre_logits"], self.cfg.wm_candidates, keep)  # (B, R)
+            e0, offset = gather_candidates(e0, out["rolled"]), gather_candidates(offset, out["rolled"])
+        maps, egos = self.world_model(bev, e0, c)  # (B, R, K, L, d), (B, R, K, d); R = N without a shortlist
+        s_phy_logits = self.physical_head(maps, egos, status, e0, offset)  # (B, R)
+        if "rolled" in out:  # outside the shortlist: logit -inf, s_phy = 0
+            full = s_phy_logits.new_full(s_co.shape, float("-inf"))
+            s_phy_logits = full.scatter(1, out["rolled"], s_phy_logits)  # (B, N)
         return {
             **out,
             "candidates": candidates,
-            "wm_states": maps,  # (B, N, K, L, d): B_1..B_K of every candidate
-            "wm_egos": egos,  # (B, N, K, d): e_1..e_K
+            "wm_states": maps,  # (B, R, K, L, d): B_1..B_K of every rolled-out candidate (``slots``)
+            "wm_egos": egos,  # (B, R, K, d): e_1..e_K
             "s_phy_logits": s_phy_logits,
             "s_phy": F.softmax(s_phy_logits.float(), dim=-1),  # fp32 under autocast: selection compares them
-            "s_co": self.cognitive_scorer(scored, c),
+            "s_co": s_co,
         }
+
+    @staticmethod
+    def rolled(plan: Dict) -> torch.Tensor:
+        """The candidates (B, R) whose rollout ``wm_states`` holds, in its order (all N without a shortlist)."""
+        if "rolled" in plan:
+            return plan["rolled"]
+        b, n = plan["candidates"].shape[:2]
+        return torch.arange(n, device=plan["candidates"].device).expand(b, n)
+
+    def slots(self, plan: Dict, index: torch.Tensor) -> torch.Tensor:
+        """Candidate indices (B,) or (B, k) -> their places in the plan's rollout (``wm_states``' second axis);
+        the same indices without a shortlist.  Raises for a candidate the world model did not roll out."""
+        if "rolled" not in plan:
+            return index
+        flat = index.reshape(index.shape[0], -1)  # (B, k)
+        match = plan["rolled"][:, None, :] == flat[:, :, None]  # (B, k, R)
+        if not bool(match.any(dim=2).all()):
+            raise ValueError(
+                f"a candidate outside the world model's shortlist (wm_candidates={self.cfg.wm_candidates}) has no "
+                "imagined states: pick candidates from plan['rolled'] (CoPhyModel.rolled)"
+            )
+        return match.float().argmax(dim=2).reshape(index.shape)
 
     def decode_candidates(
         self, wm_states: torch.Tensor, index: torch.Tensor, skip: Optional[torch.Tensor] = None
@@ -155,9 +203,10 @@ class CoPhyModel(nn.Module):
         """The soft collision score on the imagined maps and the soft off-road score on the decoded current map
         (``rl.rewards``) of candidates ``index`` (B, k) -> two (B, k) tensors in [0, 1]."""
         cands = plan["candidates"]
-        traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:])).float()  # (B, k, T, 3)
+        traj = gather_candidates(cands, index).float()  # (B, k, T, 3)
         # probabilities in fp32 under autocast (the scores are compared with the safety thresholds)
-        future = self.decode_candidates(plan["wm_states"], index, encoded.get("bev_skip")).float().softmax(dim=3)
+        imagined = self.decode_candidates(plan["wm_states"], self.slots(plan, index), encoded.get("bev_skip"))
+        future = imagined.float().softmax(dim=3)
         future = self.with_forecast(encoded, future)  # (B, k, K, C, H, W)
         current = encoded["bev_semantic_map"].float().softmax(dim=1)  # (B, C, H, W)
         return collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg)
@@ -176,10 +225,11 @@ class CoPhyModel(nn.Module):
         """The selection's order over the candidates (B, N) (``selection.preference``): VLM-free, the candidates
         with s_co >= psi first; with a command (the plan's C), the ``command_top_k`` best-matching ones (highest
         s_co); each group by s_phy."""
+        s_co = shortlisted_only(plan["s_co"], plan.get("rolled"))  # (B, N): -inf outside the shortlist
         if command:
-            eligible = command_eligible(plan["s_co"], self.cfg.command_top_k)
+            eligible = command_eligible(s_co, self.cfg.command_top_k)
         else:
-            eligible = threshold_eligible(plan["s_co"], self.cfg.selection_threshold)
+            eligible = threshold_eligible(s_co, self.cfg.selection_threshold)
         return preference(plan["s_phy"], eligible)
 
     def select(self, encoded: EncodedState, plan: Plan, command: bool = False) -> Tuple[torch.Tensor, Selection]:
@@ -225,10 +275,11 @@ class CoPhyModel(nn.Module):
         encoded = self.encode(features)
         distilled = encoded["cognitive_vector"]  # (B, cognitive_dim)
         command = None if c is None else c.to(distilled.device).float().expand(distilled.shape[0], -1)
-        out = self.plan(encoded, distilled if command is None else command)
+        out = self.plan(encoded, distilled if command is None else command, command=command is not None)
         index, extra = self.select(encoded, out, command=command is not None)
         rows = torch.arange(index.shape[0], device=index.device)
         result = {**encoded, **out, **extra, "selected_index": index, "trajectory": out["candidates"][rows, index]}
         if self.cfg.decode_imagined if decode_imagined is None else decode_imagined:
-            result["imagined_maps"] = self.decode_candidates(out["wm_states"], index, encoded.get("bev_skip"))
+            slots = self.slots(out, index)  # (B,)
+            result["imagined_maps"] = self.decode_candidates(out["wm_states"], slots, encoded.get("bev_skip"))
         return result

@@ -57,3 +57,18 @@ class PhysicalScoreHead(nn.Module):
             scale = kinematic_offset.new_tensor(self.cfg.refiner_offset_norm)
             parts.append(self.offset_proj((kinematic_offset / scale).flatten(-2)).reshape(b * n, -1))  # (B*N, d)
         return self.head(torch.cat(parts, dim=-1)).reshape(b, n)
+
+
+class PreScoreHead(nn.Module):
+    """The light pre-score of ``wm_candidates``: e_0 = TE(T_hat) (B, N, d), the ego-status token (B, d) and the
+    mean of B0's tokens (B, L, d) -> logits (B, N), trained by L_pre to the physical score's target.  It reads
+    no rollout, so it costs an MLP per candidate; the world model and s_phy then run on its shortlist only."""
+
+    def __init__(self, cfg: CoPhyConfig):
+        super().__init__()
+        self.head = mlp([3 * cfg.d_model, cfg.d_model, 1])
+
+    def forward(self, e0: torch.Tensor, status: torch.Tensor, bev: torch.Tensor) -> torch.Tensor:
+        b, n, d = e0.shape
+        scene = torch.cat([status, bev.mean(dim=1)], dim=-1)[:, None].expand(b, n, 2 * d)  # (B, N, 2d)
+        return self.head(torch.cat([e0, scene], dim=-1)).squeeze(-1)  # (B, N)

@@ -8,6 +8,8 @@ it (``command_choice``); where none of its candidates passes, the command is dec
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 
 
@@ -61,3 +63,23 @@ def command_choice(
     declined = ~ok.any(dim=1)
     first = order.gather(1, ok.float().argmax(dim=1, keepdim=True))[:, 0]
     return torch.where(declined, reference, first), declined
+
+
+def shortlist(pre: torch.Tensor, m: int, keep: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """The world model's shortlist (``wm_candidates``): pre-scores (B, N), ``m`` and candidates ``keep`` (B, j) that
+    must be in it -> candidate indices (B, min(N, m + j)): ``keep`` first, then the highest pre-scores."""
+    key = pre.detach().float()
+    j = 0
+    if keep is not None:
+        key = key.scatter(1, keep, float("inf"))
+        j = keep.shape[1]
+    return key.topk(min(pre.shape[1], m + j), dim=1).indices
+
+
+def shortlisted_only(s_co: torch.Tensor, rolled: Optional[torch.Tensor]) -> torch.Tensor:
+    """s_co (B, N) with the candidates outside the shortlist ``rolled`` (B, R) at -inf, so that neither psi nor a
+    command makes them eligible (they have no rollout, and s_phy = 0); unchanged without a shortlist."""
+    if rolled is None:
+        return s_co
+    inside = torch.zeros_like(s_co, dtype=torch.bool).scatter(1, rolled, True)
+    return s_co.masked_fill(~inside, float("-inf"))

@@ -26,7 +26,6 @@ import torch
 import torch.nn.functional as F
 
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.model.selection import hierarchical_select
 from cophy_agent.rl.rewards import COMPONENTS, cognitive_reward, physical_rewards, total_reward
 
 
@@ -107,14 +106,14 @@ class GRPOTrainer:
         ``plan`` is this step's plan (computed with the current parameters, so its values are the old
         policy's); the selected candidate's own imagined reward is scored beside the samples for logging."""
         cfg = self.cfg
-        index = hierarchical_select(plan["s_phy"].detach(), plan["s_co"].detach(), cfg.selection_threshold)  # (B,)
+        index = model.selection_order(plan).detach().argmax(dim=1)  # (B,): psi, then s_phy, inside any shortlist
         rows = torch.arange(index.shape[0], device=index.device)
         mean = plan["candidates"].detach()[rows, index]  # (B, T, 3)
         policy = model.refiner.policy
         samples = policy.sample(mean, cfg.rl_group_size, generator=self._generator_for(mean.device))
         rewards = imagined_rewards(model, encoded, cond, co_cond, samples, cfg)
         # the selected candidate was already rolled out by the plan: decode its states instead of a second rollout
-        mean_states = plan["wm_states"].detach()[rows, index][:, None]  # (B, 1, K, L, d)
+        mean_states = plan["wm_states"].detach()[rows, model.slots(plan, index)][:, None]  # (B, 1, K, L, d)
         mean_reward = rewards_from_states(model, encoded, mean_states, mean[:, None], co_cond, cfg)["reward"][:, 0]
         return {
             "memory": {k: encoded[k].detach() for k in ("bev_tokens", "status_token", "ego_status")},

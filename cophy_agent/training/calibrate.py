@@ -20,7 +20,7 @@ from torch.utils.data import DataLoader
 
 from cophy_agent.io_utils import atomic_write_text
 from cophy_agent.losses import trajectory_distance
-from cophy_agent.model.selection import hierarchical_select
+from cophy_agent.model.selection import hierarchical_select, shortlisted_only
 
 PSI_GRID = (-1.0, 0.0, 0.25, 0.5, 0.75, 0.9)
 
@@ -35,7 +35,7 @@ def calibrate_threshold(agent, dataset, grid: Sequence[float] = PSI_GRID, batch_
         out = agent.model({k: v.to(device) for k, v in features.items()}, decode_imagined=False)
         dist.append(trajectory_distance(out["candidates"], targets["trajectory"].to(out["candidates"])))
         s_phy.append(out["s_phy"])
-        s_co.append(out["s_co"])
+        s_co.append(shortlisted_only(out["s_co"], out.get("rolled")))  # never eligible outside the shortlist
     d, p, c = torch.cat(dist), torch.cat(s_phy), torch.cat(s_co)
     rows = torch.arange(len(d))
     table = {float(psi): float(d[rows, hierarchical_select(p, c, psi)].mean()) for psi in grid}
