@@ -283,14 +283,9 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         return loss
 
     def planner_condition(self, prior: torch.Tensor, distilled: torch.Tensor) -> torch.Tensor:
-        """The C that the refiner, world model and scorer see in training (``cognition_input``)."""
-        mode = self._config.cognition_input
-        if mode == "prior":
-            return prior
-        if mode == "distilled" or not self.training:  # validation sees what inference sees
-            return distilled
-        use_prior = torch.rand(prior.shape[0], 1, device=prior.device) < self._config.cognition_prior_prob
-        return torch.where(use_prior, prior, distilled)
+        """The C that the refiner, world model and scorer see in training (``cognition_input``): the teacher's
+        prior (teacher forcing) or BE(B0); validation sees what inference sees unless it is ``prior``."""
+        return prior if self._config.cognition_input == "prior" else distilled
 
     def get_training_callbacks(self) -> list:
         from cophy_agent.training.callbacks import BEVPictureCallback

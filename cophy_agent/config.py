@@ -48,6 +48,11 @@ def is_path_field(name: str) -> bool:
 # config that sets one to that value still loads; another value fails naming the change (``drop_retired``).
 RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "command_conditioning": ("all", "the score-only command variant gave the same figures (docs/results.md)"),
+    "score_gradient_to_refiner": (False, "the scores' gradients pushed the candidates to what is easy to score"),
+    "traj_loss_candidates": ("nearest", "'all' and 'nearest+selected' lost on safety (docs/results.md)"),
+    "wm_loss_steps": ("all", "the rewards read every imagined step, so L_WM supervises every step"),
+    "refiner_ego_status": (True, "the refiner without the raw ego status planned the first second worse"),
+    "cognition_prior_prob": (0.5, "cognition_input 'mixed' lost to 'distilled' (docs/model.md)"),
 }
 
 
@@ -219,17 +224,13 @@ class CoPhyConfig:
     intent_speed_delta: float = 0.5  # m/s faster ("speed up") or slower ("slow down", "pull over")
     intent_lateral_offset: float = 1.75  # m to the left / right (half a lane) for lane changes and pulling over
     intent_stop_speed: float = 0.5  # m/s: "stop" means the last interval is slower than this
-    # C seen by refiner / WM / scorer in training: "prior" (the teacher's C, the paper's teacher forcing),
-    # "distilled" (BE(B0), what inference sees; our default, see docs/model.md) or "mixed" (per sample, the
-    # prior with probability cognition_prior_prob)
+    # C seen by refiner / WM / scorer in training: "prior" (the teacher's C, the paper's teacher forcing; the
+    # tests of command steering train with it) or "distilled" (BE(B0), what inference sees; our default, see
+    # docs/model.md)
     cognition_input: str = "distilled"
-    cognition_prior_prob: float = 0.5
 
     # ---- planner: refiner pi_theta, world model WM, decoder, scores ---------------
     refiner_layers: int = 2
-    # the raw ego status (status_feature) also feeds the refiner's offset head directly, beside the fused
-    # status token in its memory: the first second of a plan is mostly the current kinematics
-    refiner_ego_status: bool = True
     # a kinematic prior inside pi_theta: T_kin = the ego status' constant turn rate and acceleration rollout plus
     # an ego-status MLP's residual (zero at the start; trained by L_kin), and
     # every candidate starts from T_p + sigmoid(g) * (T_kin - T_p), g (T, 3) learned from kinematic_gate_init.
@@ -292,18 +293,12 @@ class CoPhyConfig:
     wm_candidates: int = 0
 
     # ---- losses (L_IL = sum of weighted terms) -----------------------------------
-    # nearest: the candidate whose prototype is nearest the expert | all | nearest+selected: the mean of the
-    # nearest and the one s_phy currently picks (trains the candidate inference uses)
-    traj_loss_candidates: str = "nearest"
-    # False: the world model and both scorers see the candidates detached, so only L_traj (and, in the RL
-    # stage, the policy gradient) moves the refiner; True: L_phy, L_WM and L_co also push the candidates
-    # towards what is easy to score
-    score_gradient_to_refiner: bool = False
+    # L_traj trains the candidate of the prototype nearest the expert; the world model and both scorers see the
+    # candidates detached, so only L_traj (and, in the RL stage, the policy gradient) moves the refiner
     phy_sigma: float = 1.0  # s_phy target = softmax(-d / sigma), d = mean L2 to the expert (m)
     co_temperature: float = 0.1  # epsilon of the InfoNCE cognitive loss
     co_num_negatives: int = 5  # farthest candidates used as negatives
     focal_gamma: float = 2.0
-    wm_loss_steps: str = "all"  # all: supervise every imagined step of candidate j | last: B_K only (paper)
     w_traj: float = 1.0
     w_kin: float = 1.0  # L_kin = L1(T_kin, T_expert), with refiner_kinematic_prior
     w_distill: float = 1.0
@@ -483,18 +478,17 @@ class CoPhyConfig:
                 f"wm_candidates={self.wm_candidates} is under safety_top_k={self.safety_top_k}: the safety check "
                 "walks the shortlist's first safety_top_k candidates; raise wm_candidates or lower safety_top_k"
             )
-        if self.traj_loss_candidates not in ("nearest", "all", "nearest+selected"):
-            raise ValueError(
-                f"traj_loss_candidates must be nearest, all or nearest+selected, got {self.traj_loss_candidates!r}"
+        if self.cognition_input not in ("prior", "distilled"):
+            removed = (
+                " ('mixed' was removed: it lost to 'distilled', docs/model.md)"
+                if self.cognition_input == "mixed"
+                else ""
             )
-        if self.cognition_input not in ("prior", "distilled", "mixed"):
-            raise ValueError(f"cognition_input must be prior, distilled or mixed, got {self.cognition_input!r}")
+            raise ValueError(f"cognition_input must be prior or distilled, got {self.cognition_input!r}{removed}")
         if self.command_safety_margin < 0 or self.w_cmd < 0:
             raise ValueError(
                 f"command_safety_margin ({self.command_safety_margin}) and w_cmd ({self.w_cmd}) must be >= 0"
             )
-        if self.wm_loss_steps not in ("all", "last"):
-            raise ValueError(f"wm_loss_steps must be 'all' or 'last', got {self.wm_loss_steps!r}")
         if self.stage not in ("il", "rl"):
             raise ValueError(f"stage must be 'il' or 'rl', got {self.stage!r}")
 

@@ -123,7 +123,7 @@ def cognitive_loss(scorer, scored, expert, prior, dist, cfg: CoPhyConfig) -> tor
 
 def world_model_loss(model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict, cfg) -> torch.Tensor:
     """L_WM: the focal loss of one random rolled-out candidate's imagined maps per sample against the future maps
-    with its ego box drawn at its poses (``world_model_targets``); every step, or B_K only (``wm_loss_steps``)."""
+    with its ego box drawn at its poses (``world_model_targets``), at every imagined step."""
     candidates = plan["candidates"].float()  # (B, N, T, 3)
     b, m = plan["wm_states"].shape[:2]  # R = N without a shortlist
     slot = torch.randint(0, m, (b,), device=candidates.device)  # a random place in the rollout
@@ -131,8 +131,6 @@ def world_model_loss(model, encoded: Dict[str, torch.Tensor], plan: Dict, target
     rows = torch.arange(b, device=candidates.device)
     chosen = candidates[rows, model.rolled(plan)[rows, slot]].detach()  # (B, T, 3)
     wm_target = world_model_targets(targets["future_bev_semantic_maps"].to(candidates.device), chosen, cfg)
-    if cfg.wm_loss_steps == "last":
-        imagined, wm_target = imagined[:, -1:], wm_target[:, -1:]
     return focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma)
 
 
@@ -156,15 +154,8 @@ def il_losses(
     b, n = candidates.shape[:2]
     rows = torch.arange(b, device=candidates.device)
 
-    # L_traj: nearest-prototype candidate (default) or all candidates
-    if cfg.traj_loss_candidates == "all":
-        l_traj = F.l1_loss(candidates, expert[:, None].expand_as(candidates))
-    else:
-        nearest = nearest_prototype(model.prototypes, expert)
-        l_traj = F.l1_loss(candidates[rows, nearest], expert)
-        if cfg.traj_loss_candidates == "nearest+selected":  # also the candidate s_phy would pick now
-            selected = plan["s_phy_logits"].detach().argmax(dim=1)
-            l_traj = 0.5 * (l_traj + F.l1_loss(candidates[rows, selected], expert))
+    # L_traj: the candidate of the prototype nearest the expert
+    l_traj = F.l1_loss(candidates[rows, nearest_prototype(model.prototypes, expert)], expert)
 
     # L_distill = 1 - cos(BE(B0), C)
     l_distill = (1.0 - F.cosine_similarity(encoded["cognitive_vector"].float(), prior, dim=-1)).mean()
@@ -179,7 +170,7 @@ def il_losses(
     l_phy = soft_cross_entropy(logits_phy, F.softmax(-dist_phy / cfg.phy_sigma, dim=-1))
 
     scorer = model.cognitive_scorer
-    scored = candidates if cfg.score_gradient_to_refiner else candidates.detach()
+    scored = candidates.detach()  # the scorers do not move the refiner
     l_co = cognitive_loss(scorer, scored, expert, prior, dist, cfg)
     l_wm = world_model_loss(model, encoded, plan, targets, cfg)
 

@@ -12,7 +12,7 @@ import torch
 from cophy_agent import navsim_api as nav
 from cophy_agent.agent import CoPhyAgent, load_agent_state, warmup_cosine
 from cophy_agent.baseline_agents import ConstantVelocityAgent, EgoStatusMLPAgent, TransFuserStyleAgent
-from cophy_agent.config import CoPhyConfig
+from cophy_agent.config import RETIRED_FIELDS, CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
 from cophy_agent.losses import ego_box_mask, focal_loss, world_model_targets
 from cophy_agent.model.selection import hierarchical_select
@@ -294,11 +294,22 @@ def test_baselines_plan_and_train(batch):
     assert sampling.num_poses == 8 and isinstance(sampling, nav.TrajectorySampling)
 
 
+@pytest.mark.parametrize("name", sorted(RETIRED_FIELDS))
+def test_a_retired_field_loads_at_its_surviving_value_and_fails_naming_the_change_otherwise(name):
+    from cophy_agent.training.pipeline import config_from_dict
+
+    kept, _ = RETIRED_FIELDS[name]
+    assert config_from_dict({name: kept, "lr": 0.01}) == CoPhyConfig(lr=0.01)
+    other = (not kept) if isinstance(kept, bool) else ("other" if isinstance(kept, str) else kept + 1.0)
+    with pytest.raises(ValueError, match=f"'{name}' was removed .* only {name}="):
+        config_from_dict({name: other})
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="decoder_channels"):
         CoPhyConfig(decoder_channels=(8, 8))  # 4 rows x 4 = 16, not 128
-    with pytest.raises(ValueError, match="traj_loss_candidates"):
-        CoPhyConfig(traj_loss_candidates="some")
+    with pytest.raises(ValueError, match="cognition_input must be prior or distilled.*'mixed' was removed"):
+        CoPhyConfig(cognition_input="mixed")
     with pytest.raises(ValueError, match="preset"):
         CoPhyConfig.preset("huge")
     with pytest.raises(ValueError, match="kinematic_gate_init"):

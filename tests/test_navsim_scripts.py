@@ -26,7 +26,7 @@ import torch
 import yaml
 
 from cophy_agent import navsim_api as nav
-from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
+from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig, is_path_field
 from cophy_agent.synthetic import openscene_export as ox
 from cophy_agent.synthetic.world import SCENARIO_FAMILIES, generate_record
 
@@ -93,27 +93,49 @@ def test_placement_moves_scenes_apart_and_renumbers_ids():
         assert set(after.light_states.values()) == set(before.light_states.values())
 
 
-def test_packaged_agent_config_lists_every_config_field():
-    data = yaml.safe_load((CONFIGS / "agent" / "cophy.yaml").read_text())
-    assert data["_target_"] == "cophy_agent.agent.CoPhyAgent"
-    listed = set(data["config"]) - {"_target_", "_convert_"}
-    fields = {f.name for f in dataclasses.fields(CoPhyConfig)}
-    assert listed == fields, (
-        f"agent/cophy.yaml misses {sorted(fields - listed)} and has unknown {sorted(listed - fields)}: "
-        "run python scripts/sync_navsim_agent_yaml.py"
-    )
-    tiny = yaml.safe_load((CONFIGS / "agent" / "cophy_tiny.yaml").read_text())["config"]
-    assert set(tiny) <= fields
-    # agent=cophy gives CoPhyConfig() and agent=cophy_tiny (cophy.yaml + its overrides) CoPhyConfig.tiny()
-    for values, reference in ((data["config"], CoPhyConfig()), ({**data["config"], **tiny}, CoPhyConfig.tiny())):
-        for name in fields:
-            value, expected = values[name], getattr(reference, name)
-            if isinstance(value, str) and value.startswith("${oc.env:"):  # path fields: empty unless the env is set
-                assert expected == "", name
-                continue
-            expected = list(expected) if isinstance(expected, tuple) else expected
-            value = float(value) if isinstance(expected, float) else value  # PyYAML reads 5e-05 as a string
-            assert value == pytest.approx(expected), name
+def test_packaged_agent_configs_compose_to_the_presets(monkeypatch):
+    """The agent yamls start from CoPhyConfig's presets (structured configs registered by the Hydra plugin):
+    composed as NAVSIM's scripts compose them, each gives its preset; a misspelt or mistyped field fails."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import ConfigCompositionException
+    from hydra.utils import instantiate
+
+    from cophy_agent.demo import DEMO_RL
+
+    for name in (
+        "COPHY_VOCAB_PATH",
+        "COPHY_BACKBONE_WEIGHTS_DIR",
+        "COPHY_TEXT_ENCODER_PATH",
+        "COPHY_RL_INIT_CHECKPOINT",
+    ):
+        monkeypatch.delenv(name, raising=False)
+    expected = {
+        "cophy": CoPhyConfig.paper(),
+        "cophy_tiny": CoPhyConfig.tiny(),
+        "cophy_rl": CoPhyConfig.paper(stage="rl"),
+        "cophy_tiny_rl": CoPhyConfig.tiny(stage="rl", **DEMO_RL),
+    }
+    with initialize_config_dir(str(CONFIGS), version_base=None):
+        for agent, reference in expected.items():
+            cfg = compose(overrides=[f"+agent={agent}"])
+            assert cfg.agent._target_ == "cophy_agent.agent.CoPhyAgent"
+            assert instantiate(cfg.agent.config) == reference, agent
+            assert cfg.agent.trajectory_sampling.num_poses == reference.num_poses
+        changed = compose(overrides=["+agent=cophy_tiny", "agent.config.lr=0.1", "agent.config.d_model=32"])
+        assert instantiate(changed.agent.config) == CoPhyConfig.tiny(lr=0.1, d_model=32)
+        monkeypatch.setenv("COPHY_VOCAB_PATH", "vocab64.npy")
+        assert compose(overrides=["+agent=cophy"]).agent.config.vocab_path == "vocab64.npy"
+        for bad in ("agent.config.d_modle=64", "agent.config.d_model=abc"):
+            with pytest.raises(ConfigCompositionException):
+                compose(overrides=["+agent=cophy", bad])
+    # the packaged yaml holds the paths (each from the environment) and what the presets do not say
+    text = (CONFIGS / "agent" / "cophy.yaml").read_text()
+    assert len(text.splitlines()) < 60
+    listed = set(yaml.safe_load(text)["config"])
+    paths = {f.name for f in dataclasses.fields(CoPhyConfig) if is_path_field(f.name)}
+    assert listed == paths
+    for name in paths:
+        assert f"{name}: ${{oc.env:COPHY_{name.upper()}," in text, name
     for path in CONFIGS.rglob("*.yaml"):
         assert "/work/" not in path.read_text() and "/home/" not in path.read_text(), path
 

@@ -111,7 +111,7 @@ class CoPhyModel(nn.Module):
         bev, status = encoded["bev_tokens"], encoded["status_token"]
         kinematic = self.kinematic_prior(encoded)  # computed once, for the refiner and for L_kin
         candidates = self.refine(encoded, c, kinematic)  # (B, N, T, 3)
-        scored = candidates if self.cfg.score_gradient_to_refiner else candidates.detach()
+        scored = candidates.detach()  # only L_traj (and GRPO's policy gradient) moves the refiner
         e0 = self.traj_encoder(scored)  # (B, N, d)
         offset = self.kinematic_offset(scored, kinematic)  # (B, N, T, 3) or None
         s_co = self.cognitive_scorer(scored, c)  # (B, N)

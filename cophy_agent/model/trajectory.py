@@ -60,8 +60,8 @@ def initial_gate_logits(cfg: CoPhyConfig) -> torch.Tensor:
 
 class Refiner(nn.Module):
     """pi_theta: candidate queries TE(T_p) + C attend to each other and to [B0, status]; an MLP predicts
-    offsets (N, T, 3) that are added to the prototypes.  With ``refiner_ego_status`` the MLP also reads an
-    embedding of the raw ego status (B, 8); with ``refiner_kinematic_prior`` the offsets are added to
+    offsets (N, T, 3) that are added to the prototypes.  The MLP also reads an embedding of the raw ego status
+    (B, 8); with ``refiner_kinematic_prior`` the offsets are added to
     T_p + sigmoid(g) * (T_kin - T_p) instead, T_kin an ego-status regression.  The last layer starts at zero."""
 
     def __init__(self, cfg: CoPhyConfig):
@@ -73,8 +73,8 @@ class Refiner(nn.Module):
             d, cfg.num_heads, cfg.ffn_dim, cfg.dropout, batch_first=True, norm_first=True
         )
         self.decoder = nn.TransformerDecoder(layer, cfg.refiner_layers)
-        self.ego_proj = mlp([cfg.status_dim, d, d]) if cfg.refiner_ego_status else None
-        head_in = d + 3 * cfg.num_poses + (d if cfg.refiner_ego_status else 0)
+        self.ego_proj = mlp([cfg.status_dim, d, d])  # the first second of a plan is mostly the current kinematics
+        head_in = d + 3 * cfg.num_poses + d
         if cfg.refiner_kinematic_prior:
             self.kinematic = mlp([cfg.status_dim, 4 * d, 4 * d, 3 * cfg.num_poses])  # ego status -> T_kin - CV
             nn.init.zeros_(self.kinematic[-1].weight)
@@ -123,9 +123,8 @@ class Refiner(nn.Module):
         base = self.base(prototypes, ego_status, kinematic)  # (B, N, T, 3)
         queries = proto_emb + self.c_proj(c)[:, None]
         out = self.decoder(queries, memory)  # (B, N, d)
-        parts = [out, flatten_trajectory(base, self.cfg)]  # (B, N, d), (B, N, 3T)
-        if self.ego_proj is not None:
-            parts.append(self.ego_proj(ego_status)[:, None].expand_as(out))  # (B, N, d)
+        ego = self.ego_proj(ego_status)[:, None].expand_as(out)  # (B, N, d)
+        parts = [out, flatten_trajectory(base, self.cfg), ego]  # (B, N, d), (B, N, 3T), (B, N, d)
         scale = out.new_tensor(self.cfg.refiner_offset_norm)
         offsets = self.head(self.head_norm(torch.cat(parts, dim=-1))).unflatten(-1, (self.cfg.num_poses, 3)) * scale
         return base + offsets  # (B, N, T, 3)
