@@ -80,6 +80,22 @@ def random_targets(cfg: CoPhyConfig, b: int, seed: int = 0) -> Dict[str, torch.T
         "bev_semantic_map": random_semantic_maps(cfg, (b,), seed),
         "future_bev_semantic_maps": random_semantic_maps(cfg, (b, cfg.wm_steps), seed + 1),
         "cognitive_prior": torch.randn(b, cfg.cognitive_dim, generator=g),
+        **random_agent_boxes(cfg, b, g),
+    }
+
+
+def random_agent_boxes(cfg: CoPhyConfig, b: int, g: torch.Generator) -> Dict[str, torch.Tensor]:
+    """The agent-box targets (``data.targets``; the detector loss of ``agent_forecast`` reads them): a third of
+    ``max_agents`` boxes present, 4 x 2 m vehicles ahead within +-10 m."""
+    a = cfg.max_agents
+    states = torch.zeros(b, a, 5)
+    states[..., 0] = 30.0 * torch.rand(b, a, generator=g)
+    states[..., 1] = 20.0 * torch.rand(b, a, generator=g) - 10.0
+    states[..., 3], states[..., 4] = 4.0, 2.0
+    return {
+        "agent_states": states,
+        "agent_labels": torch.arange(a).expand(b, a) < a // 3,
+        "agent_classes": torch.full((b, a), cfg.bev_class_ids["vehicle"], dtype=torch.long),
     }
 
 

@@ -5,12 +5,15 @@
   the decoder draws its K imagined maps; also split into WM + decoding vs the map queries alone);
 * ``steps``: one optimiser step (forward, loss, backward, AdamW) of the IL stage vs the GRPO stage
   (stage="rl", started from the IL state dict) for the same preset and batch;
-* ``memory``: peak resident memory (``resource.getrusage(RUSAGE_SELF).ru_maxrss``) of one IL training step
+* ``compare`` (default): one IL training step of the TransFuser-style baseline, CoPhy per ``--wm-candidates``
+  (0: all N rolled out, the model before the shortlist) and NAVSIM's own TransfuserModel where NAVSIM is
+  importable, batches x threads, in one table;
+* ``memory`` (default): peak resident memory (``resource.getrusage(RUSAGE_SELF).ru_maxrss``) of one IL training step
   in a fresh subprocess per batch size, beside the same process's peak after building the agent and inputs.
 
 Inputs are random (features, a random vocabulary, structured random BEV maps, a random cognitive prior).
 
-    python scripts/bench_training.py [--what rewards steps memory] [--preset tiny] [--batch 8]
+    python scripts/bench_training.py [--what compare rewards steps memory] [--wm-candidates 0 32] [--preset tiny]
         [--samples 9 64] [--memory-preset paper] [--memory-batches 1 4] [--repeats 3] [--threads 2]
         [--reference-rewards OLD_REWARDS_PY]   # e.g. git show 67c3980:cophy_agent/rl/rewards.py > OLD_REWARDS_PY
 """
@@ -184,15 +187,93 @@ def bench_steps(name: str, cfg: CoPhyConfig, batches, repeats: int) -> None:
     print()
 
 
+# ----------------------------------------------------------------------------- side by side
+def navsim_transfuser_step(b: int):
+    """One training step (forward, NAVSIM's ``transfuser_loss``, backward, Adam) of NAVSIM's own ``TransfuserModel``
+    with random weights and random targets of its shapes, as a callable; None where NAVSIM is not importable."""
+    try:
+        import timm
+        from navsim.agents.transfuser.transfuser_config import TransfuserConfig
+        from navsim.agents.transfuser.transfuser_loss import transfuser_loss
+        from navsim.agents.transfuser.transfuser_model import TransfuserModel
+        from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
+    except ImportError:
+        return None
+    create = timm.create_model  # its image backbone asks the hub for pretrained weights: none offline
+    timm.create_model = lambda *a, **kw: create(*a, **{**kw, "pretrained": False})
+    try:
+        config = TransfuserConfig()
+        model = TransfuserModel(TrajectorySampling(time_horizon=4, interval_length=0.5), config).train()
+    finally:
+        timm.create_model = create
+    g = torch.Generator().manual_seed(0)
+    h, w = config.lidar_resolution_height, config.lidar_resolution_width
+    features = {
+        "camera_feature": torch.rand(b, 3, config.camera_height, config.camera_width, generator=g),
+        "lidar_feature": torch.rand(b, config.lidar_seq_len, h, w, generator=g),
+        "status_feature": torch.rand(b, 8, generator=g),
+    }
+    targets = {
+        "trajectory": torch.rand(b, 8, 3, generator=g),
+        "agent_states": torch.rand(b, config.num_bounding_boxes, 5, generator=g),
+        "agent_labels": torch.rand(b, config.num_bounding_boxes, generator=g) > 0.7,
+        "bev_semantic_map": torch.randint(0, config.num_bev_classes, (b, h // 2, w), generator=g),
+    }
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
+
+    def step() -> None:
+        loss = transfuser_loss(targets, model(features), config)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    return step
+
+
+def bench_compare(preset: str, batches, threads_list, shortlists, repeats: int) -> None:
+    """One IL training step of the TransFuser-style baseline, CoPhy per shortlist size (``wm_candidates``; 0: all
+    N rolled out, the model before the shortlist) and, where importable, NAVSIM's TransfuserModel: one table."""
+    from cophy_agent.baseline_agents import TransFuserStyleAgent
+
+    cfg = CoPhyConfig.preset(preset)
+    agents = {"TransFuser-style baseline": TransFuserStyleAgent(cfg).train()}
+    for r in shortlists:
+        name = f"CoPhy, all {cfg.num_prototypes} rolled out" if r == 0 else f"CoPhy, shortlist of {r}"
+        agents[name] = make_agent(cfg.replace(wm_candidates=r)).train()
+    optimizers = {name: a.get_optimizers()["optimizer"] for name, a in agents.items()}
+    cells = [(b, t) for b in batches for t in threads_list]
+    rows = {name: [] for name in agents}
+    navsim_row = []
+    for b, threads in cells:
+        torch.set_num_threads(threads)
+        features, targets = random_features(cfg, b), random_targets(cfg, b)
+        for name, agent in agents.items():
+            rows[name].append(timed(training_step, repeats, agent, optimizers[name], features, targets))
+        navsim = navsim_transfuser_step(b)
+        navsim_row.append(timed(navsim, repeats) if navsim is not None else float("nan"))
+    if any(v == v for v in navsim_row):
+        rows["NAVSIM TransfuserModel (its loss)"] = navsim_row
+    print(f"== IL training step (forward, loss, backward, optimiser), preset {preset}  [{load_line()}]")
+    print("| ms per step | " + " | ".join(f"b{b}, {t} thr" for b, t in cells) + " |")
+    print("|---" * (len(cells) + 1) + "|")
+    for name, times in rows.items():
+        print(f"| {name} | " + " | ".join(f"{x * 1e3:.0f}" for x in times) + " |")
+    base = rows["TransFuser-style baseline"]
+    for name, times in rows.items():
+        if name.startswith("CoPhy"):
+            print(f"| ratio {name} / baseline | " + " | ".join(f"{x / y:.2f}x" for x, y in zip(times, base)) + " |")
+    print()
+
+
 # ----------------------------------------------------------------------------- memory
 def max_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def memory_child(preset: str, b: int, threads: int) -> None:
+def memory_child(preset: str, b: int, threads: int, shortlist: int = 0) -> None:
     """Run in a fresh process: peak RSS after setup and after one IL step (printed as one line)."""
     torch.set_num_threads(threads)
-    cfg = CoPhyConfig.preset(preset)
+    cfg = CoPhyConfig.preset(preset, wm_candidates=shortlist)
     agent = make_agent(cfg).train()
     optimizer = agent.get_optimizers()["optimizer"]
     features, targets = random_features(cfg, b), random_targets(cfg, b)
@@ -203,25 +284,29 @@ def memory_child(preset: str, b: int, threads: int) -> None:
     print(f"RESULT {setup:.0f} {max_rss_mib():.0f} {sec:.2f}")
 
 
-def bench_memory(preset: str, batches, threads: int) -> None:
+def bench_memory(preset: str, batches, threads: int, shortlists=(0,)) -> None:
     print(f"== peak memory of one IL training step, preset {preset}, fresh process per row  [{load_line()}]")
     print("   (ru_maxrss of the process; 'setup' = agent, optimizer and inputs built, before the step)")
-    print(f"{'batch':>6s} {'setup MiB':>10s} {'peak MiB':>10s} {'step MiB':>10s} {'first step s':>13s}")
-    for b in batches:
-        cmd = [sys.executable, os.path.abspath(__file__), "--memory-child", preset, str(b), "--threads", str(threads)]
+    print(
+        f"{'wm_candidates':>13s} {'batch':>6s} {'setup MiB':>10s} {'peak MiB':>10s} {'step MiB':>10s} "
+        f"{'first step s':>13s}"
+    )
+    for r, b in [(r, b) for r in shortlists for b in batches]:
+        cmd = [sys.executable, os.path.abspath(__file__), "--memory-child", preset, str(b), str(r)]
+        cmd += ["--threads", str(threads)]
         out = subprocess.run(cmd, capture_output=True, text=True, check=False)
         lines = [x for x in out.stdout.splitlines() if x.startswith("RESULT")]
         if out.returncode or not lines:
-            print(f"{b:6d} failed (rc {out.returncode}): {out.stderr.strip().splitlines()[-1:]}")
+            print(f"{r:13d} {b:6d} failed (rc {out.returncode}): {out.stderr.strip().splitlines()[-1:]}")
             continue
         setup, peak, sec = (float(v) for v in lines[-1].split()[1:])
-        print(f"{b:6d} {setup:10.0f} {peak:10.0f} {peak - setup:10.0f} {sec:13.1f}")
+        print(f"{r:13d} {b:6d} {setup:10.0f} {peak:10.0f} {peak - setup:10.0f} {sec:13.1f}")
     print()
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--what", nargs="+", default=["rewards", "steps", "memory"])
+    parser.add_argument("--what", nargs="+", default=["compare", "memory"], help="compare rewards steps memory")
     parser.add_argument("--preset", default="tiny", help="preset of the reward and step benchmarks")
     parser.add_argument("--batch", type=int, default=8, help="scenes per reward batch")
     parser.add_argument("--samples", nargs="+", type=int, default=[9, 64], help="trajectories per scene")
@@ -230,22 +315,31 @@ def main() -> None:
     parser.add_argument("--memory-batches", nargs="+", type=int, default=[1, 4])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--compare-preset", default="paper", help="preset of the side-by-side step table")
+    parser.add_argument("--compare-batches", nargs="+", type=int, default=[1, 8])
+    parser.add_argument("--compare-threads", nargs="+", type=int, default=[1, 2])
+    parser.add_argument(
+        "--wm-candidates", nargs="+", type=int, default=[0, 32], help="CoPhy's shortlist sizes (0: all N rolled out)"
+    )
     parser.add_argument("--reference-rewards", default="", help="a rewards.py to time beside the current one")
-    parser.add_argument("--memory-child", nargs=2, metavar=("PRESET", "BATCH"), help=argparse.SUPPRESS)
+    parser.add_argument("--memory-child", nargs=3, metavar=("PRESET", "BATCH", "WM"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_child:
-        memory_child(args.memory_child[0], int(args.memory_child[1]), args.threads)
+        memory_child(args.memory_child[0], int(args.memory_child[1]), args.threads, int(args.memory_child[2]))
         return
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     print(f"torch {torch.__version__}, {args.threads} CPU threads, median of {args.repeats} runs after a warm-up\n")
     cfg = CoPhyConfig.preset(args.preset)
+    if "compare" in args.what:
+        bench_compare(args.compare_preset, args.compare_batches, args.compare_threads, args.wm_candidates, args.repeats)
+        torch.set_num_threads(args.threads)
     if "rewards" in args.what:
         bench_rewards(args.preset, cfg, args.batch, args.samples, args.repeats, args.reference_rewards)
     if "steps" in args.what:
         bench_steps(args.preset, cfg, args.step_batches, args.repeats)
     if "memory" in args.what:
-        bench_memory(args.memory_preset, args.memory_batches, args.threads)
+        bench_memory(args.memory_preset, args.memory_batches, args.threads, args.wm_candidates)
 
 
 if __name__ == "__main__":

@@ -305,6 +305,18 @@ def test_a_retired_field_loads_at_its_surviving_value_and_fails_naming_the_chang
         config_from_dict({name: other})
 
 
+def test_the_config_is_composed_of_one_dataclass_per_concern_beside_its_code():
+    import dataclasses
+
+    groups = [base for base in CoPhyConfig.__mro__[1:] if dataclasses.is_dataclass(base)]
+    names = [f.name for g in groups for f in dataclasses.fields(g)]
+    assert len(names) == len(set(names))  # each field in one concern
+    assert sorted(names) == sorted(f.name for f in dataclasses.fields(CoPhyConfig))
+    assert not CoPhyConfig.__dict__.get("__annotations__")  # the composition adds no field of its own
+    families = {g.__module__ for g in groups}
+    assert families == {f"cophy_agent.{m}.config" for m in ("data", "model", "cognition", "training", "rl")}
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="decoder_channels"):
         CoPhyConfig(decoder_channels=(8, 8))  # 4 rows x 4 = 16, not 128

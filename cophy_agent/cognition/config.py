@@ -1,0 +1,46 @@
+"""The cognition's part of ``CoPhyConfig``: C (text encoder), BE and the cognitive score, intent commands and their
+compliance checks.  Composed by ``cophy_agent.config.CoPhyConfig`` (flat field names)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class CognitionFields:
+    """C, BE, the cognitive score s_co, the intent commands and which C the planner sees in training."""
+
+    text_encoder: str = "minilm"  # minilm (offline default, 384-d) | clip (paper: CLIP ViT-L/14 text, 768-d)
+    text_encoder_path: str = ""  # local weights; empty: the packaged / cached default
+    clip_model: str = "ViT-L-14"
+    cognitive_dim: int = 384  # = the text encoder's dimension
+    cognitive_proj_dim: int = 256  # MLP_t / MLP_c output size of the cognitive scorer
+    command: str = ""  # a user intent ("slow down", ...): at inference C = text_encoder(command)
+    command_top_k: int = 8  # with a command: the k candidates of highest s_co are eligible, argmax s_phy wins
+    # with a command and the safety check on, an eligible candidate is taken only if it is imagined safe and its
+    # imagined collision score is at most the no-command choice's + this margin; else the command is declined
+    command_safety_margin: float = 0.0
+    # L_cmd (0: off, the paper): s_co under each intent command's text ranks the candidates that comply with it
+    # (relative to the expert, the checks of cognition.intent) first; the synthetic teacher never speaks in commands
+    w_cmd: float = 0.0
+    # intent compliance checks (synthetic world), relative to the logged expert at the last pose
+    intent_speed_delta: float = 0.5  # m/s faster ("speed up") or slower ("slow down", "pull over")
+    intent_lateral_offset: float = 1.75  # m to the left / right (half a lane) for lane changes and pulling over
+    intent_stop_speed: float = 0.5  # m/s: "stop" means the last interval is slower than this
+    # C seen by refiner / WM / scorer in training: "prior" (the teacher's C, the paper's teacher forcing; the
+    # tests of command steering train with it) or "distilled" (BE(B0), what inference sees; our default, see
+    # docs/model.md)
+    cognition_input: str = "distilled"
+
+    def _check_cognition(self) -> None:
+        if self.cognition_input not in ("prior", "distilled"):
+            removed = (
+                " ('mixed' was removed: it lost to 'distilled', docs/model.md)"
+                if self.cognition_input == "mixed"
+                else ""
+            )
+            raise ValueError(f"cognition_input must be prior or distilled, got {self.cognition_input!r}{removed}")
+        if self.command_safety_margin < 0 or self.w_cmd < 0:
+            raise ValueError(
+                f"command_safety_margin ({self.command_safety_margin}) and w_cmd ({self.w_cmd}) must be >= 0"
+            )
