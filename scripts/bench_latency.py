@@ -45,7 +45,7 @@ def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
     offset = model.kinematic_offset(cands, kinematic)  # (B, N, T, 3) or None
     rolled = None
     if model.pre_score is not None:  # the shortlist: only its R candidates are rolled out and scored
-        rolled = shortlist(model.pre_score(e0, enc_status, enc_bev), model.cfg.wm_candidates)  # (B, R)
+        rolled = shortlist(model.pre_score(e0, enc_status, enc_bev, offset), model.cfg.wm_candidates)  # (B, R)
         e0, offset = gather_candidates(e0, rolled), gather_candidates(offset, rolled)
     maps, egos = model.world_model(enc_bev, e0, c)  # (B, R, K, L, d), (B, R, K, d); R = N without a shortlist
     s_phy_logits = model.physical_head(maps, egos, enc_status, e0, offset)  # (B, R)
@@ -88,9 +88,9 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
         "refiner (+TE)": timed(lambda: model.refine(encoded, c, model.kinematic_prior(encoded)), repeats),
     }
     if model.pre_score is not None:
-        out["pre-score"] = timed(
-            lambda: model.pre_score(model.traj_encoder(st["cands"]), st["enc_status"], bev), repeats
-        )
+        full_e0 = model.traj_encoder(st["cands"])  # (B, N, d): the pre-score reads every candidate
+        offset = model.kinematic_offset(st["cands"], model.kinematic_prior(encoded))  # (B, N, T, 3) or None
+        out["pre-score"] = timed(lambda: model.pre_score(full_e0, st["enc_status"], bev, offset), repeats)
     rolled_e0 = st["e0"]  # (B, R, d): the rolled-out candidates' (all N without a shortlist)
     out["world model"] = timed(lambda: model.world_model(bev, rolled_e0, c), repeats)
     out["physical score"] = timed(

@@ -117,7 +117,7 @@ class CoPhyModel(nn.Module):
         s_co = self.cognitive_scorer(scored, c)  # (B, N)
         out = {} if kinematic is None else {"kinematic_trajectory": kinematic}
         if self.pre_score is not None:
-            out["pre_logits"] = self.pre_score(e0, status, bev)  # (B, N)
+            out["pre_logits"] = self.pre_score(e0, status, bev, offset)  # (B, N)
             if command:
                 top = s_co.topk(min(self.cfg.command_top_k, s_co.shape[1]), dim=1).indices
                 keep = top if keep is None else torch.cat([keep, top], dim=1)

@@ -60,15 +60,30 @@ class PhysicalScoreHead(nn.Module):
 
 
 class PreScoreHead(nn.Module):
-    """The light pre-score of ``wm_candidates``: e_0 = TE(T_hat) (B, N, d), the ego-status token (B, d) and the
-    mean of B0's tokens (B, L, d) -> logits (B, N), trained by L_pre to the physical score's target.  It reads
-    no rollout, so it costs an MLP per candidate; the world model and s_phy then run on its shortlist only."""
+    """The light pre-score of ``wm_candidates``: each candidate's e_0 = TE(T_hat) (B, N, d), with the ego-status
+    token (B, d), attends once to B0's tokens (B, L, d) (a learned position per token), and an MLP of e_0, what it
+    found there and (with ``score_kinematic_offset``) its offset from T_kin (B, N, T, 3) gives logits (B, N),
+    trained by L_pre to the physical score's target.  It reads no rollout: one attention over L tokens per
+    candidate, where the world model runs K steps of a transformer over L + 2 tokens."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
-        self.head = mlp([3 * cfg.d_model, cfg.d_model, 1])
+        self.cfg = cfg
+        d = cfg.d_model
+        self.pos = nn.Parameter(torch.randn(1, cfg.bev_grid**2, d) * 0.02)
+        self.norm = nn.LayerNorm(d)
+        self.attend = nn.MultiheadAttention(d, cfg.num_heads, batch_first=True)
+        extra = 3 * cfg.num_poses if cfg.score_kinematic_offset else 0
+        self.head = mlp([2 * d + extra, d, 1])
 
-    def forward(self, e0: torch.Tensor, status: torch.Tensor, bev: torch.Tensor) -> torch.Tensor:
-        b, n, d = e0.shape
-        scene = torch.cat([status, bev.mean(dim=1)], dim=-1)[:, None].expand(b, n, 2 * d)  # (B, N, 2d)
-        return self.head(torch.cat([e0, scene], dim=-1)).squeeze(-1)  # (B, N)
+    def forward(
+        self, e0: torch.Tensor, status: torch.Tensor, bev: torch.Tensor, kinematic_offset: Optional[torch.Tensor] = None
+    ) -> torch.Tensor:
+        query = self.norm(e0 + status[:, None])  # (B, N, d)
+        keys = bev + self.pos  # (B, L, d)
+        seen, _ = self.attend(query, keys, keys, need_weights=False)  # (B, N, d)
+        parts = [e0, seen]
+        if kinematic_offset is not None:
+            scale = kinematic_offset.new_tensor(self.cfg.refiner_offset_norm)
+            parts.append((kinematic_offset / scale).flatten(-2))  # (B, N, 3T)
+        return self.head(torch.cat(parts, dim=-1)).squeeze(-1)  # (B, N)
