@@ -59,18 +59,52 @@ def add_scene_arguments(parser, what: str, logs_default: str) -> None:
 
 
 def parse_overrides(pairs: Optional[Sequence[str]]) -> dict:
-    """``--set key=value`` pairs (YAML values) as CoPhyConfig overrides; an unknown field is refused by name."""
+    """``--set key=value`` pairs (YAML values) as CoPhyConfig overrides; an unknown field is refused by name, and a
+    value of another type than the field's default (a string for a number, ...) is refused naming both."""
     import dataclasses
 
-    import yaml
-
-    names = {f.name for f in dataclasses.fields(CoPhyConfig)}
+    defaults = {f.name: getattr(CoPhyConfig(), f.name) for f in dataclasses.fields(CoPhyConfig)}
     out = {}
     for pair in pairs or []:
         if "=" not in pair:
             raise ValueError(f"--set expects key=value, got {pair!r}")
         key, value = pair.split("=", 1)
-        if key not in names:
+        if key not in defaults:
             raise ValueError(f"--set {key}: not a CoPhyConfig field")
-        out[key] = yaml.safe_load(value)
+        out[key] = typed_override(key, value, defaults[key])
     return out
+
+
+def typed_override(key: str, text: str, default):
+    """The YAML value ``text`` of field ``key`` checked against the type of its ``default``: a float field also takes
+    an integer and YAML 1.1's dotless exponent (``1e-3``, which YAML reads as a string); a tuple field a list."""
+    import yaml
+
+    value = yaml.safe_load(text)
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, float):
+        if isinstance(value, str):
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+    elif isinstance(default, tuple):
+        ok = isinstance(value, list)
+    else:
+        ok = True
+    if not ok:
+        kind = type(default).__name__
+        article = "an" if kind[0] in "aeiou" else "a"
+        raise ValueError(
+            f"--set {key}={text}: {key} is {article} {kind} field (default {default!r}), got "
+            f"{type(value).__name__} {value!r}"
+            + ("; quote a string that YAML reads otherwise" if isinstance(default, str) else "")
+        )
+    return value

@@ -41,3 +41,28 @@ def test_one_name_per_idea_and_the_old_spellings_still_parse():
     for flag, rl in (("--max-minutes", "--rl-max-minutes"), ("--minutes", "--rl-minutes")):
         args = parser.parse_args(["demo", flag, "3", rl, "1"])
         assert (args.minutes, args.rl_minutes) == (3.0, 1.0)
+
+
+def test_set_values_are_checked_against_the_field_types():
+    from cophy_agent.cli_common import parse_overrides
+
+    got = parse_overrides(
+        ["lr=1e-3", "max_epochs=3", "agent_forecast=false", "image_token_grid=[2, 8]", "command=slow down", "rl_lr=2"]
+    )
+    assert got == {
+        "lr": 0.001,  # YAML 1.1 reads a dotless exponent as a string
+        "max_epochs": 3,
+        "agent_forecast": False,
+        "image_token_grid": [2, 8],
+        "command": "slow down",
+        "rl_lr": 2.0,
+    }
+    for bad, match in (
+        ("max_epochs=2.5", "max_epochs is an int field"),
+        ("lr=fast", "lr is a float field .* got str 'fast'"),
+        ("agent_forecast=1", "is a bool field"),
+        ("command=12", "quote a string"),
+        ("d_modle=3", "not a CoPhyConfig field"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            parse_overrides([bad])
