@@ -8,7 +8,7 @@
 * ``compare`` (default): one IL training step of the TransFuser-style baseline, CoPhy per ``--wm-candidates``
   (0: all N rolled out, the model before the shortlist) and NAVSIM's own TransfuserModel where NAVSIM is
   importable, batches x threads, in one table;
-* ``memory`` (default): peak resident memory (``resource.getrusage(RUSAGE_SELF).ru_maxrss``) of one IL training step
+* ``memory`` (default): peak resident memory (VmHWM of ``/proc/self/status``) of one IL training step
   in a fresh subprocess per batch size, beside the same process's peak after building the agent and inputs.
 
 Inputs are random (features, a random vocabulary, structured random BEV maps, a random cognitive prior).
@@ -267,6 +267,16 @@ def bench_compare(preset: str, batches, threads_list, shortlists, repeats: int) 
 
 # ----------------------------------------------------------------------------- memory
 def max_rss_mib() -> float:
+    """This process's peak resident memory (MiB): VmHWM of /proc/self/status on Linux, which starts afresh at exec
+    (``ru_maxrss`` keeps the forking parent's peak across fork + exec, so a child of a big benchmark process
+    reported the parent's), else ``ru_maxrss``."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
@@ -286,7 +296,7 @@ def memory_child(preset: str, b: int, threads: int, shortlist: int = 0) -> None:
 
 def bench_memory(preset: str, batches, threads: int, shortlists=(0,)) -> None:
     print(f"== peak memory of one IL training step, preset {preset}, fresh process per row  [{load_line()}]")
-    print("   (ru_maxrss of the process; 'setup' = agent, optimizer and inputs built, before the step)")
+    print("   (VmHWM of the process; 'setup' = agent, optimizer and inputs built, before the step)")
     print(
         f"{'wm_candidates':>13s} {'batch':>6s} {'setup MiB':>10s} {'peak MiB':>10s} {'step MiB':>10s} "
         f"{'first step s':>13s}"
