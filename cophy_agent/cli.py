@@ -41,8 +41,9 @@ def cmd_synth(args) -> int:
     if args.navsim_out is not None:
         from cophy_agent.synthetic.openscene_export import export_openscene
 
+        sensor_config = _sensor_config(args.sensors, CoPhyConfig())
         summary = export_openscene(
-            args.navsim_out, world, args.seed, counts, _sensor_config(args.sensors, CoPhyConfig()), not args.quiet
+            args.navsim_out, world, args.seed, counts, sensor_config, not args.quiet, two_stage=not args.no_two_stage
         )
         print(json.dumps({"navsim_out": args.navsim_out, "counts": counts, "env": summary["env"]}, indent=2))
         if args.out is None:
@@ -323,6 +324,12 @@ def _add_synth_parser(sub) -> None:
         choices=["agent", "all", "none"],
         help="sensors written: what the CoPhy agent reads (default; either preset: front cameras of the current "
         "frame, LiDAR of the last two), all 8 cameras + LiDAR, or none",
+    )
+    p.add_argument(
+        "--no-two-stage",
+        action="store_true",
+        help="--navsim-out: skip the second-stage scenes of NAVSIM v2's two-stage split of the test logs "
+        "(train_test_split=synthetic_two_stage; written by default)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_synth)

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # NAVSIM main / v2 (EPDMS): metric caching, then run_pdm_score_one_stage.py with agent=cophy.
 #   CHECKPOINT (required), SPLIT (default navtest; synthetic_test for the exported world), AGENT, EXPERIMENT.
-#   Two-stage splits (navhard_two_stage, ...) use run_pdm_score.py: SCORER=run_pdm_score.py.
+#   Two-stage splits (navhard_two_stage, synthetic_two_stage of the exported world, ...: names with "two_stage")
+#   are scored by run_pdm_score.py, the others by run_pdm_score_one_stage.py; SCORER=... picks one by hand.
 #   Arguments train_test_split=... / train_test_split.<key>=... (the scene filter) reach metric caching too,
 #   every other argument the scorer only.  The metric cache (METRIC_CACHE, default
 #   $NAVSIM_EXP_ROOT/metric_cache_v2_<split>[_<filter checksum>]) is reused once finished (FORCE_METRIC_CACHE=1
@@ -15,7 +16,8 @@ if navsim_is_v1; then
 fi
 SPLIT=${SPLIT:-navtest}
 AGENT=${AGENT:-cophy}
-SCORER=${SCORER:-run_pdm_score_one_stage.py}
+if [[ "$SPLIT" == *two_stage* ]]; then DEFAULT_SCORER=run_pdm_score.py; else DEFAULT_SCORER=run_pdm_score_one_stage.py; fi
+SCORER=${SCORER:-$DEFAULT_SCORER}
 EXPERIMENT=${EXPERIMENT:-cophy_epdms_$SPLIT}
 split_scorer_args "$@"
 METRIC_CACHE=${METRIC_CACHE:-$(default_metric_cache v2)}

@@ -2,16 +2,21 @@
 
 ``export_openscene(out, ...)`` writes, for the same scenes as :func:`cophy_agent.synthetic.world.generate_record`::
 
-    navsim_logs/<data split>/<log>.pkl       one log per scene: a list of 14 OpenScene frame dicts
+    navsim_logs/<data split>/<log>.pkl       one log per scene: a list of 15 OpenScene frame dicts
     sensor_blobs/<data split>/<log>/CAM_*/<frame token>.jpg
     sensor_blobs/<data split>/<log>/MergedPointCloud/<frame token>.pcd   (PCD v0.7, binary)
     maps/nuplan-maps-v1.0.json               a version for each of the four nuPlan map locations
     maps/<location>/<version>/map.gpkg       nuPlan's vector layers (lanes, lane graph, roadblocks, ...)
+    navhard_two_stage/synthetic_scene_pickles/<token>.pkl, navhard_two_stage/sensor_blobs/...
+    cophy_navsim_configs/train_test_split/synthetic_two_stage_tokens/export.yaml
+                                             the second-stage scenes of the test logs and the two-stage split's
+                                             tokens (``two_stage=False`` skips them; :mod:`.two_stage`)
     cophy_splits.json                        data splits, train / val / test logs and tokens
 
 Point ``OPENSCENE_DATA_ROOT`` at ``out`` and ``NUPLAN_MAPS_ROOT`` at ``out/maps``; the data splits are
 ``synthetic_trainval`` (train + val scenes) and ``synthetic_test``, with the packaged
-``train_test_split=synthetic_trainval`` / ``synthetic_test`` configs.
+``train_test_split=synthetic_trainval`` / ``synthetic_test`` configs, and NAVSIM v2's two-stage split of the test
+logs is ``train_test_split=synthetic_two_stage`` (NAVSIM main's ``run_pdm_score.py``).
 
 Global placement: scenes that share a map location are moved (a pure translation) onto a grid,
 so that their roads never overlap in the shared map; ids of map objects are renumbered so they are
@@ -715,15 +720,44 @@ def simulation_config(cfg: SyntheticWorldConfig) -> SyntheticWorldConfig:
 
 
 # ----------------------------------------------------------------------------- the export
+def _truncated(record: SceneRecord, num_frames: int) -> SceneRecord:
+    """The first ``num_frames`` frames of a record (the simulation does not depend on the horizon)."""
+    if record.num_frames == num_frames:
+        return record
+    return dataclasses.replace(
+        record,
+        frame_tokens=record.frame_tokens[:num_frames],
+        timestamps=record.timestamps[:num_frames],
+        ego_poses=record.ego_poses[:num_frames],
+        ego_velocity=record.ego_velocity[:num_frames],
+        ego_acceleration=record.ego_acceleration[:num_frames],
+        actor_poses=record.actor_poses[:, :num_frames],
+        actor_speeds=record.actor_speeds[:, :num_frames],
+    )
+
+
+def _simulated_records(
+    cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int], test_future_frames: int = 0
+) -> List[SceneRecord]:
+    """Placed records of every split; test records simulated with ``test_future_frames`` future frames when that is
+    more than a log holds (the two-stage split's follow-ups need 8.5 s past the first scene)."""
+    sim = simulation_config(cfg)
+    long = sim.replace(num_future_frames=max(sim.num_future_frames, test_future_frames))
+    raw = [
+        generate_record(long if split == "test" else sim, seed, split, i)
+        for split, n in counts.items()
+        for i in range(int(n))
+    ]
+    return place_records(raw)[0]
+
+
 def exported_records(cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int]) -> List[SceneRecord]:
     """The records :func:`export_openscene` writes for these settings (placed and renumbered as on disk).
 
     They have ``num_future_frames + EXTRA_FRAMES`` future frames; the first frames equal those of
     ``generate_record(cfg, ...)`` exactly (the simulation does not depend on the horizon).
     """
-    sim = simulation_config(cfg)
-    raw = [generate_record(sim, seed, split, i) for split, n in counts.items() for i in range(int(n))]
-    return place_records(raw)[0]
+    return _simulated_records(cfg, seed, counts)
 
 
 def export_openscene(
@@ -733,14 +767,28 @@ def export_openscene(
     counts: Dict[str, int],
     sensor_config=None,
     progress: bool = True,
+    two_stage: bool = True,
 ) -> Dict:
-    """Write logs, sensor blobs, nuPlan maps and ``cophy_splits.json`` for ``counts[split]`` scenes per split."""
+    """Write logs, sensor blobs, nuPlan maps and ``cophy_splits.json`` for ``counts[split]`` scenes per split.
+
+    With ``two_stage`` (and test scenes), also the second-stage scenes of NAVSIM v2's two-stage split of the test
+    logs and its tokens (:mod:`cophy_agent.synthetic.two_stage`; ``train_test_split=synthetic_two_stage``).
+    """
+    from cophy_agent.synthetic import two_stage as ts
+
     _require_geopandas()  # fail before any scene is simulated
     unknown = set(counts) - set(DATA_SPLIT_OF)
     if unknown:
         raise ValueError(f"unknown splits {sorted(unknown)}; use train, val and test")
-    records = exported_records(cfg, seed, counts)
+    two_stage = two_stage and int(counts.get("test", 0)) > 0
+    simulated = _simulated_records(cfg, seed, counts, ts.FUTURE_FRAMES_NEEDED if two_stage else 0)
+    log_frames = simulation_config(cfg).num_frames
+    records = [_truncated(r, log_frames) for r in simulated]
     _refuse_foreign_logs(out, records)
+    plans = {r.token: ts.plan_second_stage(r, cfg) for r in simulated if two_stage and r.split == "test"}
+    _refuse_foreign_follow_ups(
+        out, {t for r in simulated if r.token in plans for t in ts.planned_tokens(plans[r.token][0], r)}
+    )
     next_fids = _next_fids(records)
     maps_root = os.path.join(out, "maps")
     write_map_version_file(maps_root)
@@ -753,7 +801,8 @@ def export_openscene(
     logs: Dict[str, List[str]] = {"train": [], "val": [], "test": []}
     tokens: Dict[str, List[str]] = {"train": [], "val": [], "test": []}
     no_route = []
-    for i, record in enumerate(records):
+    follow_ups = []
+    for i, (record, long_record) in enumerate(zip(records, simulated)):
         data_split = DATA_SPLIT_OF[record.split]
         blob_root = os.path.join(out, "sensor_blobs", data_split)
         frames = frame_dicts(record, cfg, routes[record.token], sensor_config, blob_root)
@@ -763,6 +812,9 @@ def export_openscene(
         tokens[record.split] += scene_tokens(record) if record.split == "test" else [record.token]
         if not routes[record.token]:
             no_route.append(record.token)
+        if record.token in plans:
+            runs = plans[record.token][0]
+            follow_ups.append(ts.write_second_stage(out, long_record, runs, cfg, routes[record.token], sensor_config))
         if progress:
             print(f"\rexported {i + 1}/{len(records)} scenes", end="", file=sys.stderr, flush=True)
     if progress:
@@ -780,8 +832,33 @@ def export_openscene(
         "scenes_without_route": no_route,
         "env": {"OPENSCENE_DATA_ROOT": os.path.abspath(out), "NUPLAN_MAPS_ROOT": os.path.abspath(maps_root)},
     }
+    if two_stage:
+        split_tokens = ts.write_split_files(out, follow_ups)
+        summary["two_stage"] = {
+            "split": ts.TWO_STAGE_SPLIT,
+            "variants": [dataclasses.asdict(v) for v in ts.VARIANTS],
+            "first_stage_tokens": split_tokens["first_stage"],
+            "synthetic_tokens": split_tokens["synthetic"],
+            "dropped_variants": {t: plan[1] for t, plan in plans.items() if plan[1]},
+            "tokens_file": os.path.abspath(ts.tokens_file(out)),
+        }
     atomic_write_text(os.path.join(out, SPLITS_FILE), json.dumps(summary, indent=2))
     return summary
+
+
+def _refuse_foreign_follow_ups(out: str, planned: set) -> None:
+    """NAVSIM reads every synthetic scene of the folder: refuse one holding scenes this export would not write."""
+    from cophy_agent.synthetic import two_stage as ts
+
+    folder = os.path.join(out, ts.SYNTHETIC_ROOT, ts.SCENES_FOLDER)
+    if not os.path.isdir(folder):
+        return
+    foreign = sorted(n for n in os.listdir(folder) if n.endswith(".pkl") and n[: -len(".pkl")] not in planned)
+    if foreign:
+        raise ValueError(
+            f"{folder} already holds {len(foreign)} synthetic scenes that this export does not write (e.g. "
+            f"{foreign[0]}); NAVSIM would read them too: use an empty --navsim-out folder or the same settings"
+        )
 
 
 def _refuse_foreign_logs(out: str, records: Sequence[SceneRecord]) -> None:
