@@ -148,7 +148,7 @@ class OfficialBenchmark:
         _run(
             [sys.executable, "-m", "cophy_agent.cli", "synth", "--navsim-out", str(self.data)]
             + ["--scenes", str(self.scenes), "--seed", str(self.seed), "--split-fractions", fractions]
-            + ["--camera-hw", hw, "--quiet"],
+            + ["--camera-hw", hw, "--quiet", "--no-two-stage"],  # it scores the one-stage splits only
             dict(os.environ, HF_HUB_OFFLINE="1"),
             self.out / "logs" / "export.log",
         )

@@ -35,7 +35,6 @@ along the expert's route.  geopandas (the ``navsim-export`` extra) writes the GP
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import math
 import os
@@ -43,7 +42,6 @@ import pickle
 import sys
 from typing import Dict, List, Optional, Sequence, Tuple
 
-import cv2
 import numpy as np
 from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import unary_union
@@ -51,6 +49,7 @@ from shapely.ops import unary_union
 from cophy_agent.config import SyntheticWorldConfig
 from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, read_json
 from cophy_agent.synthetic import roads, sensors
+from cophy_agent.synthetic.blobs import JPEG_QUALITY, LIDAR_FOLDER, decode_pcd, encode_jpeg, encode_pcd  # noqa: F401
 from cophy_agent.synthetic.world import (
     MAP_LOCATIONS,
     SceneRecord,
@@ -75,8 +74,6 @@ SPLITS_FILE = "cophy_splits.json"
 FORMAT = "cophy-openscene-export-v1"
 SLOT_SPACING = 2000.0  # metres between the current ego positions of scenes sharing a map
 SPEED_LIMIT_MPS = 15.0  # lanes of records that do not say their expert's cruise speed (see speed_limit_of)
-JPEG_QUALITY = 95
-LIDAR_FOLDER = "MergedPointCloud"
 # Every log holds one simulated scene plus EXTRA_FRAMES more future frames, so a test log yields two scenes
 # 0.5 s apart (frame_interval 1): NAVSIM v2's one-stage scoring pairs adjacent scenes for its two-frame comfort.
 EXTRA_FRAMES = 1
@@ -591,31 +588,6 @@ def yaw_quaternion(heading: float) -> np.ndarray:
     return np.array([math.cos(heading / 2.0), 0.0, 0.0, math.sin(heading / 2.0)], dtype=np.float64)
 
 
-def encode_pcd(lidar_pc: np.ndarray) -> bytes:
-    """PCD v0.7 binary bytes of a (6, N) point cloud: x y z intensity ring lidar_info, all float32."""
-    points = np.ascontiguousarray(np.asarray(lidar_pc, dtype=np.float32).T)  # (N, 6)
-    n = len(points)
-    header = (
-        "# .PCD v0.7 - Point Cloud Data file format\n"
-        "VERSION 0.7\nFIELDS x y z intensity ring lidar_info\nSIZE 4 4 4 4 4 4\nTYPE F F F F F F\n"
-        f"COUNT 1 1 1 1 1 1\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n"
-    )
-    return header.encode("ascii") + points.tobytes()
-
-
-def decode_pcd(data: bytes) -> np.ndarray:
-    """Inverse of :func:`encode_pcd` (for checks without nuplan-devkit): (6, N) float32."""
-    stream = io.BytesIO(data)
-    n = 0
-    while True:
-        line = stream.readline().decode("ascii").strip()
-        if line.startswith("POINTS"):
-            n = int(line.split()[1])
-        if line.startswith("DATA"):
-            break
-    return np.frombuffer(stream.read(), dtype=np.float32).reshape(n, 6).T.copy()
-
-
 def _camera_key(name: str) -> str:
     return name.upper()  # cam_f0 -> CAM_F0 (NAVSIM lower-cases the keys of ``cams``)
 
@@ -645,11 +617,7 @@ def frame_dicts(
                 "distortion": spec.distortion,
             }
             if name in names:
-                image = cv2.cvtColor(getattr(cameras, name).image, cv2.COLOR_RGB2BGR)
-                ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-                if not ok:
-                    raise OSError(f"could not encode {name} of {token} as JPEG")
-                atomic_write_bytes(os.path.join(blob_root, rel), jpg.tobytes())
+                atomic_write_bytes(os.path.join(blob_root, rel), encode_jpeg(getattr(cameras, name).image, name, token))
         lidar_rel = f"{record.log_name}/{LIDAR_FOLDER}/{token}.pcd"
         if "lidar_pc" in names:
             atomic_write_bytes(os.path.join(blob_root, lidar_rel), encode_pcd(lidar.lidar_pc))

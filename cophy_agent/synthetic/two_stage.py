@@ -55,6 +55,7 @@ from cophy_agent.config import SyntheticWorldConfig
 from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text
 from cophy_agent.navsim_configs import EXPORT_CONFIG_FOLDER
 from cophy_agent.synthetic import roads, sensors
+from cophy_agent.synthetic.blobs import LIDAR_FOLDER, encode_jpeg, encode_pcd
 from cophy_agent.synthetic.paths import Path
 from cophy_agent.synthetic.world import SceneRecord, frame_annotations, render_frame_sensors
 
@@ -183,6 +184,10 @@ def variant_record(record: SceneRecord, variant: Variant, start_frame: int) -> S
     kappa = route.curvature(s_var)
     velocity[f] = np.stack([speed, np.zeros_like(speed)], axis=-1)
     acceleration[f] = np.stack([accel, speed**2 * kappa], axis=-1)
+    # the run departs after the start frame (both ramps are 0 there): keep that frame bit for bit as logged
+    poses[start_frame] = record.ego_poses[start_frame]
+    velocity[start_frame] = record.ego_velocity[start_frame]
+    acceleration[start_frame] = record.ego_acceleration[start_frame]
     return dataclasses.replace(
         record, ego_poses=poses, ego_velocity=velocity, ego_acceleration=acceleration, frame_tokens=tokens
     )
@@ -244,10 +249,6 @@ def _scene_frames(
     """The frame dicts of the synthetic scene whose current frame is log frame ``current`` (NAVSIM's
     ``Scene.save_to_disk`` layout); renders the sensors ``sensor_config`` asks for into ``blob_root``, each
     (frame token, sensor) once: ``written`` holds the pairs already on disk (the two scenes of a run share frames)."""
-    import cv2
-
-    from cophy_agent.synthetic.openscene_export import JPEG_QUALITY, LIDAR_FOLDER, encode_pcd
-
     rig = sensors.camera_rig(cfg)
     lights = [(int(cid), bool(red)) for cid, red in sorted(run.light_states.items())]
     first = current - (run.num_history_frames - 1)
@@ -273,11 +274,8 @@ def _scene_frames(
                 "distortion": spec.distortion,
             }
             if name in missing:
-                image = cv2.cvtColor(getattr(cameras, name).image, cv2.COLOR_RGB2BGR)
-                ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-                if not ok:
-                    raise OSError(f"could not encode {name} of synthetic frame {token} as JPEG")
-                atomic_write_bytes(os.path.join(blob_root, rel), jpg.tobytes())
+                jpg = encode_jpeg(getattr(cameras, name).image, name, f"synthetic frame {token}")
+                atomic_write_bytes(os.path.join(blob_root, rel), jpg)
         lidar_rel = None
         if "lidar_pc" in names:
             lidar_rel = f"{run.log_name}/{LIDAR_FOLDER}/{token}.pcd"
