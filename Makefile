@@ -10,11 +10,12 @@ export PYTHONUNBUFFERED := 1
 
 # `make test-navsim`: the NAVSIM tests against the real NAVSIM, main and then v1.1, in the environment NAVSIM_ENV
 # built by scripts/setup_navsim_env.sh from ../shared/third_party (COPHY_THIRD_PARTY overrides it); the two
-# versions need the same packages, so the script switches NAVSIM in place for the second one.
+# versions need the same packages, so the script switches NAVSIM in place for the second one.  test_two_stage.py needs
+# no NAVSIM, but its export checks need geopandas, which the NAVSIM environment has and .venv does not.
 NAVSIM_VARIANTS ?= main v1.1
 NAVSIM_ENV      ?= .navsim/env
 NAVSIM_TESTS    := tests/test_navsim_scripts.py tests/test_navsim_integration.py tests/test_navsim_api.py \
-                   tests/test_navsim_human.py
+                   tests/test_navsim_human.py tests/test_two_stage.py
 # the official-score guard (CoPhy above constant velocity after NAVSIM's run_training.py): NAVSIM main only
 NAVSIM_GUARD    := tests/test_navsim_official.py
 

@@ -6,7 +6,9 @@ builders give the same features / targets as on the in-memory scenes; the Hydra 
 ``agent=cophy``; ``run_training.py`` trains the tiny CoPhy for one epoch on a CPU, and with NAVSIM's default trainer
 (DDP over 2 CPU processes, bf16-mixed, dataloader workers) for both stages; NAVSIM's PDM scorer gives a
 score for every test token (and the logged human trajectory scores high, which checks the exported map); the
-submission script writes a pickle with a trajectory per token.
+submission script writes a pickle with a trajectory per token.  On NAVSIM main the export's two-stage split
+(synthetic_two_stage) is scored by run_pdm_score.py, and its submission pickle is read back by NAVSIM's
+run_pdm_score_from_submission.py to the same score.
 """
 
 from __future__ import annotations
@@ -246,6 +248,7 @@ def test_navsim_scene_loader_reads_the_export_and_builders_agree(export, monkeyp
 @needs_navsim
 def test_hydra_plugin_finds_our_configs(export, monkeypatch):
     from hydra import compose, initialize_config_module
+    from hydra.errors import MissingConfigException
     from hydra.utils import instantiate
 
     from cophy_agent.agent import CoPhyAgent
@@ -255,12 +258,25 @@ def test_hydra_plugin_finds_our_configs(export, monkeypatch):
     with initialize_config_module("navsim.planning.script.config.training", version_base=None):
         paper = compose("default_training", ["agent=cophy", "train_test_split=synthetic_trainval", "experiment_name=x"])
         tiny = compose("default_training", ["agent=cophy_tiny", "train_test_split=synthetic_test", "experiment_name=x"])
+        two = compose("default_training", ["train_test_split=synthetic_two_stage", "experiment_name=y"])
+    # the two-stage split: the packaged config with the export's tokens, found under OPENSCENE_DATA_ROOT
+    info = export["summary"]["two_stage"]
+    assert two.train_test_split.data_split == ox.TEST_SPLIT and two.train_test_split.scene_filter.num_future_frames == 8
+    assert list(two.train_test_split.scene_filter.tokens) == info["first_stage_tokens"]
+    assert list(two.train_test_split.scene_filter.reactive_synthetic_initial_tokens) == info["synthetic_tokens"]
+    mapping = two.train_test_split.reactive_all_mapping
+    assert len(mapping) == COUNTS["test"] and [t for m in mapping for t in (m[1], m[0])] == info["first_stage_tokens"]
     assert paper.agent.config.d_model == CoPhyConfig().d_model and tiny.agent.config.d_model == 64
     assert tiny.train_test_split.data_split == ox.TEST_SPLIT and tiny.train_test_split.scene_filter.frame_interval == 1
     agent = instantiate(tiny.agent)
     assert isinstance(agent, CoPhyAgent)
     assert agent.config == CoPhyConfig.tiny(vocab_path=export["env"]["COPHY_VOCAB_PATH"])
     assert agent._trajectory_sampling.num_poses == 8 and agent._prior_store == export["env"]["COPHY_PRIOR_STORE"]
+    # not an export (no tokens file under OPENSCENE_DATA_ROOT): Hydra names the missing tokens config
+    monkeypatch.setenv("OPENSCENE_DATA_ROOT", str(export["root"] / "exp"))
+    with initialize_config_module("navsim.planning.script.config.training", version_base=None):
+        with pytest.raises(MissingConfigException, match="synthetic_two_stage_tokens/export"):
+            compose("default_training", ["train_test_split=synthetic_two_stage", "experiment_name=z"])
 
 
 def _run(args, env, timeout=600):
@@ -543,6 +559,71 @@ def test_submission_pickle_has_a_trajectory_per_token(export, checkpoint):
     for trajectory in predictions.values():
         assert trajectory.poses.shape == (8, 3) and np.all(np.isfinite(trajectory.poses))
     assert submission["team_name"] == "cophy"
+
+
+def _two_stage_rows(export, experiment: str) -> dict:
+    rows = _scores(export, experiment)
+    info = export["summary"]["two_stage"]
+    tokens = set(info["first_stage_tokens"]) | set(info["synthetic_tokens"])
+    assert tokens <= set(rows), sorted(tokens - set(rows))
+    for token in tokens:
+        assert bool(rows[token]["valid"]), token
+    combined = rows["extended_pdm_score_combined"]
+    assert bool(combined["valid"])  # NAVSIM's pseudo closed-loop aggregation (weights, two-frame comfort) ran
+    return rows
+
+
+@needs_navsim
+def test_two_stage_split_run_pdm_score_and_the_submission_pickle(export, checkpoint):
+    """NAVSIM main's two-stage split of the export (train_test_split=synthetic_two_stage): metric caching of both
+    stages, run_pdm_score.py for CoPhy (eval_epdms_v2.sh picks it) and the logged human, the submission pickle, and
+    NAVSIM's own scorer of submissions (run_pdm_score_from_submission.py) reading that pickle to the same score."""
+    if _is_v1():
+        pytest.skip("NAVSIM v1.1 has no two-stage split (its run_pdm_score.py is v1's PDMS)")
+    info = export["summary"]["two_stage"]
+    assert info["split"] == "synthetic_two_stage" and len(info["synthetic_tokens"]) >= 2 * COUNTS["test"]
+    env = dict(export["env"], SPLIT="synthetic_two_stage", CHECKPOINT=checkpoint)
+    res = _run(["bash", "scripts/eval_epdms_v2.sh"], dict(env, EXPERIMENT="two_stage_cophy"))
+    assert "extended_pdm_score_combined" in res.stdout
+    cache = export["root"] / "exp" / "metric_cache_v2_synthetic_two_stage"
+    cached = {p.parent.name for p in cache.rglob("metric_cache.pkl")}
+    assert cached == set(info["first_stage_tokens"]) | set(info["synthetic_tokens"])
+    cophy = _two_stage_rows(export, "two_stage_cophy")
+    assert 0.0 <= float(cophy["extended_pdm_score_combined"]["score"]) <= 1.0
+    # the logged human: the expert in the first stage, the expert's run from each follow-up's state in the second
+    script = _navsim_root() / "navsim" / "planning" / "script"
+    common = ["train_test_split=synthetic_two_stage", f"metric_cache_path={cache}", "worker=sequential"]
+    _run([sys.executable, str(script / "run_pdm_score.py"), "agent=human_agent", "experiment_name=two_stage_human"]
+         + common, export["env"])  # fmt: skip
+    human = _two_stage_rows(export, "two_stage_human")
+    assert float(human["extended_pdm_score_combined"]["score"]) >= 0.95
+    for token in info["first_stage_tokens"]:
+        assert float(human[token]["no_at_fault_collisions_stage_one"]) == 1.0
+        assert float(human[token]["drivable_area_compliance_stage_one"]) == 1.0
+    for token in info["synthetic_tokens"]:
+        assert float(human[token]["no_at_fault_collisions_stage_two"]) == 1.0
+        assert float(human[token]["drivable_area_compliance_stage_two"]) == 1.0
+    # the submission pickle, as run_create_submission_pickle.py writes it and run_pdm_score_from_submission.py reads it
+    from navsim.common.dataclasses import Trajectory
+
+    _run(["bash", "scripts/submission.sh"], dict(env, EXPERIMENT="two_stage_submission"))
+    found = glob.glob(str(export["root"] / "exp" / "two_stage_submission" / "*" / "submission.pkl"))
+    assert len(found) == 1, found
+    submission = pickle.load(open(found[0], "rb"))
+    assert set(submission) == {"team_name", "authors", "email", "institution", "country / region",
+                               "first_stage_predictions", "second_stage_predictions"}  # fmt: skip
+    first, second = submission["first_stage_predictions"], submission["second_stage_predictions"]
+    assert isinstance(first, list) and len(first) == 1 and isinstance(second, list) and len(second) == 1
+    assert set(first[0]) == set(info["first_stage_tokens"]) and set(second[0]) == set(info["synthetic_tokens"])
+    for trajectory in [*first[0].values(), *second[0].values()]:
+        assert isinstance(trajectory, Trajectory) and trajectory.poses.shape == (8, 3)
+        assert np.all(np.isfinite(trajectory.poses)) and trajectory.trajectory_sampling.interval_length == 0.5
+    _run([sys.executable, str(script / "run_pdm_score_from_submission.py"), f"submission_file_path={found[0]}",
+          "experiment_name=two_stage_from_submission"] + common, export["env"])  # fmt: skip
+    from_submission = _two_stage_rows(export, "two_stage_from_submission")
+    assert float(from_submission["extended_pdm_score_combined"]["score"]) == pytest.approx(
+        float(cophy["extended_pdm_score_combined"]["score"]), abs=1e-6
+    )
 
 
 @needs_navsim
