@@ -11,6 +11,12 @@ JPEG_QUALITY = 95
 LIDAR_FOLDER = "MergedPointCloud"  # OpenScene's folder of the merged point clouds, beside the CAM_* folders
 
 
+def camera_folder(name: str) -> str:
+    """OpenScene's key and blob folder of a camera: ``cam_f0`` -> ``CAM_F0`` (NAVSIM lower-cases the keys of
+    ``cams``)."""
+    return name.upper()
+
+
 def encode_jpeg(image: np.ndarray, name: str, token: str) -> bytes:
     """JPEG bytes (quality JPEG_QUALITY) of an (H, W, 3) uint8 RGB image; ``name`` / ``token`` name it in errors."""
     ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])

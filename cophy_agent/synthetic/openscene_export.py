@@ -49,7 +49,14 @@ from shapely.ops import unary_union
 from cophy_agent.config import SyntheticWorldConfig
 from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, read_json
 from cophy_agent.synthetic import roads, sensors
-from cophy_agent.synthetic.blobs import JPEG_QUALITY, LIDAR_FOLDER, decode_pcd, encode_jpeg, encode_pcd  # noqa: F401
+from cophy_agent.synthetic.blobs import (  # noqa: F401 (JPEG_QUALITY, decode_pcd: re-exported)
+    JPEG_QUALITY,
+    LIDAR_FOLDER,
+    camera_folder,
+    decode_pcd,
+    encode_jpeg,
+    encode_pcd,
+)
 from cophy_agent.synthetic.world import (
     MAP_LOCATIONS,
     SceneRecord,
@@ -588,10 +595,6 @@ def yaw_quaternion(heading: float) -> np.ndarray:
     return np.array([math.cos(heading / 2.0), 0.0, 0.0, math.sin(heading / 2.0)], dtype=np.float64)
 
 
-def _camera_key(name: str) -> str:
-    return name.upper()  # cam_f0 -> CAM_F0 (NAVSIM lower-cases the keys of ``cams``)
-
-
 def frame_dicts(
     record: SceneRecord, cfg: SyntheticWorldConfig, roadblock_ids: List[str], sensor_config, blob_root: str
 ) -> List[dict]:
@@ -608,8 +611,8 @@ def frame_dicts(
         cams = {}
         for name in sensors.CAMERA_NAMES:
             spec = rig[name]
-            rel = f"{record.log_name}/{_camera_key(name)}/{token}.jpg"
-            cams[_camera_key(name)] = {
+            rel = f"{record.log_name}/{camera_folder(name)}/{token}.jpg"
+            cams[camera_folder(name)] = {
                 "data_path": rel,
                 "sensor2lidar_rotation": spec.sensor2lidar_rotation,
                 "sensor2lidar_translation": spec.sensor2lidar_translation,

@@ -55,7 +55,7 @@ from cophy_agent.config import SyntheticWorldConfig
 from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text
 from cophy_agent.navsim_configs import EXPORT_CONFIG_FOLDER
 from cophy_agent.synthetic import roads, sensors
-from cophy_agent.synthetic.blobs import LIDAR_FOLDER, encode_jpeg, encode_pcd
+from cophy_agent.synthetic.blobs import LIDAR_FOLDER, camera_folder, encode_jpeg, encode_pcd
 from cophy_agent.synthetic.paths import Path
 from cophy_agent.synthetic.world import SceneRecord, frame_annotations, render_frame_sensors
 
@@ -194,11 +194,14 @@ def variant_record(record: SceneRecord, variant: Variant, start_frame: int) -> S
 
 
 # ----------------------------------------------------------------------------- admissibility
+_CORNERS = ((1, 1), (1, -1), (-1, -1), (-1, 1))  # front-left, front-right, rear-right, rear-left (unit box)
+
+
 def _box(x: float, y: float, heading: float, length: float, width: float) -> Polygon:
+    """The footprint of a box centred at (x, y) with its length along ``heading``."""
     c, s = math.cos(heading), math.sin(heading)
-    corners = [(dx, dy) for dx, dy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
     return Polygon([(x + c * dx * length / 2 - s * dy * width / 2, y + s * dx * length / 2 + c * dy * width / 2)
-                    for dx, dy in corners])  # fmt: skip
+                    for dx, dy in _CORNERS])  # fmt: skip
 
 
 def ego_box(pose: np.ndarray, cfg: SyntheticWorldConfig) -> Polygon:
@@ -233,10 +236,6 @@ def inadmissible_reason(
 
 
 # ----------------------------------------------------------------------------- writing
-def _camera_key(name: str) -> str:
-    return name.upper()
-
-
 def _scene_frames(
     run: SceneRecord,
     current: int,
@@ -265,7 +264,7 @@ def _scene_frames(
                 camera_dict[name] = {}
                 continue
             spec = rig[name]
-            rel = f"{run.log_name}/{_camera_key(name)}/{token}.jpg"
+            rel = f"{run.log_name}/{camera_folder(name)}/{token}.jpg"
             camera_dict[name] = {
                 "data_path": rel,
                 "sensor2lidar_rotation": spec.sensor2lidar_rotation,
