@@ -2,16 +2,21 @@
 
 ``export_openscene(out, ...)`` writes, for the same scenes as :func:`cophy_agent.synthetic.world.generate_record`::
 
-    navsim_logs/<data split>/<log>.pkl       one log per scene: a list of 14 OpenScene frame dicts
+    navsim_logs/<data split>/<log>.pkl       one log per scene: a list of 15 OpenScene frame dicts
     sensor_blobs/<data split>/<log>/CAM_*/<frame token>.jpg
     sensor_blobs/<data split>/<log>/MergedPointCloud/<frame token>.pcd   (PCD v0.7, binary)
     maps/nuplan-maps-v1.0.json               a version for each of the four nuPlan map locations
     maps/<location>/<version>/map.gpkg       nuPlan's vector layers (lanes, lane graph, roadblocks, ...)
+    navhard_two_stage/synthetic_scene_pickles/<token>.pkl, navhard_two_stage/sensor_blobs/...
+    cophy_navsim_configs/train_test_split/synthetic_two_stage_tokens/export.yaml
+                                             the second-stage scenes of the test logs and the two-stage split's
+                                             tokens (``two_stage=False`` skips them; :mod:`.two_stage`)
     cophy_splits.json                        data splits, train / val / test logs and tokens
 
 Point ``OPENSCENE_DATA_ROOT`` at ``out`` and ``NUPLAN_MAPS_ROOT`` at ``out/maps``; the data splits are
 ``synthetic_trainval`` (train + val scenes) and ``synthetic_test``, with the packaged
-``train_test_split=synthetic_trainval`` / ``synthetic_test`` configs.
+``train_test_split=synthetic_trainval`` / ``synthetic_test`` configs, and NAVSIM v2's two-stage split of the test
+logs is ``train_test_split=synthetic_two_stage`` (NAVSIM main's ``run_pdm_score.py``).
 
 Global placement: scenes that share a map location are moved (a pure translation) onto a grid,
 so that their roads never overlap in the shared map; ids of map objects are renumbered so they are
@@ -30,7 +35,6 @@ along the expert's route.  geopandas (the ``navsim-export`` extra) writes the GP
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import math
 import os
@@ -38,7 +42,6 @@ import pickle
 import sys
 from typing import Dict, List, Optional, Sequence, Tuple
 
-import cv2
 import numpy as np
 from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import unary_union
@@ -46,6 +49,14 @@ from shapely.ops import unary_union
 from cophy_agent.config import SyntheticWorldConfig
 from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, read_json
 from cophy_agent.synthetic import roads, sensors
+from cophy_agent.synthetic.blobs import (  # noqa: F401 (JPEG_QUALITY, decode_pcd: re-exported)
+    JPEG_QUALITY,
+    LIDAR_FOLDER,
+    camera_folder,
+    decode_pcd,
+    encode_jpeg,
+    encode_pcd,
+)
 from cophy_agent.synthetic.world import (
     MAP_LOCATIONS,
     SceneRecord,
@@ -70,8 +81,6 @@ SPLITS_FILE = "cophy_splits.json"
 FORMAT = "cophy-openscene-export-v1"
 SLOT_SPACING = 2000.0  # metres between the current ego positions of scenes sharing a map
 SPEED_LIMIT_MPS = 15.0  # lanes of records that do not say their expert's cruise speed (see speed_limit_of)
-JPEG_QUALITY = 95
-LIDAR_FOLDER = "MergedPointCloud"
 # Every log holds one simulated scene plus EXTRA_FRAMES more future frames, so a test log yields two scenes
 # 0.5 s apart (frame_interval 1): NAVSIM v2's one-stage scoring pairs adjacent scenes for its two-frame comfort.
 EXTRA_FRAMES = 1
@@ -586,35 +595,6 @@ def yaw_quaternion(heading: float) -> np.ndarray:
     return np.array([math.cos(heading / 2.0), 0.0, 0.0, math.sin(heading / 2.0)], dtype=np.float64)
 
 
-def encode_pcd(lidar_pc: np.ndarray) -> bytes:
-    """PCD v0.7 binary bytes of a (6, N) point cloud: x y z intensity ring lidar_info, all float32."""
-    points = np.ascontiguousarray(np.asarray(lidar_pc, dtype=np.float32).T)  # (N, 6)
-    n = len(points)
-    header = (
-        "# .PCD v0.7 - Point Cloud Data file format\n"
-        "VERSION 0.7\nFIELDS x y z intensity ring lidar_info\nSIZE 4 4 4 4 4 4\nTYPE F F F F F F\n"
-        f"COUNT 1 1 1 1 1 1\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n"
-    )
-    return header.encode("ascii") + points.tobytes()
-
-
-def decode_pcd(data: bytes) -> np.ndarray:
-    """Inverse of :func:`encode_pcd` (for checks without nuplan-devkit): (6, N) float32."""
-    stream = io.BytesIO(data)
-    n = 0
-    while True:
-        line = stream.readline().decode("ascii").strip()
-        if line.startswith("POINTS"):
-            n = int(line.split()[1])
-        if line.startswith("DATA"):
-            break
-    return np.frombuffer(stream.read(), dtype=np.float32).reshape(n, 6).T.copy()
-
-
-def _camera_key(name: str) -> str:
-    return name.upper()  # cam_f0 -> CAM_F0 (NAVSIM lower-cases the keys of ``cams``)
-
-
 def frame_dicts(
     record: SceneRecord, cfg: SyntheticWorldConfig, roadblock_ids: List[str], sensor_config, blob_root: str
 ) -> List[dict]:
@@ -631,8 +611,8 @@ def frame_dicts(
         cams = {}
         for name in sensors.CAMERA_NAMES:
             spec = rig[name]
-            rel = f"{record.log_name}/{_camera_key(name)}/{token}.jpg"
-            cams[_camera_key(name)] = {
+            rel = f"{record.log_name}/{camera_folder(name)}/{token}.jpg"
+            cams[camera_folder(name)] = {
                 "data_path": rel,
                 "sensor2lidar_rotation": spec.sensor2lidar_rotation,
                 "sensor2lidar_translation": spec.sensor2lidar_translation,
@@ -640,11 +620,7 @@ def frame_dicts(
                 "distortion": spec.distortion,
             }
             if name in names:
-                image = cv2.cvtColor(getattr(cameras, name).image, cv2.COLOR_RGB2BGR)
-                ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-                if not ok:
-                    raise OSError(f"could not encode {name} of {token} as JPEG")
-                atomic_write_bytes(os.path.join(blob_root, rel), jpg.tobytes())
+                atomic_write_bytes(os.path.join(blob_root, rel), encode_jpeg(getattr(cameras, name).image, name, token))
         lidar_rel = f"{record.log_name}/{LIDAR_FOLDER}/{token}.pcd"
         if "lidar_pc" in names:
             atomic_write_bytes(os.path.join(blob_root, lidar_rel), encode_pcd(lidar.lidar_pc))
@@ -715,15 +691,44 @@ def simulation_config(cfg: SyntheticWorldConfig) -> SyntheticWorldConfig:
 
 
 # ----------------------------------------------------------------------------- the export
+def _truncated(record: SceneRecord, num_frames: int) -> SceneRecord:
+    """The first ``num_frames`` frames of a record (the simulation does not depend on the horizon)."""
+    if record.num_frames == num_frames:
+        return record
+    return dataclasses.replace(
+        record,
+        frame_tokens=record.frame_tokens[:num_frames],
+        timestamps=record.timestamps[:num_frames],
+        ego_poses=record.ego_poses[:num_frames],
+        ego_velocity=record.ego_velocity[:num_frames],
+        ego_acceleration=record.ego_acceleration[:num_frames],
+        actor_poses=record.actor_poses[:, :num_frames],
+        actor_speeds=record.actor_speeds[:, :num_frames],
+    )
+
+
+def _simulated_records(
+    cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int], test_future_frames: int = 0
+) -> List[SceneRecord]:
+    """Placed records of every split; test records simulated with ``test_future_frames`` future frames when that is
+    more than a log holds (the two-stage split's follow-ups need 8.5 s past the first scene)."""
+    sim = simulation_config(cfg)
+    long = sim.replace(num_future_frames=max(sim.num_future_frames, test_future_frames))
+    raw = [
+        generate_record(long if split == "test" else sim, seed, split, i)
+        for split, n in counts.items()
+        for i in range(int(n))
+    ]
+    return place_records(raw)[0]
+
+
 def exported_records(cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int]) -> List[SceneRecord]:
     """The records :func:`export_openscene` writes for these settings (placed and renumbered as on disk).
 
     They have ``num_future_frames + EXTRA_FRAMES`` future frames; the first frames equal those of
     ``generate_record(cfg, ...)`` exactly (the simulation does not depend on the horizon).
     """
-    sim = simulation_config(cfg)
-    raw = [generate_record(sim, seed, split, i) for split, n in counts.items() for i in range(int(n))]
-    return place_records(raw)[0]
+    return _simulated_records(cfg, seed, counts)
 
 
 def export_openscene(
@@ -733,14 +738,28 @@ def export_openscene(
     counts: Dict[str, int],
     sensor_config=None,
     progress: bool = True,
+    two_stage: bool = True,
 ) -> Dict:
-    """Write logs, sensor blobs, nuPlan maps and ``cophy_splits.json`` for ``counts[split]`` scenes per split."""
+    """Write logs, sensor blobs, nuPlan maps and ``cophy_splits.json`` for ``counts[split]`` scenes per split.
+
+    With ``two_stage`` (and test scenes), also the second-stage scenes of NAVSIM v2's two-stage split of the test
+    logs and its tokens (:mod:`cophy_agent.synthetic.two_stage`; ``train_test_split=synthetic_two_stage``).
+    """
+    from cophy_agent.synthetic import two_stage as ts
+
     _require_geopandas()  # fail before any scene is simulated
     unknown = set(counts) - set(DATA_SPLIT_OF)
     if unknown:
         raise ValueError(f"unknown splits {sorted(unknown)}; use train, val and test")
-    records = exported_records(cfg, seed, counts)
+    two_stage = two_stage and int(counts.get("test", 0)) > 0
+    simulated = _simulated_records(cfg, seed, counts, ts.FUTURE_FRAMES_NEEDED if two_stage else 0)
+    log_frames = simulation_config(cfg).num_frames
+    records = [_truncated(r, log_frames) for r in simulated]
     _refuse_foreign_logs(out, records)
+    plans = {r.token: ts.plan_second_stage(r, cfg) for r in simulated if two_stage and r.split == "test"}
+    _refuse_foreign_follow_ups(
+        out, {t for r in simulated if r.token in plans for t in ts.planned_tokens(plans[r.token][0], r)}
+    )
     next_fids = _next_fids(records)
     maps_root = os.path.join(out, "maps")
     write_map_version_file(maps_root)
@@ -753,7 +772,8 @@ def export_openscene(
     logs: Dict[str, List[str]] = {"train": [], "val": [], "test": []}
     tokens: Dict[str, List[str]] = {"train": [], "val": [], "test": []}
     no_route = []
-    for i, record in enumerate(records):
+    follow_ups = []
+    for i, (record, long_record) in enumerate(zip(records, simulated)):
         data_split = DATA_SPLIT_OF[record.split]
         blob_root = os.path.join(out, "sensor_blobs", data_split)
         frames = frame_dicts(record, cfg, routes[record.token], sensor_config, blob_root)
@@ -763,6 +783,9 @@ def export_openscene(
         tokens[record.split] += scene_tokens(record) if record.split == "test" else [record.token]
         if not routes[record.token]:
             no_route.append(record.token)
+        if record.token in plans:
+            runs = plans[record.token][0]
+            follow_ups.append(ts.write_second_stage(out, long_record, runs, cfg, routes[record.token], sensor_config))
         if progress:
             print(f"\rexported {i + 1}/{len(records)} scenes", end="", file=sys.stderr, flush=True)
     if progress:
@@ -780,8 +803,33 @@ def export_openscene(
         "scenes_without_route": no_route,
         "env": {"OPENSCENE_DATA_ROOT": os.path.abspath(out), "NUPLAN_MAPS_ROOT": os.path.abspath(maps_root)},
     }
+    if two_stage:
+        split_tokens = ts.write_split_files(out, follow_ups)
+        summary["two_stage"] = {
+            "split": ts.TWO_STAGE_SPLIT,
+            "variants": [dataclasses.asdict(v) for v in ts.VARIANTS],
+            "first_stage_tokens": split_tokens["first_stage"],
+            "synthetic_tokens": split_tokens["synthetic"],
+            "dropped_variants": {t: plan[1] for t, plan in plans.items() if plan[1]},
+            "tokens_file": os.path.abspath(ts.tokens_file(out)),
+        }
     atomic_write_text(os.path.join(out, SPLITS_FILE), json.dumps(summary, indent=2))
     return summary
+
+
+def _refuse_foreign_follow_ups(out: str, planned: set) -> None:
+    """NAVSIM reads every synthetic scene of the folder: refuse one holding scenes this export would not write."""
+    from cophy_agent.synthetic import two_stage as ts
+
+    folder = os.path.join(out, ts.SYNTHETIC_ROOT, ts.SCENES_FOLDER)
+    if not os.path.isdir(folder):
+        return
+    foreign = sorted(n for n in os.listdir(folder) if n.endswith(".pkl") and n[: -len(".pkl")] not in planned)
+    if foreign:
+        raise ValueError(
+            f"{folder} already holds {len(foreign)} synthetic scenes that this export does not write (e.g. "
+            f"{foreign[0]}); NAVSIM would read them too: use an empty --navsim-out folder or the same settings"
+        )
 
 
 def _refuse_foreign_logs(out: str, records: Sequence[SceneRecord]) -> None:
