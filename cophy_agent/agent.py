@@ -146,6 +146,9 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         if cfg.stage == "rl":
             if cfg.rl_init_checkpoint:  # NAVSIM's run_training does not call initialize(): load here
                 load_agent_state(self, cfg.rl_init_checkpoint)
+                # the IL stage never trains the policy's std: its checkpoint holds the IL config's rl_init_std,
+                # which would silently replace this stage's
+                self.model.refiner.policy.reset_std(cfg)
             elif not checkpoint_path:
                 raise ValueError(
                     "stage='rl' starts from an IL checkpoint: set config.rl_init_checkpoint (a checkpoint of "

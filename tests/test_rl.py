@@ -196,6 +196,21 @@ def test_rl_step_trains_only_the_refiner(batch, tmp_path):
     assert 0 <= terms["rl_clip_fraction"] <= 1 and terms["rl_reward_nc"] <= 1.0
 
 
+def test_the_rl_stage_explores_with_its_own_rl_init_std_not_the_il_checkpoints(batch, tmp_path):
+    il_cfg = small_config(vocab_path=batch["vocab"])
+    il = CoPhyAgent(il_cfg)
+    ckpt = str(tmp_path / "il.ckpt")
+    torch.save({"state_dict": {f"agent.{k}": v for k, v in il.state_dict().items()}}, ckpt)
+    wide = (0.3, 0.12, 0.018)
+    agent = CoPhyAgent(il_cfg.replace(stage="rl", rl_init_checkpoint=ckpt, vocab_path="", rl_init_std=wide))
+    std = agent.model.refiner.policy.log_std().exp()  # (T, 3)
+    torch.testing.assert_close(std, torch.tensor(wide).expand_as(std), rtol=1e-4, atol=1e-6)
+    il_std = il.model.refiner.policy.log_std().exp()
+    torch.testing.assert_close(il_std, torch.tensor(il_cfg.rl_init_std).expand_as(il_std), rtol=1e-4, atol=1e-6)
+    # everything else is the IL checkpoint's
+    assert torch.equal(agent.model.refiner.head[-1].weight, il.model.refiner.head[-1].weight)
+
+
 def test_rl_stage_needs_an_il_checkpoint(batch):
     with pytest.raises(ValueError, match="rl_init_checkpoint"):
         CoPhyAgent(small_config(vocab_path=batch["vocab"], stage="rl"))

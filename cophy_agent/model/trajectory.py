@@ -155,9 +155,7 @@ class GaussianWaypointPolicy(nn.Module):
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
         self.lo, self.hi = cfg.rl_log_std_min, cfg.rl_log_std_max
-        init = torch.tensor([math.log(v) for v in cfg.rl_init_std])  # inside (lo, hi): checked by the config
-        raw = torch.atanh(2 * (init - self.lo) / (self.hi - self.lo) - 1)  # inverse of the squash
-        self.raw_log_std = nn.Parameter(raw[None].repeat(cfg.num_poses, 1))  # (T, 3)
+        self.raw_log_std = nn.Parameter(self._raw_log_std(cfg))  # (T, 3)
         t = torch.arange(cfg.num_poses, dtype=torch.float32)
         if cfg.rl_noise == "acceleration":
             mix = (t[:, None] - t[None] + 1).clamp(min=0)  # A[t, s] = t - s + 1 for s <= t
@@ -165,6 +163,17 @@ class GaussianWaypointPolicy(nn.Module):
             mix = torch.eye(cfg.num_poses)
         self.register_buffer("mix", mix, persistent=False)  # (T, T)
         self.register_buffer("unmix", torch.linalg.inv(mix), persistent=False)
+
+    def _raw_log_std(self, cfg: CoPhyConfig) -> torch.Tensor:
+        """The raw parameter (T, 3) whose squashed value is log(``rl_init_std``) at every pose."""
+        init = torch.tensor([math.log(v) for v in cfg.rl_init_std])  # inside (lo, hi): checked by the config
+        raw = torch.atanh(2 * (init - self.lo) / (self.hi - self.lo) - 1)  # inverse of the squash
+        return raw[None].repeat(cfg.num_poses, 1)
+
+    @torch.no_grad()
+    def reset_std(self, cfg: CoPhyConfig) -> None:
+        """Set the std to ``cfg.rl_init_std`` (the RL stage's, after an IL checkpoint brought the IL config's)."""
+        self.raw_log_std.copy_(self._raw_log_std(cfg).to(self.raw_log_std))
 
     def log_std(self) -> torch.Tensor:
         return self.lo + (self.hi - self.lo) * (torch.tanh(self.raw_log_std) + 1) / 2  # (T, 3)
