@@ -120,3 +120,31 @@ def random_vocab_file(cfg: CoPhyConfig, seed: int = 0) -> str:
     path = os.path.join(folder, "vocab.npy")
     save_vocabulary(path, random_prototypes(cfg, seed).numpy(), {"source": "random (benchmark)"})
     return path
+
+
+def navsim_transfuser(b: int, seed: int = 0):
+    """NAVSIM's own ``TransfuserModel`` (random weights; its image backbone asks timm for pretrained weights, which
+    are switched off here: no hub), its config and random features of its shapes at batch ``b``; None where NAVSIM
+    is not importable."""
+    try:
+        import timm
+        from navsim.agents.transfuser.transfuser_config import TransfuserConfig
+        from navsim.agents.transfuser.transfuser_model import TransfuserModel
+        from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
+    except ImportError:
+        return None
+    create = timm.create_model
+    timm.create_model = lambda *a, **kw: create(*a, **{**kw, "pretrained": False})
+    try:
+        config = TransfuserConfig()
+        model = TransfuserModel(TrajectorySampling(time_horizon=4, interval_length=0.5), config)
+    finally:
+        timm.create_model = create
+    g = torch.Generator().manual_seed(seed)
+    h, w = config.lidar_resolution_height, config.lidar_resolution_width
+    features = {
+        "camera_feature": torch.rand(b, 3, config.camera_height, config.camera_width, generator=g),
+        "lidar_feature": torch.rand(b, config.lidar_seq_len, h, w, generator=g),
+        "status_feature": torch.rand(b, 8, generator=g),
+    }
+    return model, config, features

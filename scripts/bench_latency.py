@@ -30,7 +30,7 @@ from cophy_agent.model.selection import shortlist
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from bench_common import load_line, random_features, random_prototypes, timed  # noqa: E402
+from bench_common import load_line, navsim_transfuser, random_features, random_prototypes, timed  # noqa: E402
 
 
 def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
@@ -109,32 +109,14 @@ def breakdown(model: CoPhyModel, features: Dict[str, torch.Tensor], repeats: int
     return out
 
 
-def navsim_transfuser(b: int):
-    """NAVSIM's own ``TransfuserModel`` (random weights; its image backbone asks timm for pretrained weights, which
-    are switched off here: no hub) and features for it at batch ``b``; None where NAVSIM is not importable."""
-    try:
-        import timm
-        from navsim.agents.transfuser.transfuser_config import TransfuserConfig
-        from navsim.agents.transfuser.transfuser_model import TransfuserModel
-        from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
-    except ImportError:
+def navsim_forward(b: int):
+    """NAVSIM's own ``TransfuserModel`` forward at batch ``b`` as a callable (``bench_common.navsim_transfuser``);
+    None where NAVSIM is not importable."""
+    built = navsim_transfuser(b)
+    if built is None:
         return None
-    create = timm.create_model
-    timm.create_model = lambda *a, **kw: create(*a, **{**kw, "pretrained": False})
-    try:
-        config = TransfuserConfig()
-        model = TransfuserModel(TrajectorySampling(time_horizon=4, interval_length=0.5), config).eval()
-    finally:
-        timm.create_model = create
-    g = torch.Generator().manual_seed(0)
-    features = {
-        "camera_feature": torch.rand(b, 3, config.camera_height, config.camera_width, generator=g),
-        "lidar_feature": torch.rand(
-            b, config.lidar_seq_len, config.lidar_resolution_height, config.lidar_resolution_width, generator=g
-        ),
-        "status_feature": torch.rand(b, 8, generator=g),
-    }
-    return partial(model, features)
+    model, _, features = built
+    return partial(model.eval(), features)
 
 
 def planners(preset: str, shortlists) -> Dict[str, torch.nn.Module]:
@@ -182,7 +164,7 @@ def main() -> None:
                         else partial(model, features)
                     )
                     rows[name].append(timed(call, args.repeats))
-                navsim = navsim_transfuser(b)
+                navsim = navsim_forward(b)
                 navsim_row.append(timed(navsim, args.repeats) if navsim is not None else float("nan"))
         if any(v == v for v in navsim_row):
             rows["NAVSIM TransfuserModel"] = navsim_row

@@ -34,7 +34,14 @@ import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from bench_common import load_line, random_features, random_targets, random_vocab_file, timed  # noqa: E402
+from bench_common import (  # noqa: E402
+    load_line,
+    navsim_transfuser,
+    random_features,
+    random_targets,
+    random_vocab_file,
+    timed,
+)
 
 from cophy_agent.config import CoPhyConfig  # noqa: E402
 
@@ -191,28 +198,15 @@ def bench_steps(name: str, cfg: CoPhyConfig, batches, repeats: int) -> None:
 def navsim_transfuser_step(b: int):
     """One training step (forward, NAVSIM's ``transfuser_loss``, backward, Adam) of NAVSIM's own ``TransfuserModel``
     with random weights and random targets of its shapes, as a callable; None where NAVSIM is not importable."""
-    try:
-        import timm
-        from navsim.agents.transfuser.transfuser_config import TransfuserConfig
-        from navsim.agents.transfuser.transfuser_loss import transfuser_loss
-        from navsim.agents.transfuser.transfuser_model import TransfuserModel
-        from nuplan.planning.simulation.trajectory.trajectory_sampling import TrajectorySampling
-    except ImportError:
+    built = navsim_transfuser(b)
+    if built is None:
         return None
-    create = timm.create_model  # its image backbone asks the hub for pretrained weights: none offline
-    timm.create_model = lambda *a, **kw: create(*a, **{**kw, "pretrained": False})
-    try:
-        config = TransfuserConfig()
-        model = TransfuserModel(TrajectorySampling(time_horizon=4, interval_length=0.5), config).train()
-    finally:
-        timm.create_model = create
-    g = torch.Generator().manual_seed(0)
+    from navsim.agents.transfuser.transfuser_loss import transfuser_loss
+
+    model, config, features = built
+    model.train()
+    g = torch.Generator().manual_seed(1)
     h, w = config.lidar_resolution_height, config.lidar_resolution_width
-    features = {
-        "camera_feature": torch.rand(b, 3, config.camera_height, config.camera_width, generator=g),
-        "lidar_feature": torch.rand(b, config.lidar_seq_len, h, w, generator=g),
-        "status_feature": torch.rand(b, 8, generator=g),
-    }
     targets = {
         "trajectory": torch.rand(b, 8, 3, generator=g),
         "agent_states": torch.rand(b, config.num_bounding_boxes, 5, generator=g),
