@@ -164,10 +164,11 @@ def il_losses(
     # L_pre: the pre-score that makes the shortlist, to the same target over all N
     dist = trajectory_distance(candidates.detach(), expert)  # (B, N)
     target_phy = F.softmax(-dist / cfg.phy_sigma, dim=-1)
-    logits_phy, dist_phy = plan["s_phy_logits"].float(), dist
-    if "rolled" in plan:
-        logits_phy, dist_phy = logits_phy.gather(1, plan["rolled"]), dist.gather(1, plan["rolled"])  # (B, R)
-    l_phy = soft_cross_entropy(logits_phy, F.softmax(-dist_phy / cfg.phy_sigma, dim=-1))
+    logits_phy, target_rolled = plan["s_phy_logits"].float(), target_phy
+    if "rolled" in plan:  # the target renormalised over the shortlist
+        logits_phy = logits_phy.gather(1, plan["rolled"])  # (B, R)
+        target_rolled = F.softmax(-dist.gather(1, plan["rolled"]) / cfg.phy_sigma, dim=-1)
+    l_phy = soft_cross_entropy(logits_phy, target_rolled)
 
     scorer = model.cognitive_scorer
     scored = candidates.detach()  # the scorers do not move the refiner

@@ -26,7 +26,7 @@ import torch
 from cophy_agent.baseline_agents import TransFuserStyleAgent
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.cophy import CoPhyModel, gather_candidates
-from cophy_agent.model.selection import shortlist
+from cophy_agent.model.selection import spread_over_candidates
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -43,15 +43,15 @@ def stages(model: CoPhyModel, features: Dict[str, torch.Tensor]) -> Dict:
     cands = model.refine(encoded, c, kinematic)  # (B, N, T, 3)
     e0 = model.traj_encoder(cands)  # (B, N, d): shared by the WM and the physical score, as in plan()
     offset = model.kinematic_offset(cands, kinematic)  # (B, N, T, 3) or None
+    s_co = model.cognitive_scorer(cands, c)  # (B, N)
     rolled = None
     if model.pre_score is not None:  # the shortlist: only its R candidates are rolled out and scored
-        rolled = shortlist(model.pre_score(e0, enc_status, enc_bev, offset), model.cfg.wm_candidates)  # (B, R)
+        _, rolled = model.make_shortlist(encoded, e0, offset, s_co)  # (B, R)
         e0, offset = gather_candidates(e0, rolled), gather_candidates(offset, rolled)
     maps, egos = model.world_model(enc_bev, e0, c)  # (B, R, K, L, d), (B, R, K, d); R = N without a shortlist
     s_phy_logits = model.physical_head(maps, egos, enc_status, e0, offset)  # (B, R)
     if rolled is not None:
-        s_phy_logits = s_phy_logits.new_full(cands.shape[:2], float("-inf")).scatter(1, rolled, s_phy_logits)
-    s_co = model.cognitive_scorer(cands, c)  # (B, N)
+        s_phy_logits = spread_over_candidates(s_phy_logits, rolled, cands.shape[1])  # (B, N)
     plan = {"candidates": cands, "wm_states": maps, "s_phy": s_phy_logits.softmax(-1), "s_co": s_co}
     if rolled is not None:
         plan["rolled"] = rolled

@@ -30,6 +30,7 @@ from tqdm import tqdm
 from cophy_agent.data.features import status_velocity
 from cophy_agent.eval.rewards_eval import scoring_config, to_device
 from cophy_agent.losses import world_model_targets
+from cophy_agent.model.cophy import gather_candidates
 from cophy_agent.rl.rewards import (
     bev_pixel_index,
     collision_scores,
@@ -200,7 +201,7 @@ def imagination_metrics(
         m = rolled.shape[1]
         slots = scored_candidates(model.slots(out, out["selected_index"]), m, min(candidates_per_scene, m), gen)
         index = rolled.gather(1, slots)  # (B, k) candidates, at places ``slots`` of the rollout
-        traj = cands.gather(1, index[..., None, None].expand(-1, -1, *cands.shape[2:]))  # (B, k, T, 3)
+        traj = gather_candidates(cands, index)  # (B, k, T, 3)
 
         probs = model.decode_candidates(out["wm_states"], slots, out.get("bev_skip")).softmax(dim=3)
         probs = model.with_forecast(out, probs)  # (B, k, K, C, H, W)

@@ -18,10 +18,12 @@ from cophy_agent.model.scoring import PhysicalScoreHead, PreScoreHead
 from cophy_agent.model.selection import (
     command_choice,
     command_eligible,
+    command_matches,
     first_safe_position,
     preference,
     shortlist,
     shortlisted_only,
+    spread_over_candidates,
     threshold_eligible,
 )
 from cophy_agent.model.trajectory import Refiner, TrajectoryEncoder
@@ -117,17 +119,12 @@ class CoPhyModel(nn.Module):
         s_co = self.cognitive_scorer(scored, c)  # (B, N)
         out = {} if kinematic is None else {"kinematic_trajectory": kinematic}
         if self.pre_score is not None:
-            out["pre_logits"] = self.pre_score(e0, status, bev, offset)  # (B, N)
-            if command:
-                top = s_co.topk(min(self.cfg.command_top_k, s_co.shape[1]), dim=1).indices
-                keep = top if keep is None else torch.cat([keep, top], dim=1)
-            out["rolled"] = shortlist(out["pre_logits"], self.cfg.wm_candidates, keep)  # (B, R)
+            out["pre_logits"], out["rolled"] = self.make_shortlist(encoded, e0, offset, s_co, keep, command)
             e0, offset = gather_candidates(e0, out["rolled"]), gather_candidates(offset, out["rolled"])
         maps, egos = self.world_model(bev, e0, c)  # (B, R, K, L, d), (B, R, K, d); R = N without a shortlist
         s_phy_logits = self.physical_head(maps, egos, status, e0, offset)  # (B, R)
         if "rolled" in out:  # outside the shortlist: logit -inf, s_phy = 0
-            full = s_phy_logits.new_full(s_co.shape, float("-inf"))
-            s_phy_logits = full.scatter(1, out["rolled"], s_phy_logits)  # (B, N)
+            s_phy_logits = spread_over_candidates(s_phy_logits, out["rolled"], s_co.shape[1])  # (B, N)
         return {
             **out,
             "candidates": candidates,
@@ -137,6 +134,24 @@ class CoPhyModel(nn.Module):
             "s_phy": F.softmax(s_phy_logits.float(), dim=-1),  # fp32 under autocast: selection compares them
             "s_co": s_co,
         }
+
+    def make_shortlist(
+        self,
+        encoded: EncodedState,
+        e0: torch.Tensor,
+        offset: Optional[torch.Tensor],
+        s_co: torch.Tensor,
+        keep: Optional[torch.Tensor] = None,
+        command: bool = False,
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The pre-score's logits (B, N) of e_0 (B, N, d) [and T_hat - T_kin] and the world model's shortlist (B, R):
+        ``keep`` (B, j) and, with a command, its ``command_top_k`` matches by ``s_co`` (B, N), then the best
+        ``wm_candidates`` by pre-score."""
+        pre = self.pre_score(e0, encoded["status_token"], encoded["bev_tokens"], offset)  # (B, N)
+        if command:
+            top = command_matches(s_co, self.cfg.command_top_k)  # (B, k')
+            keep = top if keep is None else torch.cat([keep, top], dim=1)
+        return pre, shortlist(pre, self.cfg.wm_candidates, keep)
 
     @staticmethod
     def rolled(plan: Dict) -> torch.Tensor:

@@ -23,10 +23,14 @@ def threshold_eligible(s_co: torch.Tensor, psi: float) -> torch.Tensor:
     return s_co >= psi
 
 
+def command_matches(s_co: torch.Tensor, k: int) -> torch.Tensor:
+    """The k candidates (B, k) of highest s_co: a command's matches."""
+    return s_co.topk(min(k, s_co.shape[1]), dim=1).indices
+
+
 def command_eligible(s_co: torch.Tensor, k: int) -> torch.Tensor:
     """The top-k candidates (B, N) by s_co (bool)."""
-    top = s_co.topk(min(k, s_co.shape[1]), dim=1).indices
-    return torch.zeros_like(s_co, dtype=torch.bool).scatter(1, top, True)
+    return torch.zeros_like(s_co, dtype=torch.bool).scatter(1, command_matches(s_co, k), True)
 
 
 def hierarchical_select(s_phy: torch.Tensor, s_co: torch.Tensor, psi: float) -> torch.Tensor:
@@ -74,6 +78,12 @@ def shortlist(pre: torch.Tensor, m: int, keep: Optional[torch.Tensor] = None) ->
         key = key.scatter(1, keep, float("inf"))
         j = keep.shape[1]
     return key.topk(min(pre.shape[1], m + j), dim=1).indices
+
+
+def spread_over_candidates(values: torch.Tensor, rolled: torch.Tensor, n: int) -> torch.Tensor:
+    """Scores (B, R) of the shortlist ``rolled`` (B, R) as scores (B, n) over every candidate, -inf outside it (a
+    softmax gives those 0)."""
+    return values.new_full((values.shape[0], n), float("-inf")).scatter(1, rolled, values)
 
 
 def shortlisted_only(s_co: torch.Tensor, rolled: Optional[torch.Tensor]) -> torch.Tensor:
