@@ -14,8 +14,8 @@ export PYTHONUNBUFFERED := 1
 # no NAVSIM, but its export checks need geopandas, which the NAVSIM environment has and .venv does not.
 NAVSIM_VARIANTS ?= main v1.1
 NAVSIM_ENV      ?= .navsim/env
-NAVSIM_TESTS    := tests/test_navsim_scripts.py tests/test_navsim_integration.py tests/test_navsim_api.py \
-                   tests/test_navsim_human.py tests/test_two_stage.py
+NAVSIM_TESTS    := tests/test_navsim_path.py tests/test_navsim_scripts.py tests/test_navsim_integration.py \
+                   tests/test_navsim_api.py tests/test_navsim_human.py tests/test_two_stage.py
 # the official-score guard (CoPhy above constant velocity after NAVSIM's run_training.py): NAVSIM main only
 NAVSIM_GUARD    := tests/test_navsim_official.py
 

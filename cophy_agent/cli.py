@@ -94,15 +94,17 @@ def cmd_vocab(args) -> int:
             "or --cache DIR (feature cache)"
         )
     if args.navsim_split is not None:
+        from cophy_agent.cli_common import navsim_scene_overrides
         from cophy_agent.navsim_api.training_scenes import expert_trajectories, training_scene_loader
 
-        loader = training_scene_loader(args.navsim_split, args.navsim_logs, args.navsim_override)
+        overrides = navsim_scene_overrides(args.navsim_split, args.navsim_logs, args.navsim_override, "cophy vocab")
+        loader = training_scene_loader(args.navsim_split, args.navsim_logs, overrides)
         trajs = expert_trajectories(loader, cfg.num_poses)
         source = {
             "source": "navsim",
             "train_test_split": args.navsim_split,
             "logs": args.navsim_logs,
-            "overrides": list(args.navsim_override),
+            "overrides": overrides,
         }
     elif args.data is not None:
         from cophy_agent.synthetic.storage import SyntheticDataset

@@ -58,6 +58,30 @@ def add_scene_arguments(parser, what: str, logs_default: str) -> None:
     )
 
 
+def navsim_scene_overrides(split: str, logs: str, overrides: Sequence[str], command: str) -> list:
+    """``--navsim-override`` values, plus (``logs`` train or val) the export's ``train_logs=[...] val_logs=[...]``
+    for a ``synthetic_*`` split of ``cophy synth --navsim-out`` (``$OPENSCENE_DATA_ROOT/cophy_splits.json``) unless
+    they are given, as scripts/train_il.sh adds them to run_training.py (NAVSIM's default logs are OpenScene's)."""
+    import os
+    import sys
+
+    overrides = list(overrides)
+    given = any(o.startswith(("train_logs=", "val_logs=")) for o in overrides)
+    if logs == "all" or not split.startswith("synthetic_") or given:
+        return overrides
+    root = os.environ.get("OPENSCENE_DATA_ROOT", "")
+    from cophy_agent.synthetic.openscene_export import SPLITS_FILE, log_overrides
+
+    if not os.path.isfile(os.path.join(root, SPLITS_FILE)):
+        raise SystemExit(
+            f"{command}: --navsim-split {split} reads the synthetic export's logs, but OPENSCENE_DATA_ROOT="
+            f"{root!r} has no {SPLITS_FILE}: set it to the folder of `cophy synth --navsim-out`, or pass "
+            "--navsim-override train_logs=[...] --navsim-override val_logs=[...]"
+        )
+    print(f"{command}: train_logs / val_logs from {os.path.join(root, SPLITS_FILE)}", file=sys.stderr)
+    return overrides + log_overrides(root).split()
+
+
 def parse_overrides(pairs: Optional[Sequence[str]]) -> dict:
     """``--set key=value`` pairs (YAML values) as CoPhyConfig overrides; an unknown field is refused by name, and a
     value of another type than the field's default (a string for a number, ...) is refused naming both."""

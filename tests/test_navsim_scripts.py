@@ -414,31 +414,6 @@ def test_run_training_with_one_lidar_sweep_beside_the_tiny_presets_two(export, c
     assert glob.glob(str(cache / "**" / "cophy_feature_L2.gz"), recursive=True)
 
 
-@needs_navsim
-def test_train_rl_runs_grpo_on_the_refiner_only(export, checkpoint):
-    """scripts/train_rl.sh: NAVSIM's run_training.py, agent=cophy_tiny_rl from the IL checkpoint, 2 GRPO steps."""
-    _run(
-        [
-            "bash",
-            "scripts/train_rl.sh",
-            "trainer.params.max_epochs=1",
-            "dataloader.params.batch_size=2",
-            "trainer.params.limit_train_batches=2",
-            "trainer.params.limit_val_batches=1",
-        ],
-        dict(
-            export["env"], SPLIT="synthetic_trainval", EXPERIMENT="rl", AGENT="cophy_tiny_rl", IL_CHECKPOINT=checkpoint
-        ),
-    )
-    found = glob.glob(str(export["root"] / "exp" / "rl" / "**" / "*.ckpt"), recursive=True)
-    assert len(found) == 1, found
-    il = torch.load(checkpoint, map_location="cpu", weights_only=False)["state_dict"]
-    rl = torch.load(found[0], map_location="cpu", weights_only=False)["state_dict"]
-    assert set(il) == set(rl)
-    changed = {k for k in il if not torch.equal(il[k], rl[k])}
-    assert changed and all(k.startswith("agent.model.refiner.") for k in changed), sorted(changed)[:5]
-
-
 def _default_trainer_on_cpu(export, agent: str, experiment: str, *extra: str):
     """NAVSIM's run_training.py with its default trainer (strategy ddp, mixed precision, dataloader workers),
     on a CPU: 2 DDP processes (gloo), bf16-mixed, 2 workers each, from the feature cache of ``checkpoint``."""

@@ -146,7 +146,10 @@ def cmd_priors(args) -> int:
             raise SystemExit("cophy priors: set NAVSIM_EXP_ROOT (or --navsim-root) for the captions and the store")
         splits: List[str] = [args.navsim_split]
         cameras = () if args.teacher == "template" else FRONT_CAMERAS  # the template reads the ego status only
-        source = navsim_source(args.navsim_split, args.navsim_logs, args.navsim_override, cameras)
+        from cophy_agent.cli_common import navsim_scene_overrides
+
+        overrides = navsim_scene_overrides(args.navsim_split, args.navsim_logs, args.navsim_override, "cophy priors")
+        source = navsim_source(args.navsim_split, args.navsim_logs, overrides, cameras)
         data_root = os.path.join(root, f"cophy_{args.navsim_split}")
     else:
         data = SyntheticDataset(args.data)
