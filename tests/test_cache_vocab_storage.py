@@ -11,7 +11,7 @@ import torch
 
 from cophy_agent.cli import main as cli_main
 from cophy_agent.data.cache import builder_file, cache_scenes, cached_tokens
-from cophy_agent.data.dataset import CachedFeatureTargetDataset, SceneFeatureTargetDataset
+from cophy_agent.data.dataset import CachedFeatureTargetDataset, InMemoryDataset, SceneFeatureTargetDataset
 from cophy_agent.data.features import CoPhyFeatureBuilder
 from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import build_vocabulary, load_vocabulary, save_vocabulary
@@ -52,6 +52,23 @@ def test_cache_round_trip_is_exact_and_resumes(tmp_path, world_cfg, cfg):
     assert leftovers == []
     batch = torch.utils.data.default_collate([cached[0], cached[1]])
     assert batch[0]["camera_feature"].shape == (2, 3, 256, 1024) and len(batch[1]["token"]) == 2
+
+
+def test_in_memory_dataset_gives_back_identical_samples_in_less_memory(world_cfg, cfg):
+    """Float tensors of 8-bit values (the camera: pixels / 255) are held as uint8 and given back bit-identical;
+    other floats stay as they are; memory: under 40 % of the float samples."""
+    loader = SyntheticSceneLoader(world_cfg, 0, "train", 2, agent_sensors(cfg))
+    fresh = SceneFeatureTargetDataset(loader, [CoPhyFeatureBuilder(cfg)], [CoPhyTargetBuilder(cfg)])
+    memory = InMemoryDataset(fresh)
+    for i in range(len(fresh)):
+        _equal(memory[i][0], fresh[i][0])
+        _equal(memory[i][1], fresh[i][1])
+    floats = sum(
+        v.numel() * v.element_size() for i in range(2) for p in fresh[i] for v in p.values() if torch.is_tensor(v)
+    )
+    assert memory.nbytes() < 0.4 * floats
+    odd = {"x": torch.full((64, 64), 0.3)}  # not k / 255: kept as it is
+    assert InMemoryDataset([(odd, {})]).samples[0][0]["x"] is odd["x"]
 
 
 def test_cached_dataset_reports_missing_tokens(tmp_path, world_cfg, cfg):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, NamedTuple, Optional, Sequence, Tuple
 
 import torch
 
@@ -99,17 +99,51 @@ class SceneFeatureTargetDataset(torch.utils.data.Dataset):
 
 
 class InMemoryDataset(torch.utils.data.Dataset):
-    """All samples of a dataset loaded once (small synthetic sets: no gzip decoding per step)."""
+    """All samples of a dataset loaded once (small synthetic sets: no gzip decoding per step).  A float tensor
+    that holds 8-bit values (the camera feature: pixels / 255) is kept as uint8 and given back as the identical
+    float tensor: a quarter of the memory (the camera is ~80 % of a sample)."""
 
     def __init__(self, dataset: torch.utils.data.Dataset):
-        self.samples = [dataset[i] for i in range(len(dataset))]
+        self.samples = [tuple(_pack(part) for part in dataset[i]) for i in range(len(dataset))]
         self.tokens = list(getattr(dataset, "tokens", []))
 
     def __len__(self) -> int:
         return len(self.samples)
 
     def __getitem__(self, idx):
-        return self.samples[idx]
+        return tuple(_unpack(part) for part in self.samples[idx])
+
+    def nbytes(self) -> int:
+        """The bytes the samples' tensors hold."""
+        tensors = [v.k if isinstance(v, _Bytes) else v for s in self.samples for p in s for v in p.values()]
+        return sum(v.numel() * v.element_size() for v in tensors if torch.is_tensor(v))
+
+
+class _Bytes(NamedTuple):
+    """A float tensor of k / 255 values, stored as its k (uint8)."""
+
+    k: torch.Tensor
+
+
+_PACK_MIN = 4096  # smaller tensors are not worth the check
+
+
+def _pack(part: Dict) -> Dict:
+    out = {}
+    for key, value in part.items():
+        if torch.is_tensor(value) and value.dtype == torch.float32 and value.numel() >= _PACK_MIN:
+            k = value.mul(255.0).round_()
+            if k.min() >= 0 and k.max() <= 255:
+                k = k.to(torch.uint8)
+                if torch.equal(k.float().div_(255.0), value):  # exactly what the builder computed
+                    out[key] = _Bytes(k)
+                    continue
+        out[key] = value
+    return out
+
+
+def _unpack(part: Dict) -> Dict:
+    return {key: value.k.float().div_(255.0) if isinstance(value, _Bytes) else value for key, value in part.items()}
 
 
 def cached_dataset(agent, cache_dir: str, tokens: Sequence[str], in_memory: bool = False) -> torch.utils.data.Dataset:
