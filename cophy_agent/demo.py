@@ -19,7 +19,7 @@ import torch
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
-from cophy_agent.io_utils import atomic_write_text
+from cophy_agent.io_utils import atomic_write_text, max_rss_mib
 
 # share of the training budget per planner (all train the same number of epochs; the budget is a safety stop)
 BUDGET_SHARES = {"cophy": 0.7, "transfuser_style": 0.25, "ego_status_mlp": 0.05}
@@ -48,18 +48,30 @@ def run_demo(
     cfg = CoPhyConfig.tiny(num_prototypes=small_world_prototypes(counts["train"]))
     world = SyntheticWorldConfig(camera_hw=camera_hw)
 
+    phases, clock = {}, time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        phases[name] = round(time.perf_counter() - clock, 1)
+        clock = time.perf_counter()
+
     # 1. the world
     data, synth, sim_rate = _write_world(out, world, seed, counts, cfg, progress)
+    lap("world")
     # 2. priors, cache, vocabulary
     prepared = prepare(data, cfg, data.splits, progress=progress)
     vocab = load_vocabulary(prepared["vocab_path"])
+    lap("priors_cache_vocabulary")
     # 3. train the planners on the same data for the same number of epochs, then GRPO from CoPhy's IL checkpoint
     runs = _train_planners(data, cfg, prepared, out, seed, minutes, rl_minutes, progress)
+    lap("training")
     # 4. evaluate on the test split
     results, predictions, test_set = _evaluate(runs, data, cfg, prepared, progress)
     atomic_write_text(os.path.join(out, "results.json"), json.dumps(results, indent=2))
+    lap("evaluation")
     # 5. pictures
     pictures = _pictures(runs, data, cfg, vocab, test_set, predictions, os.path.join(out, "figures"))
+    lap("pictures")
 
     families = collections.Counter(r.family for split in data.splits for r in data.records(split))
     summary = {
@@ -73,6 +85,11 @@ def run_demo(
         "prepare_seconds": {k: round(v, 1) for k, v in prepared["timings"].items()},
         "vocabulary_shape": list(vocab.shape),
         "pictures": {k: os.path.relpath(v, out) for k, v in pictures.items()},
+        "wall_seconds": dict(phases, total=round(sum(phases.values()), 1)),
+        "peak_memory_mib": round(max_rss_mib()),  # VmHWM: this process, every phase
+        "torch_threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "budget_minutes": {"il": minutes, "rl": rl_minutes},
     }
     atomic_write_text(os.path.join(out, "summary.json"), json.dumps(summary, indent=2))
     atomic_write_text(os.path.join(out, "report.md"), _report(summary, results))
@@ -229,6 +246,40 @@ def _rl_changed_pictures(data, cfg: CoPhyConfig, predictions: Dict, by_token: Di
     return pictures
 
 
+def budget_stops(planners: Dict) -> Dict[str, str]:
+    """The planners whose training the time budget stopped before their epochs: name -> "done / max"."""
+    out = {}
+    for name, r in planners.items():
+        t = r.get("training") or {}
+        if t.get("trained") and t.get("epochs", 0) < t.get("max_epochs", 0):
+            out[name] = f"{t['epochs']} / {t['max_epochs']}"
+    return out
+
+
+def _cost_lines(s: Dict, planners: Dict) -> list:
+    """The run's wall time per phase and peak memory, and a warning when the budget cut a training short."""
+    wall = s.get("wall_seconds", {})
+    lines = [
+        f"Wall time {wall.get('total', 0) / 60:.1f} min ("
+        + ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in wall.items() if k != "total")
+        + f"); peak resident memory {s.get('peak_memory_mib', 0) / 1024:.1f} GiB; {s.get('torch_threads')} torch "
+        f"threads on {s.get('cpu_count')} CPUs.",
+        "",
+    ]
+    stops = budget_stops(planners)
+    if stops:
+        budget = s.get("budget_minutes", {})
+        lines += [
+            f"**The time budget cut training short** (IL {budget.get('il')} min, RL {budget.get('rl')} min: a safety "
+            "stop): "
+            + ", ".join(f"{k} finished {v} epochs" for k, v in stops.items())
+            + ". The planners below are not compared at equal epochs; rerun with a larger `--max-minutes` / "
+            "`--rl-max-minutes` (the runs resume).",
+            "",
+        ]
+    return lines
+
+
 def _report(s: Dict, results: Dict) -> str:
     from cophy_agent.eval.imagination import imagination_markdown
     from cophy_agent.eval.proxy_score import proxy_table
@@ -243,6 +294,7 @@ def _report(s: Dict, results: Dict) -> str:
         f"`{s['navsim_backend']}`. Simulation {s['simulation_scenes_per_second']} scenes/s, with sensors "
         f"{s['dataset_scenes_per_second']} scenes/s.",
         "",
+        *_cost_lines(s, planners),
         "## Open-loop metrics on the test split",
         "",
         "Tiny presets, trained on the same cached data for the same number of epochs. L2 is the distance to the",

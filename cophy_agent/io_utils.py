@@ -14,6 +14,24 @@ import zlib
 from typing import Any, Callable, Dict, Optional, Sequence
 
 
+def max_rss_mib() -> float:
+    """This process's peak resident memory (MiB): VmHWM of /proc/self/status on Linux, which starts afresh at exec
+    (``ru_maxrss`` keeps the forking parent's peak across fork + exec, so a child of a big benchmark process
+    reported the parent's), else ``ru_maxrss`` (KiB on Linux, bytes on macOS)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024.0
+
+
 def _atomic_write(path: str, write) -> str:
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)

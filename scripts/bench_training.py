@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -44,6 +43,7 @@ from bench_common import (  # noqa: E402
 )
 
 from cophy_agent.config import CoPhyConfig  # noqa: E402
+from cophy_agent.io_utils import max_rss_mib  # noqa: E402
 
 
 def timed_pair(fn_a: Callable, fn_b: Callable, repeats: int, *args):
@@ -260,20 +260,6 @@ def bench_compare(preset: str, batches, threads_list, shortlists, repeats: int) 
 
 
 # ----------------------------------------------------------------------------- memory
-def max_rss_mib() -> float:
-    """This process's peak resident memory (MiB): VmHWM of /proc/self/status on Linux, which starts afresh at exec
-    (``ru_maxrss`` keeps the forking parent's peak across fork + exec, so a child of a big benchmark process
-    reported the parent's), else ``ru_maxrss``."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return float(line.split()[1]) / 1024.0  # kB
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
-
-
 def memory_child(preset: str, b: int, threads: int, shortlist: int = 0) -> None:
     """Run in a fresh process: peak RSS after setup and after one IL step (printed as one line)."""
     torch.set_num_threads(threads)

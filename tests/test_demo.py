@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 
 from cophy_agent.cognition.intent import INTENT_COMMANDS
-from cophy_agent.demo import run_demo
+from cophy_agent.demo import budget_stops, run_demo
 from cophy_agent.io_utils import read_json
 
 
@@ -30,3 +30,20 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
     summary = read_json(os.path.join(out, "summary.json"))
     pictures = [os.path.join(out, p) for p in summary["pictures"].values()]
     assert any("rl_changed" in p for p in pictures) and all(os.path.isfile(p) for p in pictures)
+    wall = summary["wall_seconds"]
+    assert set(wall) == {"world", "priors_cache_vocabulary", "training", "evaluation", "pictures", "total"}
+    assert abs(sum(v for k, v in wall.items() if k != "total") - wall["total"]) < 0.5
+    assert summary["peak_memory_mib"] > 100 and f"Wall time {wall['total'] / 60:.1f} min" in report
+    # the budget warning is there exactly when a planner stopped before its epochs
+    stops = budget_stops({k: v for k, v in results.items() if k != "intent"})
+    assert ("The time budget cut training short" in report) == bool(stops)
+
+
+def test_budget_stops_names_the_planners_the_budget_cut_short():
+    planners = {
+        "cophy": {"training": {"trained": True, "epochs": 5, "max_epochs": 8}},
+        "ego_status_mlp": {"training": {"trained": True, "epochs": 8, "max_epochs": 8}},
+        "constant_velocity": {"training": {"trained": False, "epochs": 0, "max_epochs": 8}},
+        "expert": {},
+    }
+    assert budget_stops(planners) == {"cophy": "5 / 8"}
