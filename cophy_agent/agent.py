@@ -267,6 +267,10 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         keep = None  # with a shortlist (wm_candidates), it holds L_traj's candidate, the expert-nearest prototype
         if self.model.pre_score is not None:
             keep = nearest_prototype(self.model.prototypes, targets["trajectory"])[:, None]  # (B, 1)
+            if self._config.wm_explore:  # and random ones, that the pre-score need not rank high
+                n = self.model.prototypes.shape[0]
+                explore = torch.randint(0, n, (keep.shape[0], self._config.wm_explore), device=keep.device)
+                keep = torch.cat([keep, explore], dim=1)  # (B, 1 + wm_explore)
         plan = self.model.plan(predictions, cond, keep=keep)
         commands = self.command_vectors() if self._config.w_cmd > 0 else None
         losses = il_losses(self._config, self.model, predictions, plan, targets, prior, commands)

@@ -33,6 +33,8 @@ def test_wm_candidates_is_checked_against_n_and_the_safety_check():
         CoPhyConfig.tiny(wm_candidates=65)
     with pytest.raises(ValueError, match="under safety_top_k=8"):
         CoPhyConfig.tiny(wm_candidates=4, safety_top_k=8)
+    with pytest.raises(ValueError, match="wm_candidates is 0"):
+        CoPhyConfig.tiny(wm_explore=4)
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +99,31 @@ def test_training_keeps_the_expert_nearest_prototype_and_trains_the_pre_score(sh
     assert agent.model.pre_score.head[0].weight.grad.abs().sum() > 0
     loss = agent.compute_loss(features, targets, agent(features))  # the NAVSIM route builds the same plan
     assert torch.isfinite(loss)
+
+
+def test_wm_explore_rolls_out_random_candidates_in_training_only(shortlisted, batch):
+    """wm_explore: in training the shortlist also holds random candidates (more than the pre-score's R and the
+    expert-nearest one, over a few batches some the pre-score ranks low); inference keeps R."""
+    base, features = shortlisted
+    agent = CoPhyAgent(base.config.replace(wm_explore=3))
+    agent.load_state_dict(base.state_dict())
+    targets = {k: v[:4] for k, v in batch["targets"].items()}
+    rolled = []
+    original = agent.model.plan
+
+    def spy(*args, **kwargs):
+        plan = original(*args, **kwargs)
+        rolled.append(plan["rolled"])
+        return plan
+
+    agent.model.plan = spy
+    torch.manual_seed(1)
+    for _ in range(3):
+        assert torch.isfinite(agent.compute_loss(features, targets, agent(features)))
+    plain = base.model.plan(base(features), base(features)["cognitive_vector"])["rolled"]  # (B, R)
+    assert plain.shape[1] == R and all(r.shape[1] > R + 1 for r in rolled)
+    outside = [set(r[i].tolist()) - set(plain[i].tolist()) for r in rolled for i in range(r.shape[0])]
+    assert sum(len(o) > 1 for o in outside) > 0  # more than the expert-nearest one outside the pre-score's R
 
 
 def test_a_shortlist_of_all_n_gives_the_full_rollouts_scores(batch):

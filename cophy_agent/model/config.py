@@ -85,6 +85,10 @@ class PlannerFields:
     # command_top_k matches are always kept besides.  0: every candidate (the paper).  The world model is most of
     # the paper preset's cost (docs/benchmarks.md); its recall is measured in docs/results.md
     wm_candidates: int = 0
+    # training only, with a shortlist: this many random candidates join it (beside the expert-nearest prototype), so
+    # that the world model and s_phy also learn the candidates the pre-score ranks low, which a command can still
+    # pick (its matches are rolled out at inference).  0: the shortlist alone
+    wm_explore: int = 0
 
     @property
     def decoder_stage_rows(self) -> Tuple[int, ...]:
@@ -141,6 +145,13 @@ class PlannerFields:
                 f"wm_candidates must be 0 (every candidate) or at most num_prototypes={self.num_prototypes}, got "
                 f"{self.wm_candidates}"
             )
+        if self.wm_explore and not self.wm_candidates:
+            raise ValueError(
+                f"wm_explore={self.wm_explore} adds random candidates to the world model's shortlist, but "
+                "wm_candidates is 0 (every candidate is rolled out): set wm_candidates or wm_explore=0"
+            )
+        if not 0 <= self.wm_explore <= self.num_prototypes:
+            raise ValueError(f"wm_explore must be in 0..num_prototypes={self.num_prototypes}, got {self.wm_explore}")
         if 0 < self.wm_candidates < self.safety_top_k:
             raise ValueError(
                 f"wm_candidates={self.wm_candidates} is under safety_top_k={self.safety_top_k}: the safety check "
