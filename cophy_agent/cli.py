@@ -426,7 +426,7 @@ def _add_demo_parser(sub) -> None:
     """``cophy demo``: the main job on the embedded synthetic world."""
     p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
     p.add_argument("--out", default=DEFAULT_OUT, help="output folder: data, runs, results.json, report.md, figures")
-    p.add_argument("--scenes", type=int, default=1000, help="scenes over train / val / test (80 / 10 / 10 %%)")
+    p.add_argument("--scenes", type=int, default=500, help="scenes over train / val / test (80 / 10 / 10 %%)")
     p.add_argument(
         "--max-minutes",
         "--minutes",

@@ -29,7 +29,7 @@ DEMO_RL = {"rl_lr": 3e-4, "rl_max_epochs": 2}
 
 def run_demo(
     out: str,
-    scenes: int = 1000,
+    scenes: int = 500,
     seed: int = 0,
     camera_hw: Tuple[int, int] = (270, 480),
     minutes: float = 35.0,
