@@ -19,7 +19,7 @@ import torch
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig
-from cophy_agent.io_utils import atomic_write_text, max_rss_mib
+from cophy_agent.io_utils import atomic_write_text, max_rss_mib, rss_mib
 
 # share of the training budget per planner (all train the same number of epochs; the budget is a safety stop)
 BUDGET_SHARES = {"cophy": 0.7, "transfuser_style": 0.25, "ego_status_mlp": 0.05}
@@ -48,11 +48,17 @@ def run_demo(
     cfg = CoPhyConfig.tiny(num_prototypes=small_world_prototypes(counts["train"]))
     world = SyntheticWorldConfig(camera_hw=camera_hw)
 
-    phases, clock = {}, time.perf_counter()
+    phases, memory, clock = {}, {}, time.perf_counter()
 
     def lap(name: str) -> None:
         nonlocal clock
         phases[name] = round(time.perf_counter() - clock, 1)
+        now = rss_mib()
+        memory[name] = (
+            {"peak_mib": round(max_rss_mib())}
+            if now is None
+            else {"rss_mib": round(now), "peak_mib": round(max_rss_mib())}
+        )
         clock = time.perf_counter()
 
     # 1. the world
@@ -87,6 +93,7 @@ def run_demo(
         "pictures": {k: os.path.relpath(v, out) for k, v in pictures.items()},
         "wall_seconds": dict(phases, total=round(sum(phases.values()), 1)),
         "peak_memory_mib": round(max_rss_mib()),  # VmHWM: this process, every phase
+        "memory_after_phase": memory,  # resident now (VmRSS) and the peak so far, at the end of each phase
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "budget_minutes": {"il": minutes, "rl": rl_minutes},
@@ -266,6 +273,13 @@ def _cost_lines(s: Dict, planners: Dict) -> list:
         f"threads on {s.get('cpu_count')} CPUs.",
         "",
     ]
+    memory = s.get("memory_after_phase", {})
+    if memory:
+        lines[-2] += (
+            " Peak resident memory by the end of each phase: "
+            + ", ".join(f"{k.replace('_', ' ')} {v['peak_mib'] / 1024:.1f} GiB" for k, v in memory.items())
+            + "."
+        )
     stops = budget_stops(planners)
     if stops:
         budget = s.get("budget_minutes", {})

@@ -14,17 +14,30 @@ import zlib
 from typing import Any, Callable, Dict, Optional, Sequence
 
 
+def _status_mib(field: str) -> Optional[float]:
+    """A memory field of /proc/self/status (``VmHWM``, ``VmRSS``) in MiB; None where there is no such file."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return float(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
+    return None
+
+
+def rss_mib() -> Optional[float]:
+    """This process's resident memory now (MiB; VmRSS), None off Linux."""
+    return _status_mib("VmRSS")
+
+
 def max_rss_mib() -> float:
     """This process's peak resident memory (MiB): VmHWM of /proc/self/status on Linux, which starts afresh at exec
     (``ru_maxrss`` keeps the forking parent's peak across fork + exec, so a child of a big benchmark process
     reported the parent's), else ``ru_maxrss`` (KiB on Linux, bytes on macOS)."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return float(line.split()[1]) / 1024.0  # kB
-    except OSError:
-        pass
+    peak = _status_mib("VmHWM")
+    if peak is not None:
+        return peak
     import resource
     import sys
 

@@ -34,6 +34,9 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
     assert set(wall) == {"world", "priors_cache_vocabulary", "training", "evaluation", "pictures", "total"}
     assert abs(sum(v for k, v in wall.items() if k != "total") - wall["total"]) < 0.5
     assert summary["peak_memory_mib"] > 100 and f"Wall time {wall['total'] / 60:.1f} min" in report
+    peaks = [summary["memory_after_phase"][k]["peak_mib"] for k in wall if k != "total"]
+    assert peaks == sorted(peaks) and peaks[-1] <= summary["peak_memory_mib"]  # the peak so far never falls
+    assert "Peak resident memory by the end of each phase: world" in report
     # the budget warning is there exactly when a planner stopped before its epochs
     stops = budget_stops({k: v for k, v in results.items() if k != "intent"})
     assert ("The time budget cut training short" in report) == bool(stops)
