@@ -53,12 +53,10 @@ def run_demo(
     def lap(name: str) -> None:
         nonlocal clock
         phases[name] = round(time.perf_counter() - clock, 1)
+        memory[name] = {"peak_mib": round(max_rss_mib())}
         now = rss_mib()
-        memory[name] = (
-            {"peak_mib": round(max_rss_mib())}
-            if now is None
-            else {"rss_mib": round(now), "peak_mib": round(max_rss_mib())}
-        )
+        if now is not None:  # Linux
+            memory[name]["rss_mib"] = round(now)
         clock = time.perf_counter()
 
     # 1. the world
@@ -265,21 +263,17 @@ def budget_stops(planners: Dict) -> Dict[str, str]:
 
 def _cost_lines(s: Dict, planners: Dict) -> list:
     """The run's wall time per phase and peak memory, and a warning when the budget cut a training short."""
-    wall = s.get("wall_seconds", {})
-    lines = [
+    wall, memory = s.get("wall_seconds", {}), s.get("memory_after_phase", {})
+    cost = (
         f"Wall time {wall.get('total', 0) / 60:.1f} min ("
         + ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in wall.items() if k != "total")
         + f"); peak resident memory {s.get('peak_memory_mib', 0) / 1024:.1f} GiB; {s.get('torch_threads')} torch "
-        f"threads on {s.get('cpu_count')} CPUs.",
-        "",
-    ]
-    memory = s.get("memory_after_phase", {})
+        f"threads on {s.get('cpu_count')} CPUs."
+    )
     if memory:
-        lines[-2] += (
-            " Peak resident memory by the end of each phase: "
-            + ", ".join(f"{k.replace('_', ' ')} {v['peak_mib'] / 1024:.1f} GiB" for k, v in memory.items())
-            + "."
-        )
+        by_phase = ", ".join(f"{k.replace('_', ' ')} {v['peak_mib'] / 1024:.1f} GiB" for k, v in memory.items())
+        cost += f" Peak resident memory by the end of each phase: {by_phase}."
+    lines = [cost, ""]
     stops = budget_stops(planners)
     if stops:
         budget = s.get("budget_minutes", {})

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
@@ -109,6 +110,13 @@ def lane_element(element_id, polygon, centerline=None):
 
 # ----------------------------------------------------------------------------- a small CoPhy and its batch
 N = 16
+
+
+def navsim_devkit_root() -> Path:
+    """The NAVSIM checkout of the installed ``navsim`` package (NAVSIM_DEVKIT_ROOT for its scripts)."""
+    import navsim
+
+    return Path(navsim.__file__).resolve().parents[1]
 
 
 def navsim_environ(data, exp_root, devkit_root, **extra) -> dict:

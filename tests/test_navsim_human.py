@@ -32,7 +32,7 @@ from cophy_agent.synthetic import openscene_export as ox
 from cophy_agent.synthetic import roads
 from cophy_agent.synthetic.world import SceneRecord, generate_record
 
-from .conftest import navsim_environ
+from .conftest import navsim_devkit_root, navsim_environ
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_navsim = pytest.mark.skipif(
@@ -107,9 +107,7 @@ def test_lane_connectors_begin_at_the_stop_lines_and_lanes_carry_the_cruise_spee
 def _navsim_env() -> NavsimEnv:
     import sys
 
-    import navsim
-
-    return NavsimEnv(str(Path(navsim.__file__).resolve().parents[1]), sys.executable)
+    return NavsimEnv(str(navsim_devkit_root()), sys.executable)
 
 
 def _run(args: List[str], env: Dict[str, str], timeout: float = 600) -> None:

@@ -15,6 +15,8 @@ import pytest
 from cophy_agent import navsim_api as nav
 from cophy_agent.bench.navsim_official import NavsimEnv, OfficialBenchmark, markdown_table, mean_scores
 
+from .conftest import navsim_devkit_root
+
 needs_navsim = pytest.mark.skipif(
     not nav.NAVSIM_AVAILABLE,
     reason=f"NAVSIM / nuplan-devkit not importable ({nav.NAVSIM_IMPORT_ERROR}); see docs/navsim.md to install them",
@@ -50,11 +52,7 @@ def test_the_benchmark_refuses_what_cannot_run(tmp_path):
 
 @needs_navsim
 def test_cophy_scores_above_constant_velocity_under_navsim_scorer(tmp_path_factory):
-    from pathlib import Path
-
-    import navsim
-
-    env = NavsimEnv(str(Path(navsim.__file__).resolve().parents[1]), sys.executable)
+    env = NavsimEnv(str(navsim_devkit_root()), sys.executable)
     bench = OfficialBenchmark(
         str(tmp_path_factory.mktemp("official")),
         [env],

@@ -25,6 +25,8 @@ import torch
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
 
+from .conftest import navsim_devkit_root
+
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("docs_path", ROOT / "scripts" / "docs_path.py")
 docs_path = importlib.util.module_from_spec(_spec)
@@ -89,19 +91,13 @@ def test_synthetic_splits_read_the_exports_logs_unless_given(tmp_path, monkeypat
         navsim_scene_overrides("synthetic_trainval", "train", [], "cophy vocab")
 
 
-def _navsim_root() -> Path:
-    import navsim
-
-    return Path(navsim.__file__).resolve().parents[1]
-
-
 @pytest.fixture(scope="module")
 def path_run(tmp_path_factory):
     """scripts/docs_path.py over the docs' blocks for the installed NAVSIM, at the small sizes."""
     root = tmp_path_factory.mktemp("docs_path")
     env = {k: v for k, v in os.environ.items() if k not in CLEARED and not k.startswith("COPHY_")}
-    env.update(NAVSIM_DEVKIT_ROOT=str(_navsim_root()), PYTHON=sys.executable, HF_HUB_OFFLINE="1")
-    version = docs_path.navsim_version(str(_navsim_root()))
+    env.update(NAVSIM_DEVKIT_ROOT=str(navsim_devkit_root()), PYTHON=sys.executable, HF_HUB_OFFLINE="1")
+    version = docs_path.navsim_version(str(navsim_devkit_root()))
     args = [sys.executable, "scripts/docs_path.py", "--log-dir", str(root / "logs"), "--set", f"R={root / 'r'}"]
     args += [a for k, v in SIZES.items() for a in ("--set", f"{k}={v}")]
     res = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=3000)

@@ -32,7 +32,7 @@ from cophy_agent.config import CoPhyConfig, SyntheticWorldConfig, is_path_field
 from cophy_agent.synthetic import openscene_export as ox
 from cophy_agent.synthetic.world import SCENARIO_FAMILIES, generate_record
 
-from .conftest import navsim_environ
+from .conftest import navsim_devkit_root, navsim_environ
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "cophy_agent" / "navsim_configs"
@@ -158,14 +158,8 @@ def test_export_names_the_extra_when_geopandas_is_missing(monkeypatch, tmp_path)
 
 
 # ----------------------------------------------------------------------------- with NAVSIM
-def _navsim_root() -> Path:
-    import navsim
-
-    return Path(navsim.__file__).resolve().parents[1]
-
-
 def _is_v1() -> bool:
-    return not (_navsim_root() / "navsim" / "planning" / "script" / "run_pdm_score_one_stage.py").is_file()
+    return not (navsim_devkit_root() / "navsim" / "planning" / "script" / "run_pdm_score_one_stage.py").is_file()
 
 
 @pytest.fixture(scope="module")
@@ -188,7 +182,7 @@ def export(tmp_path_factory):
     env = navsim_environ(
         data,
         root / "exp",
-        _navsim_root(),
+        navsim_devkit_root(),
         COPHY_VOCAB_PATH=str(root / "vocab.npy"),
         COPHY_PRIOR_STORE=str(root / "priors"),
         COPHY_CPU="1",
@@ -420,7 +414,7 @@ def _default_trainer_on_cpu(export, agent: str, experiment: str, *extra: str):
     res = _run(
         [
             sys.executable,
-            str(_navsim_root() / "navsim" / "planning" / "script" / "run_training.py"),
+            str(navsim_devkit_root() / "navsim" / "planning" / "script" / "run_training.py"),
             f"agent={agent}",
             "train_test_split=synthetic_trainval",
             f"experiment_name={experiment}",
@@ -490,7 +484,7 @@ def test_pdm_score_of_our_agent_and_of_the_logged_human(export, checkpoint):
     _run(
         [
             sys.executable,
-            str(_navsim_root() / "navsim" / "planning" / "script" / scorer),
+            str(navsim_devkit_root() / "navsim" / "planning" / "script" / scorer),
             "agent=human_agent",
             "train_test_split=synthetic_test",
             f"metric_cache_path={export['root'] / 'exp' / cache}",
@@ -588,7 +582,7 @@ def test_two_stage_split_run_pdm_score_and_the_submission_pickle(export, checkpo
     cophy = _two_stage_rows(export, "two_stage_cophy")
     assert 0.0 <= float(cophy["extended_pdm_score_combined"]["score"]) <= 1.0
     # the logged human: the expert in the first stage, the expert's run from each follow-up's state in the second
-    script = _navsim_root() / "navsim" / "planning" / "script"
+    script = navsim_devkit_root() / "navsim" / "planning" / "script"
     common = ["train_test_split=synthetic_two_stage", f"metric_cache_path={cache}", "worker=sequential"]
     _run([sys.executable, str(script / "run_pdm_score.py"), "agent=human_agent", "experiment_name=two_stage_human"]
          + common, export["env"])  # fmt: skip
