@@ -71,6 +71,9 @@ TINY_SIZE: Dict[str, object] = dict(
     score_channels=32,
     cognitive_proj_dim=64,
     num_prototypes=64,
+    # the world model's shortlist: 16 of the 64 candidates, 8 random ones beside them in training
+    wm_candidates=16,
+    wm_explore=8,
     lr=2e-3,
     max_epochs=8,
     warmup_epochs=0.5,
@@ -100,6 +103,13 @@ CPU_METHOD: Dict[str, object] = dict(
     # (docs/results.md, "Commands")
     w_cmd=0.5,
 )
+
+
+# The paper preset's cost choice (issue "CoPhy at TransFuser's cost"): the world model rolls out the pre-score's
+# best 32 of the 256 candidates (16 random ones beside them in training), not every one.  Not in the paper
+# (``wm_candidates: 0`` is): the rollout of all 256 was 72 % of an inference and 4.1-4.4x the TransFuser-style
+# planner's time (docs/benchmarks.md); its quality was checked at the tiny size (docs/results.md).
+PAPER_COST: Dict[str, object] = dict(wm_candidates=32, wm_explore=16)
 
 
 def method_values(method: str) -> Dict[str, object]:
@@ -146,9 +156,10 @@ class CoPhyConfig(
 
     @classmethod
     def paper(cls, method: str = "paper", **overrides) -> CoPhyConfig:
-        """The paper's settings: ResNet-34 branches, N=256, K=2, lr 5e-5, 30 epochs (CLIP text: set text_encoder).
-        ``method``: "paper" (the paper's planner) or "cpu" (with our additions, ``CPU_METHOD``)."""
-        return cls(**{**method_values(method), **overrides})
+        """The paper's settings: ResNet-34 branches, N=256, K=2, lr 5e-5, 30 epochs (CLIP text: set text_encoder),
+        with the world model on a shortlist of 32 (``PAPER_COST``; ``wm_candidates=0`` rolls out all 256, as the
+        paper does).  ``method``: "paper" (the paper's planner) or "cpu" (with our additions, ``CPU_METHOD``)."""
+        return cls(**{**PAPER_COST, **method_values(method), **overrides})
 
     @classmethod
     def tiny(cls, method: str = "cpu", **overrides) -> CoPhyConfig:
@@ -180,6 +191,11 @@ class CoPhyConfig(
 
     def replace(self, **changes) -> CoPhyConfig:
         return dataclasses.replace(self, **changes)
+
+    def with_shortlist(self, wm_candidates: int) -> CoPhyConfig:
+        """This config with the world model's shortlist of ``wm_candidates``; 0 rolls out every candidate (the
+        paper) and drops ``wm_explore``, which needs a shortlist."""
+        return self.replace(wm_candidates=wm_candidates, wm_explore=self.wm_explore if wm_candidates else 0)
 
 
 @dataclass

@@ -125,7 +125,7 @@ def planners(preset: str, shortlists) -> Dict[str, torch.nn.Module]:
     cfg = CoPhyConfig.preset(preset)
     out = {"TransFuser-style baseline": TransFuserStyleAgent(cfg).model.eval()}
     for r in shortlists:
-        variant = cfg.replace(wm_candidates=r)
+        variant = cfg.with_shortlist(r)
         name = f"CoPhy, all {cfg.num_prototypes} rolled out" if r == 0 else f"CoPhy, shortlist of {r}"
         out[name] = CoPhyModel(variant, random_prototypes(variant)).eval()
     return out

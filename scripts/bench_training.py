@@ -233,7 +233,7 @@ def bench_compare(preset: str, batches, threads_list, shortlists, repeats: int) 
     agents = {"TransFuser-style baseline": TransFuserStyleAgent(cfg).train()}
     for r in shortlists:
         name = f"CoPhy, all {cfg.num_prototypes} rolled out" if r == 0 else f"CoPhy, shortlist of {r}"
-        agents[name] = make_agent(cfg.replace(wm_candidates=r)).train()
+        agents[name] = make_agent(cfg.with_shortlist(r)).train()
     optimizers = {name: a.get_optimizers()["optimizer"] for name, a in agents.items()}
     cells = [(b, t) for b in batches for t in threads_list]
     rows = {name: [] for name in agents}
@@ -263,7 +263,7 @@ def bench_compare(preset: str, batches, threads_list, shortlists, repeats: int) 
 def memory_child(preset: str, b: int, threads: int, shortlist: int = 0) -> None:
     """Run in a fresh process: peak RSS after setup and after one IL step (printed as one line)."""
     torch.set_num_threads(threads)
-    cfg = CoPhyConfig.preset(preset, wm_candidates=shortlist)
+    cfg = CoPhyConfig.preset(preset).with_shortlist(shortlist)
     agent = make_agent(cfg).train()
     optimizer = agent.get_optimizers()["optimizer"]
     features, targets = random_features(cfg, b), random_targets(cfg, b)

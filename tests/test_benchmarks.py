@@ -43,8 +43,8 @@ def test_latency_stages_reproduce_plan(cfg):
     torch.testing.assert_close(st["s_phy_logits"], plan["s_phy_logits"])
     torch.testing.assert_close(st["s_co"], plan["s_co"])
     assert set(times) >= {"encoder", "world model", "physical score"}
-    assert ("pre-score" in times) == (cfg.wm_candidates > 0)
-    assert st["maps"].shape[1] == (cfg.wm_candidates or cfg.num_prototypes)  # only the shortlist is rolled out
+    assert ("pre-score" in times) == (cfg.shortlist_size > 0)
+    assert st["maps"].shape[1] == (cfg.shortlist_size or cfg.num_prototypes)  # only the shortlist is rolled out
     assert all(t > 0 for t in times.values())
     # the tiny preset's decoder skip and safety check are timed, and the current map is the plan's
     assert ("decoder LiDAR skip" in times) == cfg.decoder_lidar_skip

@@ -8,7 +8,7 @@ import torch
 
 from cophy_agent.agent import CoPhyAgent
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.eval.shortlist import shortlist_recall
+from cophy_agent.eval.shortlist import full_rollout, shortlist_recall
 from cophy_agent.losses import il_losses, nearest_prototype
 from cophy_agent.model.selection import shortlist, shortlisted_only
 
@@ -28,13 +28,18 @@ def test_the_shortlist_holds_the_kept_candidates_then_the_best_pre_scores():
     assert torch.equal(shortlisted_only(s_co, None), s_co)
 
 
-def test_wm_candidates_is_checked_against_n_and_the_safety_check():
+def test_wm_candidates_is_checked_and_at_least_n_rolls_out_every_candidate():
     with pytest.raises(ValueError, match="wm_candidates must be 0"):
-        CoPhyConfig.tiny(wm_candidates=65)
+        CoPhyConfig.tiny(wm_candidates=-1)
+    assert CoPhyConfig.tiny().shortlist_size == 16 and CoPhyConfig.paper().shortlist_size == 32  # the presets'
+    small_world = CoPhyConfig.tiny(num_prototypes=16)  # a vocabulary no larger than the shortlist: every one
+    assert small_world.wm_candidates == 16 and small_world.shortlist_size == 0
+    assert CoPhyConfig.tiny(num_prototypes=17).shortlist_size == 16
+    assert CoPhyConfig.paper().with_shortlist(0).wm_explore == 0  # the paper's rollout of all N, no exploration
     with pytest.raises(ValueError, match="under safety_top_k=8"):
         CoPhyConfig.tiny(wm_candidates=4, safety_top_k=8)
     with pytest.raises(ValueError, match="wm_candidates is 0"):
-        CoPhyConfig.tiny(wm_explore=4)
+        CoPhyConfig.tiny(wm_candidates=0, wm_explore=4)
 
 
 @pytest.fixture(scope="module")
@@ -132,11 +137,12 @@ def test_a_shortlist_of_all_n_gives_the_full_rollouts_scores(batch):
     torch.manual_seed(0)
     cfg = small_config(vocab_path=batch["vocab"], safety_top_k=3)
     full = CoPhyAgent(cfg).eval()
-    listed = CoPhyAgent(cfg.replace(wm_candidates=N)).eval()
+    assert full.model.pre_score is None  # wm_candidates >= N: every candidate rolled out, no pre-score
+    listed = CoPhyAgent(cfg.replace(wm_candidates=R)).eval()
     missing, unexpected = listed.load_state_dict(full.state_dict(), strict=False)
     assert not unexpected and missing and all(k.startswith("model.pre_score.") for k in missing)
     features = {k: v[:4] for k, v in batch["features"].items()}
-    with torch.no_grad():
+    with torch.no_grad(), full_rollout(listed.model):  # the shortlist widened to all N
         a, b = full(features), listed(features)
     assert not torch.equal(b["rolled"], torch.arange(N).expand(4, N))  # a permutation, not the identity
     torch.testing.assert_close(a["s_phy"], b["s_phy"], atol=1e-6, rtol=1e-5)
@@ -153,8 +159,5 @@ def test_shortlist_recall_compares_the_choice_with_the_full_rollouts(shortlisted
     report = shortlist_recall(agent, pairs, batch_size=2)
     assert report["scenes"] == 4 and 0.0 <= report["agreement"] <= report["recall"] <= 1.0
     assert agent.config.wm_candidates == R  # restored after the full rollout
-    full = CoPhyAgent(agent.config.replace(wm_candidates=N)).eval()  # a shortlist of all N: the same choice
-    full.load_state_dict(agent.state_dict())
-    assert shortlist_recall(full, pairs)["agreement"] == 1.0
     with pytest.raises(ValueError, match="needs a model with a shortlist"):
-        shortlist_recall(CoPhyAgent(small_config(vocab_path=batch["vocab"])), pairs)
+        shortlist_recall(CoPhyAgent(small_config(vocab_path=batch["vocab"])), pairs)  # wm_candidates 16 of N = 16

@@ -32,8 +32,11 @@ def shortlist_recall(agent, dataset, batch_size: int = 8) -> Dict:
     """Recall and agreement of the shortlisted choice with the full rollout's over ``dataset`` (features, targets)
     pairs, and the mean final-pose-averaged L2 (m) of both choices.  Needs ``wm_candidates`` > 0."""
     cfg = agent.config
-    if cfg.wm_candidates <= 0:
-        raise ValueError("shortlist_recall needs a model with a shortlist: wm_candidates > 0 (0 rolls out all N)")
+    if cfg.shortlist_size <= 0:
+        raise ValueError(
+            "shortlist_recall needs a model with a shortlist: 0 < wm_candidates < num_prototypes (else every "
+            "candidate is rolled out)"
+        )
     agent.eval()
     model = agent.model
     device = next(agent.parameters()).device

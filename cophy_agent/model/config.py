@@ -79,16 +79,24 @@ class PlannerFields:
     safety_collision_threshold: float = 0.5
     safety_offroad_threshold: float = 0.5
     decode_imagined: bool = True  # decode the selected candidate's imagined maps at inference
-    # foresight on a shortlist: a light pre-score on e_0, the status token and the pooled B0 (trained by L_pre to
-    # the physical score's target) keeps this many candidates, and only they are rolled out by the world model and
+    # foresight on a shortlist: a light pre-score on e_0, the status token and B0 (trained by L_pre to the physical
+    # score's target) keeps the best wm_candidates candidates, and only they are rolled out by the world model and
     # scored by s_phy (the others get s_phy = 0); the expert-nearest prototype in training and a command's
-    # command_top_k matches are always kept besides.  0: every candidate (the paper).  The world model is most of
-    # the paper preset's cost (docs/benchmarks.md); its recall is measured in docs/results.md
+    # command_top_k matches are always kept besides.  At most: wm_candidates >= num_prototypes (a small world's
+    # vocabulary) rolls out every candidate, without a pre-score (``shortlist_size``).  0: every candidate (the
+    # paper).  The world model is most of the paper preset's cost (docs/benchmarks.md); the presets' 16 of 64 and
+    # 32 of 256, the recall and the quality are measured in docs/results.md
     wm_candidates: int = 0
     # training only, with a shortlist: this many random candidates join it (beside the expert-nearest prototype), so
     # that the world model and s_phy also learn the candidates the pre-score ranks low, which a command can still
-    # pick (its matches are rolled out at inference).  0: the shortlist alone
+    # pick (its matches are rolled out at inference).  0: the shortlist alone; without a shortlist it has no effect
     wm_explore: int = 0
+
+    @property
+    def shortlist_size(self) -> int:
+        """R, the candidates the world model rolls out on the pre-score's shortlist; 0 when it rolls out every
+        candidate (``wm_candidates`` 0, or at least ``num_prototypes``)."""
+        return self.wm_candidates if 0 < self.wm_candidates < self.num_prototypes else 0
 
     @property
     def decoder_stage_rows(self) -> Tuple[int, ...]:
@@ -140,19 +148,18 @@ class PlannerFields:
         for name in ("safety_collision_threshold", "safety_offroad_threshold"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in (0, 1] (a soft score's threshold), got {getattr(self, name)}")
-        if not 0 <= self.wm_candidates <= self.num_prototypes:
+        if self.wm_candidates < 0:
             raise ValueError(
-                f"wm_candidates must be 0 (every candidate) or at most num_prototypes={self.num_prototypes}, got "
-                f"{self.wm_candidates}"
+                f"wm_candidates must be 0 (every candidate) or the shortlist's size R > 0, got {self.wm_candidates}"
             )
         if self.wm_explore and not self.wm_candidates:
             raise ValueError(
                 f"wm_explore={self.wm_explore} adds random candidates to the world model's shortlist, but "
                 "wm_candidates is 0 (every candidate is rolled out): set wm_candidates or wm_explore=0"
             )
-        if not 0 <= self.wm_explore <= self.num_prototypes:
-            raise ValueError(f"wm_explore must be in 0..num_prototypes={self.num_prototypes}, got {self.wm_explore}")
-        if 0 < self.wm_candidates < self.safety_top_k:
+        if self.wm_explore < 0:
+            raise ValueError(f"wm_explore must be >= 0, got {self.wm_explore}")
+        if 0 < self.shortlist_size < self.safety_top_k:
             raise ValueError(
                 f"wm_candidates={self.wm_candidates} is under safety_top_k={self.safety_top_k}: the safety check "
                 "walks the shortlist's first safety_top_k candidates; raise wm_candidates or lower safety_top_k"

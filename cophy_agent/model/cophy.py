@@ -57,7 +57,7 @@ class CoPhyModel(nn.Module):
         self.decoder = SpatialDecoder(cfg)
         self.physical_head = PhysicalScoreHead(cfg)
         self.cognitive_scorer = CognitiveScorer(cfg)
-        self.pre_score = PreScoreHead(cfg) if cfg.wm_candidates > 0 else None
+        self.pre_score = PreScoreHead(cfg) if cfg.shortlist_size > 0 else None
         self.agent_detector = AgentDetector(cfg) if cfg.agent_forecast else None
         self.register_buffer("prototypes", prototypes.detach().float().clone())
 
