@@ -285,7 +285,9 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
 
             self._grpo = GRPOTrainer(self._config)
         encoded = {**predictions, "velocity": status_velocity(features["status_feature"]).to(prior)}  # fp32
-        loss, terms = self._grpo.loss(self.model, encoded, plan, losses["loss"], cond, prior, training=self.training)
+        loss, terms = self._grpo.loss(
+            self.model, encoded, plan, losses["loss"], cond, prior, training=self.training, targets=targets
+        )
         self.last_loss_terms.update(terms)
         return loss
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -230,3 +231,48 @@ def test_raster_score_uses_the_paper_weights_whatever_the_run_trained_on():
     scoring = scoring_config(cognitive_only)
     assert (scoring.r_w_nc, scoring.r_w_dac, scoring.r_w_ep, scoring.r_w_ttc, scoring.r_w_comf) == (1, 1, 0.4, 0.4, 0.2)
     assert scoring.lr == cognitive_only.lr and scoring.num_prototypes == cognitive_only.num_prototypes
+
+
+def test_log_rewards_score_the_group_on_the_targets_ground_truth_maps(batch, tmp_path):
+    """rl_reward_maps: log: the group's R_phy is the ground-truth-map reward of each sample, and the RL step needs
+    the batch's targets for it."""
+    from cophy_agent.data.features import status_velocity
+    from cophy_agent.rl.rewards import ground_truth_rewards
+
+    il_cfg = small_config(vocab_path=batch["vocab"])
+    il = CoPhyAgent(il_cfg)
+    ckpt = str(tmp_path / "il.ckpt")
+    torch.save({"state_dict": {f"agent.{k}": v for k, v in il.state_dict().items()}}, ckpt)
+    cfg = il_cfg.replace(stage="rl", rl_init_checkpoint=ckpt, vocab_path="", rl_group_size=4, rl_reward_maps="log")
+    agent = CoPhyAgent(cfg)
+    predictions = agent.forward(batch["features"])
+    prior = batch["targets"]["cognitive_prior"].float()
+    encoded = {**predictions, "velocity": status_velocity(batch["features"]["status_feature"])}
+    plan = agent.model.plan(predictions, prior)
+    group = GRPOTrainer(cfg).rollout(agent.model, encoded, plan, prior, prior, batch["targets"])
+    truth = ground_truth_rewards(group["samples"], batch["targets"], encoded["velocity"], cfg)
+    torch.testing.assert_close(group["rewards"]["phy"], truth["phy"])
+    assert group["rewards"]["phy"].std(dim=1).sum() > 0  # the samples differ on the logged maps
+    with pytest.raises(KeyError, match="rl_reward_maps: log"):
+        GRPOTrainer(cfg).rollout(agent.model, encoded, plan, prior, prior)
+    loss = agent.compute_loss(batch["features"], batch["targets"], agent.forward(batch["features"]))
+    assert torch.isfinite(loss)
+    with pytest.raises(ValueError, match="rl_reward_maps must be"):
+        small_config(rl_reward_maps="gt")
+
+
+def test_group_stats_say_whether_the_imagined_advantages_point_up_in_ground_truth():
+    from cophy_agent.eval.rewards_eval import _group_stats
+
+    truth = np.array([[0.0, 1.0, 2.0, 3.0], [3.0, 1.0, 0.0, 2.0]])
+    same = _group_stats(truth * 2.0 + 1.0, truth)  # a monotone imagined reward: the same ranking
+    assert same["spearman"] == pytest.approx(1.0) and same["same_best"] == 1.0
+    assert (
+        same["gt_gain_imagined"] == pytest.approx(same["gt_gain_ground_truth"], rel=1e-3)
+        and same["gt_gain_imagined"] > 0
+    )
+    reversed_ = _group_stats(-truth, truth)
+    assert reversed_["spearman"] == pytest.approx(-1.0) and reversed_["same_best"] == 0.0
+    assert reversed_["gt_gain_imagined"] == pytest.approx(-same["gt_gain_imagined"], rel=1e-3)
+    flat = _group_stats(np.ones_like(truth), truth)  # an imagined reward that does not vary says nothing
+    assert flat["groups_varying"] == 0 and flat["gt_gain_imagined"] == 0.0

@@ -19,7 +19,7 @@ from tqdm import tqdm
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.features import status_velocity
 from cophy_agent.rl.grpo import imagined_rewards
-from cophy_agent.rl.rewards import COMPONENTS, ground_truth_rewards
+from cophy_agent.rl.rewards import COMPONENTS, ground_truth_rewards, total_reward
 
 REWARD_KEYS = COMPONENTS + ("phy", "pdms")
 
@@ -119,3 +119,71 @@ def reward_agreement(
         "imagined_dac_rate": float(im["dac"].mean()),
         "trajectories": int(len(gt["phy"])),
     }
+
+
+def _group_stats(imagined: np.ndarray, truth: np.ndarray) -> Dict[str, float]:
+    """Rewards of G samples per group (M, G), imagined and ground truth -> the mean within-group Spearman (groups
+    where both vary), how often both rank the same sample best, and the ground-truth reward gained by following
+    the imagined advantages: mean over groups of mean_i A_i (R_i^gt - mean R^gt), with A the group-normalised
+    imagined reward (GRPO's direction, in ground-truth reward units; > 0: it points up)."""
+    varies = (imagined.std(axis=1) > 0) & (truth.std(axis=1) > 0)
+    rho = [_pearson(_ranks(a), _ranks(b)) for a, b in zip(imagined[varies], truth[varies])]
+    adv = (imagined - imagined.mean(axis=1, keepdims=True)) / (imagined.std(axis=1, keepdims=True) + 1e-4)
+    centred = truth - truth.mean(axis=1, keepdims=True)
+    ideal = (truth - truth.mean(axis=1, keepdims=True)) / (truth.std(axis=1, keepdims=True) + 1e-4)
+    return {
+        "spearman": float(np.mean(rho)) if rho else float("nan"),
+        "groups_varying": int(varies.sum()),
+        "same_best": float((imagined.argmax(axis=1) == truth.argmax(axis=1))[varies].mean()) if varies.any() else 0.0,
+        "gt_gain_imagined": float((adv * centred).mean()),
+        "gt_gain_ground_truth": float((ideal * centred).mean()),  # the same with A from the ground truth: its best
+    }
+
+
+@torch.no_grad()
+def group_agreement(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, seed: int = 0) -> Dict[str, object]:
+    """Does the GRPO signal point where the ground truth does?  Per scene a group of ``rl_group_size`` samples is
+    drawn as the RL stage draws them (the selected candidate's mean, the policy's std set to ``rl_cfg``'s
+    ``rl_init_std``), each scored on its imagined maps and on the ground-truth maps; per reward term (and R_phy)
+    ``_group_stats`` of imagined vs ground truth, plus the term's mean within-group std on both; ``reward`` is
+    GRPO's R = R_phy + R_co (R_co, the same function of the trajectory on both sides).  The policy's std is
+    restored after."""
+    agent.eval()
+    cfg, model = scoring_config(agent.config), agent.model
+    policy = model.refiner.policy
+    saved = policy.raw_log_std.detach().clone()
+    policy.reset_std(rl_cfg)
+    device = next(agent.parameters()).device
+    gen = torch.Generator().manual_seed(seed)
+    keys = COMPONENTS + ("phy", "reward")
+    imagined: Dict[str, list] = {k: [] for k in keys}
+    truth: Dict[str, list] = {k: [] for k in keys}
+    try:
+        for features, targets in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+            features, targets = to_device(features, device), to_device(targets, device)
+            out = model(features, decode_imagined=False)
+            rows = torch.arange(out["selected_index"].shape[0], device=device)
+            mean = out["candidates"][rows, out["selected_index"]]  # (B, T, 3)
+            samples = policy.sample(mean, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
+            c = out["cognitive_vector"]
+            encoded = {**out, "velocity": status_velocity(features["status_feature"])}
+            im = imagined_rewards(model, encoded, c, c, samples, cfg)
+            gt = ground_truth_rewards(samples, targets, encoded["velocity"], cfg)
+            gt["reward"] = total_reward(gt, im["co"], cfg)
+            for k in keys:
+                imagined[k].append(im[k].float().cpu().numpy())
+                truth[k].append(gt[k].float().cpu().numpy())
+    finally:
+        policy.raw_log_std.copy_(saved)
+    result = {}
+    for k in keys:
+        a, b = np.concatenate(imagined[k]), np.concatenate(truth[k])  # (M, G)
+        result[k] = {
+            **_group_stats(a, b),
+            "std_imagined": float(a.std(axis=1).mean()),
+            "std_ground_truth": float(b.std(axis=1).mean()),
+            "mean_imagined": float(a.mean()),
+            "mean_ground_truth": float(b.mean()),
+        }
+    result["groups"] = int(len(np.concatenate(truth["phy"])))
+    return result

@@ -65,12 +65,21 @@ class GRPOFields:
     rl_log_std_min: float = -8.0  # log-std bounds (applied with a smooth tanh squash)
     rl_log_std_max: float = 0.5
     rl_learn_std: bool = True  # False: the std stays at rl_init_std
+    # the maps the group's rewards are read on: "imagined" (the paper: the frozen world model's rollout of each
+    # sample, decoded) | "log" (the training sample's ground-truth maps now and at t_1..t_K, the other agents as
+    # the log replays them, which is what NAVSIM's scorers do; the world model then only scores at selection)
+    rl_reward_maps: str = "imagined"
     rl_lr: float = 1e-5  # paper
     rl_max_epochs: int = 10  # paper
 
     def _check_grpo(self) -> None:
         if self.stage not in ("il", "rl"):
             raise ValueError(f"stage must be 'il' or 'rl', got {self.stage!r}")
+        if self.rl_reward_maps not in ("imagined", "log"):
+            raise ValueError(
+                f"rl_reward_maps must be 'imagined' (the world model's maps, the paper) or 'log' (the sample's "
+                f"ground-truth maps), got {self.rl_reward_maps!r}"
+            )
         if self.rl_noise not in ("acceleration", "white"):
             raise ValueError(f"rl_noise must be 'acceleration' or 'white', got {self.rl_noise!r}")
         if self.rl_group_size < 2:

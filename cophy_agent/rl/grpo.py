@@ -4,7 +4,8 @@ One training step (``GRPOTrainer.loss``), with everything but the refiner frozen
 
 1. rollout with the current (= old) policy, no gradients: refine the prototypes, pick the candidate that
    hierarchical selection chooses, sample G trajectories around it from the Gaussian policy, roll each out
-   with the frozen WM, decode the imagined maps, score R = R_phy + R_co, normalise per group into advantages;
+   with the frozen WM, decode the imagined maps, score R = R_phy + R_co, normalise per group into advantages
+   (``rl_reward_maps: log``: R_phy on the sample's ground-truth maps instead of the imagined ones);
 2. push the group into a FIFO of the last E groups: each batch's samples enter E consecutive updates with
    their old log-probabilities frozen at sampling time (PPO's E epochs per batch, expressed so that every
    optimiser step is one Lightning step and NAVSIM's own ``AgentLightningModule`` can run the stage);
@@ -26,7 +27,13 @@ import torch
 import torch.nn.functional as F
 
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.rl.rewards import COMPONENTS, cognitive_reward, physical_rewards, total_reward
+from cophy_agent.rl.rewards import (
+    COMPONENTS,
+    cognitive_reward,
+    ground_truth_rewards,
+    physical_rewards,
+    total_reward,
+)
 
 
 def group_advantages(rewards: torch.Tensor, eps: float) -> torch.Tensor:
@@ -82,6 +89,16 @@ def rewards_from_states(model, encoded: Dict, wm_states, traj: torch.Tensor, co_
 
 
 @torch.no_grad()
+def log_rewards(model, encoded: Dict, targets: Dict, co_cond: torch.Tensor, traj: torch.Tensor, cfg) -> Dict:
+    """Score trajectories (B, S, T, 3) on the ground-truth maps of ``targets`` (``rl_reward_maps: log``): the
+    reward components (B, S), ``co`` and the total ``reward``, fp32."""
+    out = ground_truth_rewards(traj.float(), targets, encoded["velocity"].float(), cfg)
+    out["co"] = cognitive_reward(model.cognitive_scorer, traj.float(), co_cond)
+    out["reward"] = total_reward(out, out["co"], cfg)
+    return out
+
+
+@torch.no_grad()
 def imagined_rewards(model, encoded: Dict, cond: torch.Tensor, co_cond: torch.Tensor, traj: torch.Tensor, cfg):
     """Roll trajectories (B, S, T, 3) out with the frozen WM (seeing C = ``cond``) and score them on the
     imagined maps (``rewards_from_states``)."""
@@ -100,21 +117,40 @@ class GRPOTrainer:
             self.generator = torch.Generator().manual_seed(seed)
 
     @torch.no_grad()
-    def rollout(self, model, encoded: Dict, plan: Dict, cond: torch.Tensor, co_cond: torch.Tensor) -> Dict:
-        """Sample a group of G trajectories per scene from the current policy and score them.
+    def rollout(
+        self,
+        model,
+        encoded: Dict,
+        plan: Dict,
+        cond: torch.Tensor,
+        co_cond: torch.Tensor,
+        targets: Optional[Dict] = None,
+    ) -> Dict:
+        """Sample a group of G trajectories per scene from the current policy and score them (on the imagined
+        maps, or with ``rl_reward_maps: log`` on the ground-truth maps of ``targets``).
 
         ``plan`` is this step's plan (computed with the current parameters, so its values are the old
-        policy's); the selected candidate's own imagined reward is scored beside the samples for logging."""
+        policy's); the selected candidate's own reward is scored beside the samples for logging."""
         cfg = self.cfg
         index = model.selection_order(plan).detach().argmax(dim=1)  # (B,): psi, then s_phy, inside any shortlist
         rows = torch.arange(index.shape[0], device=index.device)
         mean = plan["candidates"].detach()[rows, index]  # (B, T, 3)
         policy = model.refiner.policy
         samples = policy.sample(mean, cfg.rl_group_size, generator=self._generator_for(mean.device))
-        rewards = imagined_rewards(model, encoded, cond, co_cond, samples, cfg)
-        # the selected candidate was already rolled out by the plan: decode its states instead of a second rollout
-        mean_states = plan["wm_states"].detach()[rows, model.slots(plan, index)][:, None]  # (B, 1, K, L, d)
-        mean_reward = rewards_from_states(model, encoded, mean_states, mean[:, None], co_cond, cfg)["reward"][:, 0]
+        if cfg.rl_reward_maps == "log":
+            if targets is None or "future_bev_semantic_maps" not in targets:
+                raise KeyError(
+                    "rl_reward_maps: log reads the ground-truth maps of the targets ('bev_semantic_map', "
+                    "'future_bev_semantic_maps'): pass the batch's targets (CoPhyAgent.compute_loss does)"
+                )
+            rewards = log_rewards(model, encoded, targets, co_cond, samples, cfg)
+            mean_reward = log_rewards(model, encoded, targets, co_cond, mean[:, None], cfg)["reward"][:, 0]
+        else:
+            rewards = imagined_rewards(model, encoded, cond, co_cond, samples, cfg)
+            # the selected candidate was already rolled out by the plan: decode its states, not a second rollout
+            mean_states = plan["wm_states"].detach()[rows, model.slots(plan, index)][:, None]  # (B, 1, K, L, d)
+            mean_reward = rewards_from_states(model, encoded, mean_states, mean[:, None], co_cond, cfg)["reward"]
+            mean_reward = mean_reward[:, 0]
         return {
             "memory": {k: encoded[k].detach() for k in ("bev_tokens", "status_token", "ego_status")},
             "cond": cond.detach(),
@@ -136,10 +172,21 @@ class GRPOTrainer:
         rows = torch.arange(group["index"].shape[0], device=group["index"].device)
         return candidates[rows, group["index"]]
 
-    def loss(self, model, encoded: Dict, plan: Dict, il_loss: torch.Tensor, cond, co_cond, training: bool = True):
-        """The GRPO loss on a batch; ``plan`` is the current batch's plan with gradients (also used by L_IL)."""
+    def loss(
+        self,
+        model,
+        encoded: Dict,
+        plan: Dict,
+        il_loss: torch.Tensor,
+        cond,
+        co_cond,
+        training: bool = True,
+        targets: Optional[Dict] = None,
+    ):
+        """The GRPO loss on a batch; ``plan`` is the current batch's plan with gradients (also used by L_IL);
+        ``targets``: the batch's, read with ``rl_reward_maps: log``."""
         cfg = self.cfg
-        group = self.rollout(model, encoded, plan, cond, co_cond)
+        group = self.rollout(model, encoded, plan, cond, co_cond, targets)
         groups = list(self.buffer)[-(cfg.rl_epochs_per_batch - 1) :] if cfg.rl_epochs_per_batch > 1 else []
         if training:
             self.buffer.append(group)
