@@ -8,7 +8,8 @@ worlds (``cophy synth --out W --scenes 500 --seed S --split-fractions 0.8,0.1,0.
     python scripts/measure_foresight.py W RUN --set agent_forecast=false   # its control
 
 ``--set`` takes YAML values as ``cophy train --set`` does; ``--eval-only`` measures RUN's finished checkpoint
-again (e.g. after a change of the evaluation).  Writes RUN/result.json and prints a summary.
+again (e.g. after a change of the evaluation; ``--set`` then changes inference settings of the trained model, such
+as ``command_min_gap=5``, and ``--out`` names another result file).  Writes RUN/result.json and prints a summary.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--eval-only", action="store_true", help="measure RUN's finished checkpoint, do not train")
     p.add_argument("--no-intent", action="store_true", help="skip the intent commands' report")
+    p.add_argument("--out", default="result.json", help="the result file's name inside RUN")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = CoPhyConfig.tiny(max_epochs=args.epochs, **parse_overrides(args.set))
@@ -51,6 +53,9 @@ def main(argv=None) -> int:
     prepared = prepare(data, cfg, ["train", "val", "test"], progress=False)
     if args.eval_only:
         agent = load_trained_agent(os.path.join(args.run, "checkpoints", "last.ckpt"))
+        if args.set:  # inference settings (selection, commands) on the trained weights
+            agent._config = agent.config.replace(**parse_overrides(args.set))
+            agent.model.cfg = agent._config
         info = {"epochs": None, "train_seconds": None}
     else:
         info = train_planner("cophy", data, cfg, args.run, prepared, progress=False)
@@ -68,7 +73,8 @@ def main(argv=None) -> int:
         result["shortlist"] = shortlist_recall(agent, test_set)
     if not args.no_intent:
         result["intent"] = command_report(agent, test_set, data.loader("test"))
-    atomic_write_text(os.path.join(args.run, "result.json"), json.dumps(result, indent=1, default=str))
+    result["settings"] = parse_overrides(args.set)
+    atomic_write_text(os.path.join(args.run, args.out), json.dumps(result, indent=1, default=str))
     proxy = metrics["proxy"]
     print(f"epochs {result['epochs']} of {cfg.max_epochs}, {result['train_seconds']} s of training")
     print(

@@ -143,3 +143,38 @@ def test_a_checkpoint_config_with_the_retired_command_switch_loads_at_its_surviv
     assert config_from_dict({"command_conditioning": "all", "w_cmd": 0.5}).w_cmd == 0.5
     with pytest.raises(ValueError, match="'command_conditioning' was removed .* only command_conditioning='all'"):
         config_from_dict({"command_conditioning": "score"})
+
+
+def test_command_min_gap_declines_a_command_that_closes_in_on_an_imagined_agent(commanded):
+    """command_min_gap: a command's candidate must stay at least as far from the imagined agents as the plain
+    choice (or the gap); one that comes closer is not taken, and with all closer the command is declined."""
+    agent, features = commanded
+    model = agent.model
+    model.cfg = agent.config.replace(command_min_gap=5.0)
+    real = model.imagined_scores
+    k = model.cfg.safety_top_k
+
+    def scores(encoded, plan, index, gaps=False):  # all imagined safe; the plain order's at 8 m from an agent
+        collision = torch.zeros(index.shape)
+        d_min = torch.full(index.shape, 8.0)
+        d_min[:, k:] = 2.0  # every command candidate 2 m from an agent
+        return (collision, torch.zeros_like(collision)) + ((d_min,) if gaps else ())
+
+    model.imagined_scores = scores
+    try:
+        with torch.no_grad():
+            out = agent(features, command="speed up")
+    finally:
+        model.imagined_scores = real
+        model.cfg = agent.config
+    assert out["command_declined"].all()
+    d_min = torch.tensor([[8.0, 3.0, 9.0, 4.0, 6.0, 1.0]])  # k = 2 plain, then 4 of the command's
+    gap = model.cfg.replace(command_min_gap=5.0)
+    model.cfg = gap
+    try:  # floor min(d_min of the plain choice (place 0: 8 m), 5 m) = 5 m
+        assert model.gap_check(d_min, 2, torch.tensor([[0]])).tolist() == [[True, False, True, False]]
+        assert model.gap_check(d_min, 2, torch.tensor([[1]])).tolist() == [[True, True, True, False]]  # floor 3 m
+    finally:
+        model.cfg = agent.config
+    with pytest.raises(ValueError, match="command_min_gap"):
+        CoPhyConfig(command_min_gap=-1.0)
