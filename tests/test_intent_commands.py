@@ -145,36 +145,30 @@ def test_a_checkpoint_config_with_the_retired_command_switch_loads_at_its_surviv
         config_from_dict({"command_conditioning": "score"})
 
 
-def test_command_min_gap_declines_a_command_that_closes_in_on_an_imagined_agent(commanded):
-    """command_min_gap: a command's candidate must stay at least as far from the imagined agents as the plain
-    choice (or the gap); one that comes closer is not taken, and with all closer the command is declined."""
+def test_a_command_may_not_leave_the_imagined_window_further_than_the_plain_choice(commanded):
+    """command_in_view: beyond the BEV window (32 m ahead) nothing is imagined; a command's candidate that drives
+    further out of it than the plain choice is not taken (here every one: the command is declined)."""
+    from cophy_agent.rl.rewards import beyond_view
+
     agent, features = commanded
+    cfg = agent.config
+    straight = torch.zeros(1, 2, cfg.num_poses, 3)
+    straight[0, 0, :, 0] = torch.linspace(1.0, 20.0, cfg.num_poses)  # ends 20 m ahead: in view
+    straight[0, 1, :, 0] = torch.linspace(2.0, 40.0, cfg.num_poses)  # ends 40 m ahead: its box out by ~11 m
+    out = beyond_view(straight, cfg)[0]
+    front = cfg.ego_rear_axle_to_center + cfg.ego_length / 2
+    assert out[0] == 0.0 and out[1].item() == pytest.approx(40.0 + front - 32.0, abs=cfg.bev_pixel_size)
     model = agent.model
-    model.cfg = agent.config.replace(command_min_gap=5.0)
-    real = model.imagined_scores
-    k = model.cfg.safety_top_k
-
-    def scores(encoded, plan, index, gaps=False):  # all imagined safe; the plain order's at 8 m from an agent
-        collision = torch.zeros(index.shape)
-        d_min = torch.full(index.shape, 8.0)
-        d_min[:, k:] = 2.0  # every command candidate 2 m from an agent
-        return (collision, torch.zeros_like(collision)) + ((d_min,) if gaps else ())
-
-    model.imagined_scores = scores
-    try:
-        with torch.no_grad():
-            out = agent(features, command="speed up")
-    finally:
-        model.imagined_scores = real
-        model.cfg = agent.config
-    assert out["command_declined"].all()
-    d_min = torch.tensor([[8.0, 3.0, 9.0, 4.0, 6.0, 1.0]])  # k = 2 plain, then 4 of the command's
-    gap = model.cfg.replace(command_min_gap=5.0)
-    model.cfg = gap
-    try:  # floor min(d_min of the plain choice (place 0: 8 m), 5 m) = 5 m
-        assert model.gap_check(d_min, 2, torch.tensor([[0]])).tolist() == [[True, False, True, False]]
-        assert model.gap_check(d_min, 2, torch.tensor([[1]])).tolist() == [[True, True, True, False]]  # floor 3 m
-    finally:
-        model.cfg = agent.config
-    with pytest.raises(ValueError, match="command_min_gap"):
-        CoPhyConfig(command_min_gap=-1.0)
+    with torch.no_grad():
+        plain = agent(features, command="speed up")
+        model.cfg = cfg.replace(command_in_view=True)
+        try:
+            reference, _ = model.select(plain, plain, command=False)
+            candidates = plain["candidates"].clone()
+            candidates[..., 0] += 100.0  # every candidate 100 m further ahead than planned ...
+            rows = torch.arange(candidates.shape[0])
+            candidates[rows, reference] = plain["candidates"][rows, reference]  # ... but the plain choice
+            chosen, extra = model.select(plain, {**plain, "candidates": candidates}, command=True)
+        finally:
+            model.cfg = cfg
+    assert extra["command_declined"].all() and torch.equal(chosen, reference)

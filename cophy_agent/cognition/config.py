@@ -20,10 +20,10 @@ class CognitionFields:
     # with a command and the safety check on, an eligible candidate is taken only if it is imagined safe and its
     # imagined collision score is at most the no-command choice's + this margin; else the command is declined
     command_safety_margin: float = 0.0
-    # with a command and the safety check on, an eligible candidate must also keep its imagined least distance to
-    # the other agents (d_min of R_TTC on its imagined maps) at least the no-command choice's or this many metres,
-    # whichever is less: a command may not close in on an imagined agent the plain plan keeps away from.  0: off
-    command_min_gap: float = 0.0
+    # with a command and the safety check on, an eligible candidate may leave the imagined BEV window (32 m ahead)
+    # no further than the no-command choice does: beyond it nothing is imagined and the collision check passes
+    # blind ("speed up" rammed vehicles 35-50 m ahead, docs/results.md)
+    command_in_view: bool = False
     # L_cmd (0: off, the paper): s_co under each intent command's text ranks the candidates that comply with it
     # (relative to the expert, the checks of cognition.intent) first; the synthetic teacher never speaks in commands
     w_cmd: float = 0.0
@@ -44,8 +44,7 @@ class CognitionFields:
                 else ""
             )
             raise ValueError(f"cognition_input must be prior or distilled, got {self.cognition_input!r}{removed}")
-        if self.command_safety_margin < 0 or self.w_cmd < 0 or self.command_min_gap < 0:
+        if self.command_safety_margin < 0 or self.w_cmd < 0:
             raise ValueError(
-                f"command_safety_margin ({self.command_safety_margin}), command_min_gap ({self.command_min_gap}) "
-                f"and w_cmd ({self.w_cmd}) must be >= 0"
+                f"command_safety_margin ({self.command_safety_margin}) and w_cmd ({self.w_cmd}) must be >= 0"
             )

@@ -28,7 +28,7 @@ from cophy_agent.model.selection import (
 )
 from cophy_agent.model.trajectory import Refiner, TrajectoryEncoder
 from cophy_agent.model.world_model import WorldModel
-from cophy_agent.rl.rewards import collision_scores, imagined_agent_distance, offroad_scores
+from cophy_agent.rl.rewards import beyond_view, collision_scores, offroad_scores
 
 
 def gather_candidates(values: Optional[torch.Tensor], index: torch.Tensor) -> Optional[torch.Tensor]:
@@ -214,10 +214,9 @@ class CoPhyModel(nn.Module):
         probs[:, :, :, ids] = torch.maximum(probs[:, :, :, ids], forecast[:, None].to(probs.dtype))
         return probs
 
-    def imagined_scores(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor, gaps: bool = False):
+    def imagined_scores(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor):
         """The soft collision score on the imagined maps and the soft off-road score on the decoded current map
-        (``rl.rewards``) of candidates ``index`` (B, k) -> two (B, k) tensors in [0, 1]; with ``gaps`` a third,
-        the least distance (m) to the imagined agents (R_TTC's d_min, inf with none)."""
+        (``rl.rewards``) of candidates ``index`` (B, k) -> two (B, k) tensors in [0, 1]."""
         cands = plan["candidates"]
         traj = gather_candidates(cands, index).float()  # (B, k, T, 3)
         # probabilities in fp32 under autocast (the scores are compared with the safety thresholds)
@@ -225,10 +224,7 @@ class CoPhyModel(nn.Module):
         future = imagined.float().softmax(dim=3)
         future = self.with_forecast(encoded, future)  # (B, k, K, C, H, W)
         current = encoded["bev_semantic_map"].float().softmax(dim=1)  # (B, C, H, W)
-        scores = collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg)
-        if not gaps:
-            return scores
-        return (*scores, imagined_agent_distance(traj, current, future, self.cfg))
+        return collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg)
 
     def hazard(self, collision: torch.Tensor, offroad: torch.Tensor) -> torch.Tensor:
         """The imagined hazard of collision and off-road scores (``imagined_scores``): the larger of the two, each
@@ -256,8 +252,8 @@ class CoPhyModel(nn.Module):
         ``safety_hazard`` (B, k), the imagined hazard of the first k of the order without a command, whose first
         imagined-safe one (else the least hazardous) is the choice without a command; with a command,
         ``command_declined`` (B,): where none of the command's ``command_top_k`` candidates is imagined safe and
-        at most ``command_safety_margin`` more colliding than that choice (and, with ``command_min_gap``, no closer
-        to an imagined agent: ``gap_check``), which is then kept."""
+        at most ``command_safety_margin`` more colliding than that choice (with ``command_in_view``, nor leaving the
+        BEV window further: ``in_view``), which is then kept."""
         if self.cfg.safety_top_k <= 0:
             return self.selection_order(plan, command).argmax(dim=1), {}
         n = plan["s_phy"].shape[1]
@@ -267,13 +263,7 @@ class CoPhyModel(nn.Module):
         if command:  # the command's eligible candidates in its order (by s_phy), scored in the same decoder call
             eligible = self.selection_order(plan, command=True).topk(min(self.cfg.command_top_k, n), dim=1).indices
             index = torch.cat([top, eligible], dim=1)  # (B, k + k')
-        gaps = command and self.cfg.command_min_gap > 0
-        scores = (
-            self.imagined_scores(encoded, plan, index, gaps=True)
-            if gaps
-            else self.imagined_scores(encoded, plan, index)
-        )
-        collision, offroad = scores[:2]  # (B, k [+ k']) each
+        collision, offroad = self.imagined_scores(encoded, plan, index)  # (B, k [+ k']) each
         hazard = self.hazard(collision, offroad)
         first = first_safe_position(hazard[:, :k], 1.0)[:, None]  # (B, 1): the plain choice's place in top
         reference = top.gather(1, first)[:, 0]  # (B,)
@@ -287,16 +277,16 @@ class CoPhyModel(nn.Module):
             reference,
             collision[:, :k].gather(1, first)[:, 0],
             self.cfg.command_safety_margin,
-            self.gap_check(scores[2], k, first) if gaps else None,
+            self.in_view(plan["candidates"], eligible, reference) if self.cfg.command_in_view else None,
         )
         return chosen, extra
 
-    def gap_check(self, d_min: torch.Tensor, k: int, first: torch.Tensor) -> torch.Tensor:
-        """``command_min_gap``: d_min (B, k + k') of the plain order's first k and the command's k' candidates,
-        the plain choice's place ``first`` (B, 1) in the k -> (B, k') whether each of the command's keeps at least
-        min(the plain choice's d_min, command_min_gap) from the imagined agents."""
-        floor = d_min[:, :k].gather(1, first).clamp(max=self.cfg.command_min_gap)  # (B, 1)
-        return d_min[:, k:] >= floor
+    def in_view(self, candidates: torch.Tensor, eligible: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """``command_in_view``: candidates (B, N, T, 3), a command's eligible ones (B, k') and the plain choice (B,)
+        -> (B, k') whether each leaves the BEV window (``rl.rewards.beyond_view``) no further than the plain choice
+        (the imagined maps, and so the collision check, end at its edges)."""
+        beyond = beyond_view(candidates.detach().float(), self.cfg)  # (B, N): metres out of the window
+        return beyond.gather(1, eligible) <= beyond.gather(1, reference[:, None]) + 1e-3
 
     def forward(
         self,

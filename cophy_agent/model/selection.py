@@ -4,7 +4,7 @@ the highest s_phy among them wins.  Both are an order over the candidates (``pre
 s_phy); the optional safety check walks the first ``safety_top_k`` of that order and takes the first whose
 imagined hazard is below a threshold, so that neither psi nor a command can pick an imagined collision.  With a
 command and the check on, the command's choice must also not be imagined to collide more than the choice without
-it, nor (``command_min_gap``) to come closer to an imagined agent (``command_choice``); where none of its
+it, nor (``command_in_view``) leave the imagined window further than it (``command_choice``); where none of its
 candidates passes, the command is declined."""
 
 from __future__ import annotations
@@ -59,16 +59,16 @@ def command_choice(
     reference: torch.Tensor,
     reference_collision: torch.Tensor,
     margin: float,
-    gap_ok: Optional[torch.Tensor] = None,
+    in_view: Optional[torch.Tensor] = None,
 ):
     """order (B, k) the command's eligible candidates in preference order, their imagined hazard and collision
     scores (B, k); the choice without the command (B,) and its collision score (B,) -> the first eligible
     candidate (B,) that is imagined safe (hazard < 1), collides at most ``margin`` more than the reference and,
-    with ``gap_ok`` (B, k), passes the gap check (``command_min_gap``), and whether the command was declined (B,)
-    (none passed: the reference is kept)."""
+    with ``in_view`` (B, k), is in view (``command_in_view``), and whether the command was declined (B,) (none
+    passed: the reference is kept)."""
     ok = (hazard < 1.0) & (collision <= reference_collision[:, None] + margin)  # (B, k)
-    if gap_ok is not None:
-        ok = ok & gap_ok
+    if in_view is not None:
+        ok = ok & in_view
     declined = ~ok.any(dim=1)
     first = order.gather(1, ok.float().argmax(dim=1, keepdim=True))[:, 0]
     return torch.where(declined, reference, first), declined

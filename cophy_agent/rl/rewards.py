@@ -190,6 +190,15 @@ def offroad_scores(traj: torch.Tensor, current_probs: torch.Tensor, cfg: CoPhyCo
     return 1.0 - torch.where(valid, values, torch.ones_like(values)).flatten(2).amin(-1)
 
 
+def beyond_view(traj: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """How far (m) the ego footprint along trajectories (..., T, 3) leaves the BEV window at its farthest (ahead of
+    its forward edge or beside its lateral edges): (...), 0 inside.  The maps say nothing there."""
+    points = footprint_points(traj, cfg)  # (..., T, P, 2)
+    ahead = points[..., 0] - cfg.bev_pixel_height * cfg.bev_pixel_size
+    aside = points[..., 1].abs() - cfg.bev_pixel_width * cfg.bev_pixel_size / 2
+    return torch.maximum(ahead, aside).clamp(min=0).flatten(-2).amax(-1)
+
+
 # ----------------------------------------------------------------------------- rewards
 def progress_reward(traj: torch.Tensor, speed: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
     """R_EP = sigmoid((x_K - mu_v) / sigma_v), mu_v = v * ep_horizon, sigma_v = max(frac mu_v, min).
@@ -213,30 +222,6 @@ def comfort_reward(traj: torch.Tensor, velocity: torch.Tensor, cfg: CoPhyConfig)
     a_mean = acc.norm(dim=-1).mean(-1)
     j_mean = jerk.norm(dim=-1).mean(-1)
     return torch.exp(-a_mean / cfg.comf_acc_scale) * torch.exp(-j_mean / cfg.comf_jerk_scale)
-
-
-def least_agent_distance(
-    traj: torch.Tensor, now: torch.Tensor, later: torch.Tensor, index: torch.Tensor, cfg: CoPhyConfig
-) -> torch.Tensor:
-    """d_min (B, S): the least distance (m) from the ego box at each pose to the boundary cells of the agents on
-    the map nearest in time (``index`` (T,) into now, t_1 .. t_K); inf with no agent in view.  traj (B, S, T, 3),
-    agent probabilities now (B, 1, 1, H, W) and later (B, S or 1, K, H, W)."""
-    c_now, p_now = agent_cells(now, cfg)  # (B, 1, 1, Q, 2), (B, 1, 1, Q): once per scene
-    c_later, p_later = agent_cells(later, cfg)  # (B, S|1, K, Q, 2), (B, S|1, K, Q)
-    m = c_later.shape[1]
-    centres = torch.cat([c_now.expand(-1, m, -1, -1, -1), c_later], dim=2)  # (B, S|1, K + 1, Q, 2)
-    present = torch.cat([p_now.expand(-1, m, -1, -1), p_later], dim=2)  # (B, S|1, K + 1, Q)
-    dist = box_to_points_distance(traj, centres[:, :, index], cfg)  # (B, S, T, Q), S|1 broadcast
-    dist = torch.where(present[:, :, index], dist, torch.full_like(dist, float("inf")))
-    return dist.flatten(2).amin(-1)
-
-
-def imagined_agent_distance(traj: torch.Tensor, current_probs: torch.Tensor, future_probs: torch.Tensor, cfg):
-    """d_min (B, S) of trajectories (B, S, T, 3) on the current map (B, C, H, W) and per-trajectory future maps
-    (B, S, K, C, H, W): R_TTC's distance to the other agents, for selection's command check."""
-    now = class_probability(current_probs, cfg.reward_agent_classes, cfg)[:, None, None]
-    later = class_probability(future_probs, cfg.reward_agent_classes, cfg)
-    return least_agent_distance(traj, now, later, pose_map_index(cfg, traj.device), cfg)
 
 
 def physical_rewards(
@@ -280,7 +265,14 @@ def physical_rewards(
 
     # TTC: least distance from the ego box to the boundary cells of agents at the matched map
     now, later = now_and_later(cfg.reward_agent_classes)
-    d_min = least_agent_distance(traj, now, later, index, cfg)
+    c_now, p_now = agent_cells(now, cfg)  # (B, 1, 1, Q, 2), (B, 1, 1, Q): once per scene
+    c_later, p_later = agent_cells(later, cfg)  # (B, S|1, K, Q, 2), (B, S|1, K, Q)
+    m = c_later.shape[1]
+    centres = torch.cat([c_now.expand(-1, m, -1, -1, -1), c_later], dim=2)  # (B, S|1, K + 1, Q, 2)
+    present = torch.cat([p_now.expand(-1, m, -1, -1), p_later], dim=2)  # (B, S|1, K + 1, Q)
+    dist = box_to_points_distance(traj, centres[:, :, index], cfg)  # (B, S, T, Q), S|1 broadcast
+    dist = torch.where(present[:, :, index], dist, torch.full_like(dist, float("inf")))
+    d_min = dist.flatten(2).amin(-1)
     ttc = torch.sigmoid((d_min - cfg.ttc_d0) / cfg.ttc_scale)
 
     speed = velocity.norm(dim=-1)
