@@ -276,3 +276,15 @@ def test_group_stats_say_whether_the_imagined_advantages_point_up_in_ground_trut
     assert reversed_["gt_gain_imagined"] == pytest.approx(-same["gt_gain_imagined"], rel=1e-3)
     flat = _group_stats(np.ones_like(truth), truth)  # an imagined reward that does not vary says nothing
     assert flat["groups_varying"] == 0 and flat["gt_gain_imagined"] == 0.0
+
+
+def test_mirrored_groups_are_pairs_of_opposite_offsets(batch):
+    cfg = small_config(vocab_path=batch["vocab"], rl_mirrored=True)
+    policy = CoPhyAgent(cfg).model.refiner.policy
+    mean = torch.randn(2, cfg.num_poses, 3)
+    samples = policy.sample(mean, 6, generator=torch.Generator().manual_seed(0), mirrored=True)
+    offsets = samples - mean[:, None]  # (2, 6, T, 3)
+    torch.testing.assert_close(offsets[:, :3], -offsets[:, 3:])
+    assert offsets[:, 0].abs().sum() > 0 and not torch.allclose(offsets[:, 0], offsets[:, 1])
+    with pytest.raises(ValueError, match="rl_group_size must be even"):
+        small_config(rl_mirrored=True, rl_group_size=5)

@@ -178,12 +178,16 @@ class GaussianWaypointPolicy(nn.Module):
     def log_std(self) -> torch.Tensor:
         return self.lo + (self.hi - self.lo) * (torch.tanh(self.raw_log_std) + 1) / 2  # (T, 3)
 
-    def sample(self, mean: torch.Tensor, num: int, generator=None) -> torch.Tensor:
-        """``num`` samples around mean (B, T, 3) -> (B, num, T, 3)."""
+    def sample(self, mean: torch.Tensor, num: int, generator=None, mirrored: bool = False) -> torch.Tensor:
+        """``num`` samples around mean (B, T, 3) -> (B, num, T, 3); ``mirrored`` (num even): the second half are
+        the first half's offsets negated (mean + o, mean - o)."""
         mean = mean.float()
         with full_precision(mean.device):
             std = self.log_std().exp()
-            eta = torch.randn((mean.shape[0], num) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
+            drawn = num // 2 if mirrored else num
+            eta = torch.randn((mean.shape[0], drawn) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
+            if mirrored:
+                eta = torch.cat([eta, -eta], dim=1)  # (B, num, T, 3)
             return mean[:, None] + torch.einsum("ts,bgsc->bgtc", self.mix, eta * std)
 
     def log_prob(self, mean: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:

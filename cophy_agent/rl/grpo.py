@@ -136,7 +136,9 @@ class GRPOTrainer:
         rows = torch.arange(index.shape[0], device=index.device)
         mean = plan["candidates"].detach()[rows, index]  # (B, T, 3)
         policy = model.refiner.policy
-        samples = policy.sample(mean, cfg.rl_group_size, generator=self._generator_for(mean.device))
+        samples = policy.sample(
+            mean, cfg.rl_group_size, generator=self._generator_for(mean.device), mirrored=cfg.rl_mirrored
+        )
         if cfg.rl_reward_maps == "log":
             if targets is None or "future_bev_semantic_maps" not in targets:
                 raise KeyError(
