@@ -40,6 +40,7 @@ def summary(metrics) -> dict:
     return {
         "gt_phy": reward["phy"],
         "gt_raster_pdms": reward["pdms"],
+        **{f"gt_{k}": reward[k] for k in ("nc", "dac", "ep", "ttc", "comf")},
         "proxy_pdms": metrics["proxy"]["pdms"],
         "proxy_epdms": metrics["proxy"]["epdms"],
         "collision": metrics["collision"],

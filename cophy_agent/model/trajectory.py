@@ -196,6 +196,19 @@ class GaussianWaypointPolicy(nn.Module):
             eta = torch.einsum("ts,bgsc->bgtc", self.unmix, samples.float() - mean.float()[:, None])
             return Normal(torch.zeros_like(eta), self.log_std().exp().expand_as(eta)).log_prob(eta).sum(dim=(-1, -2))
 
+    def log_prob_natural(self, mean: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
+        """``log_prob``'s value with the mean's gradient preconditioned by the noise covariance (a natural gradient,
+        ``rl_natural_mean``): d/d mean = (samples - mean) / v_c, v_c the offsets' mean variance per coordinate,
+        so a step moves the mean along the (smooth) sampled offsets; with acceleration noise the plain score
+        A^T A (x - mean) / std^2 is a rough, fourth-difference direction that adds jerk.  The std's gradient is
+        log_prob's.  mean (B, T, 3), samples (B, G, T, 3) -> (B, G)."""
+        value = self.log_prob(mean.detach(), samples)  # (B, G): the std's gradient, the true value
+        with full_precision(mean.device):
+            var = torch.einsum("ts,sc->tc", self.mix**2, self.log_std().exp() ** 2).detach().mean(dim=0)  # (3,)
+            offsets = samples.float() - mean.float()[:, None]  # (B, G, T, 3)
+            quad = -0.5 * (offsets**2 / var).sum(dim=(-1, -2))  # (B, G): its mean-gradient is offsets / var
+        return value + quad - quad.detach()
+
     def entropy(self) -> torch.Tensor:
         """Entropy of one trajectory sample (scalar; the std does not depend on the state; log det A = 0)."""
         return (0.5 + 0.5 * math.log(2 * math.pi) + self.log_std()).sum()

@@ -73,6 +73,10 @@ class GRPOFields:
     # its opposite, so the group says which way is better rather than mostly "nearer the mean is better" (the
     # mirrored sampling of evolution strategies).  False: G independent offsets (the paper leaves it open)
     rl_mirrored: bool = False
+    # the mean's policy gradient preconditioned by the noise covariance (natural gradient): it moves the mean along
+    # the smooth sampled offsets.  False: the plain score of the acceleration noise, a rough direction whose noise
+    # accumulates as jerk in the mean (GRPO cost comfort 0.60 -> 0.47 on a seed-0 run, docs/results.md)
+    rl_natural_mean: bool = False
     rl_lr: float = 1e-5  # paper
     rl_max_epochs: int = 10  # paper
 

@@ -196,9 +196,8 @@ class GRPOTrainer:
         objectives, stats = [], collections.defaultdict(list)
         for g in groups + [group]:
             mean = self.selected_mean(model, g, plan["candidates"] if g is group else None)
-            objective, s = clipped_surrogate(
-                policy.log_prob(mean, g["samples"]), g["logp_old"], g["advantages"], cfg.rl_clip
-            )
+            log_prob = policy.log_prob_natural if cfg.rl_natural_mean else policy.log_prob
+            objective, s = clipped_surrogate(log_prob(mean, g["samples"]), g["logp_old"], g["advantages"], cfg.rl_clip)
             objectives.append(objective)
             for k, v in s.items():
                 stats[k].append(v)
