@@ -102,6 +102,9 @@ CPU_METHOD: Dict[str, object] = dict(
     # commands: L_cmd teaches s_co the six intent commands, which the synthetic teacher never says
     # (docs/results.md, "Commands")
     w_cmd=0.5,
+    # and a command may not take the plan further out of the imagined window (32 m ahead) than the plain choice
+    # goes: beyond it the collision check is blind (docs/results.md, "Commands")
+    command_in_view=True,
 )
 
 
