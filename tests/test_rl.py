@@ -276,39 +276,3 @@ def test_group_stats_say_whether_the_imagined_advantages_point_up_in_ground_trut
     assert reversed_["gt_gain_imagined"] == pytest.approx(-same["gt_gain_imagined"], rel=1e-3)
     flat = _group_stats(np.ones_like(truth), truth)  # an imagined reward that does not vary says nothing
     assert flat["groups_varying"] == 0 and flat["gt_gain_imagined"] == 0.0
-
-
-def test_mirrored_groups_are_pairs_of_opposite_offsets(batch):
-    cfg = small_config(vocab_path=batch["vocab"], rl_mirrored=True)
-    policy = CoPhyAgent(cfg).model.refiner.policy
-    mean = torch.randn(2, cfg.num_poses, 3)
-    samples = policy.sample(mean, 6, generator=torch.Generator().manual_seed(0), mirrored=True)
-    offsets = samples - mean[:, None]  # (2, 6, T, 3)
-    torch.testing.assert_close(offsets[:, :3], -offsets[:, 3:])
-    assert offsets[:, 0].abs().sum() > 0 and not torch.allclose(offsets[:, 0], offsets[:, 1])
-    with pytest.raises(ValueError, match="rl_group_size must be even"):
-        small_config(rl_mirrored=True, rl_group_size=5)
-
-
-def test_the_natural_mean_gradient_has_log_probs_value_and_moves_the_mean_along_the_samples(batch):
-    """rl_natural_mean: the same log-probability, but d/d mean is (samples - mean) / v (smooth), where the plain
-    score of the acceleration noise is rough (its second differences are far larger); the std's gradient is kept."""
-    cfg = small_config(vocab_path=batch["vocab"], rl_init_std=(0.3, 0.12, 0.018))
-    policy = CoPhyAgent(cfg).model.refiner.policy
-    policy.raw_log_std.requires_grad_(True)  # trained in the RL stage only
-    base = torch.zeros(1, cfg.num_poses, 3)
-    samples = policy.sample(base, 4, generator=torch.Generator().manual_seed(0)).detach()
-    grads = {}
-    for name, fn in (("plain", policy.log_prob), ("natural", policy.log_prob_natural)):
-        mean = base.clone().requires_grad_(True)
-        policy.zero_grad()
-        value = fn(mean, samples)
-        value[0, 0].backward()
-        grads[name] = (value.detach(), mean.grad[0].clone(), policy.raw_log_std.grad.clone())
-    torch.testing.assert_close(grads["plain"][0], grads["natural"][0])  # the same value
-    torch.testing.assert_close(grads["plain"][2], grads["natural"][2])  # the same std gradient
-    with torch.no_grad():
-        var = torch.einsum("ts,sc->tc", policy.mix**2, policy.log_std().exp() ** 2).mean(dim=0)
-    torch.testing.assert_close(grads["natural"][1], (samples[0, 0] - base[0]) / var)
-    rough = {k: g[1][:, 0].diff(n=2).abs().mean() / g[1][:, 0].abs().mean() for k, g in grads.items()}
-    assert rough["plain"] > 3 * rough["natural"]  # the plain score's direction is far rougher along x

@@ -164,7 +164,7 @@ def group_agreement(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, se
             out = model(features, decode_imagined=False)
             rows = torch.arange(out["selected_index"].shape[0], device=device)
             mean = out["candidates"][rows, out["selected_index"]]  # (B, T, 3)
-            samples = policy.sample(mean, rl_cfg.rl_group_size, generator=gen, mirrored=rl_cfg.rl_mirrored)
+            samples = policy.sample(mean, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
             c = out["cognitive_vector"]
             encoded = {**out, "velocity": status_velocity(features["status_feature"])}
             im = imagined_rewards(model, encoded, c, c, samples, cfg)

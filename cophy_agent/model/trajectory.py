@@ -178,16 +178,12 @@ class GaussianWaypointPolicy(nn.Module):
     def log_std(self) -> torch.Tensor:
         return self.lo + (self.hi - self.lo) * (torch.tanh(self.raw_log_std) + 1) / 2  # (T, 3)
 
-    def sample(self, mean: torch.Tensor, num: int, generator=None, mirrored: bool = False) -> torch.Tensor:
-        """``num`` samples around mean (B, T, 3) -> (B, num, T, 3); ``mirrored`` (num even): the second half are
-        the first half's offsets negated (mean + o, mean - o)."""
+    def sample(self, mean: torch.Tensor, num: int, generator=None) -> torch.Tensor:
+        """``num`` samples around mean (B, T, 3) -> (B, num, T, 3)."""
         mean = mean.float()
         with full_precision(mean.device):
             std = self.log_std().exp()
-            drawn = num // 2 if mirrored else num
-            eta = torch.randn((mean.shape[0], drawn) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
-            if mirrored:
-                eta = torch.cat([eta, -eta], dim=1)  # (B, num, T, 3)
+            eta = torch.randn((mean.shape[0], num) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
             return mean[:, None] + torch.einsum("ts,bgsc->bgtc", self.mix, eta * std)
 
     def log_prob(self, mean: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
@@ -195,19 +191,6 @@ class GaussianWaypointPolicy(nn.Module):
         with full_precision(mean.device):
             eta = torch.einsum("ts,bgsc->bgtc", self.unmix, samples.float() - mean.float()[:, None])
             return Normal(torch.zeros_like(eta), self.log_std().exp().expand_as(eta)).log_prob(eta).sum(dim=(-1, -2))
-
-    def log_prob_natural(self, mean: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
-        """``log_prob``'s value with the mean's gradient preconditioned by the noise covariance (a natural gradient,
-        ``rl_natural_mean``): d/d mean = (samples - mean) / v_c, v_c the offsets' mean variance per coordinate,
-        so a step moves the mean along the (smooth) sampled offsets; with acceleration noise the plain score
-        A^T A (x - mean) / std^2 is a rough, fourth-difference direction that adds jerk.  The std's gradient is
-        log_prob's.  mean (B, T, 3), samples (B, G, T, 3) -> (B, G)."""
-        value = self.log_prob(mean.detach(), samples)  # (B, G): the std's gradient, the true value
-        with full_precision(mean.device):
-            var = torch.einsum("ts,sc->tc", self.mix**2, self.log_std().exp() ** 2).detach().mean(dim=0)  # (3,)
-            offsets = samples.float() - mean.float()[:, None]  # (B, G, T, 3)
-            quad = -0.5 * (offsets**2 / var).sum(dim=(-1, -2))  # (B, G): its mean-gradient is offsets / var
-        return value + quad - quad.detach()
 
     def entropy(self) -> torch.Tensor:
         """Entropy of one trajectory sample (scalar; the std does not depend on the state; log det A = 0)."""

@@ -69,14 +69,6 @@ class GRPOFields:
     # sample, decoded) | "log" (the training sample's ground-truth maps now and at t_1..t_K, the other agents as
     # the log replays them, which is what NAVSIM's scorers do; the world model then only scores at selection)
     rl_reward_maps: str = "imagined"
-    # sample the group in mirrored pairs, mean + o and mean - o (rl_group_size even): each offset is compared with
-    # its opposite, so the group says which way is better rather than mostly "nearer the mean is better" (the
-    # mirrored sampling of evolution strategies).  False: G independent offsets (the paper leaves it open)
-    rl_mirrored: bool = False
-    # the mean's policy gradient preconditioned by the noise covariance (natural gradient): it moves the mean along
-    # the smooth sampled offsets.  False: the plain score of the acceleration noise, a rough direction whose noise
-    # accumulates as jerk in the mean (GRPO cost comfort 0.60 -> 0.47 on a seed-0 run, docs/results.md)
-    rl_natural_mean: bool = False
     rl_lr: float = 1e-5  # paper
     rl_max_epochs: int = 10  # paper
 
@@ -94,8 +86,6 @@ class GRPOFields:
             raise ValueError(
                 f"rl_group_size must be >= 2 (advantages are normalised per group), got {self.rl_group_size}"
             )
-        if self.rl_mirrored and self.rl_group_size % 2:
-            raise ValueError(f"rl_mirrored samples pairs: rl_group_size must be even, got {self.rl_group_size}")
         if self.rl_epochs_per_batch < 1:
             raise ValueError(f"rl_epochs_per_batch must be >= 1, got {self.rl_epochs_per_batch}")
         if len(self.rl_init_std) != 3 or min(self.rl_init_std) <= 0:

@@ -136,9 +136,7 @@ class GRPOTrainer:
         rows = torch.arange(index.shape[0], device=index.device)
         mean = plan["candidates"].detach()[rows, index]  # (B, T, 3)
         policy = model.refiner.policy
-        samples = policy.sample(
-            mean, cfg.rl_group_size, generator=self._generator_for(mean.device), mirrored=cfg.rl_mirrored
-        )
+        samples = policy.sample(mean, cfg.rl_group_size, generator=self._generator_for(mean.device))
         if cfg.rl_reward_maps == "log":
             if targets is None or "future_bev_semantic_maps" not in targets:
                 raise KeyError(
@@ -196,8 +194,9 @@ class GRPOTrainer:
         objectives, stats = [], collections.defaultdict(list)
         for g in groups + [group]:
             mean = self.selected_mean(model, g, plan["candidates"] if g is group else None)
-            log_prob = policy.log_prob_natural if cfg.rl_natural_mean else policy.log_prob
-            objective, s = clipped_surrogate(log_prob(mean, g["samples"]), g["logp_old"], g["advantages"], cfg.rl_clip)
+            objective, s = clipped_surrogate(
+                policy.log_prob(mean, g["samples"]), g["logp_old"], g["advantages"], cfg.rl_clip
+            )
             objectives.append(objective)
             for k, v in s.items():
                 stats[k].append(v)
