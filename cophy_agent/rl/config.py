@@ -67,7 +67,9 @@ class GRPOFields:
     rl_learn_std: bool = True  # False: the std stays at rl_init_std
     # the maps the group's rewards are read on: "imagined" (the paper: the frozen world model's rollout of each
     # sample, decoded) | "log" (the training sample's ground-truth maps now and at t_1..t_K, the other agents as
-    # the log replays them, which is what NAVSIM's scorers do; the world model then only scores at selection)
+    # the log replays them, which is what NAVSIM's scorers do; the world model then only scores at selection).
+    # "log" is the control that tells the world model's part from the RL stage's: it did not raise the
+    # ground-truth reward either (docs/results.md, "GRPO from a finished IL run")
     rl_reward_maps: str = "imagined"
     rl_lr: float = 1e-5  # paper
     rl_max_epochs: int = 10  # paper
