@@ -9,6 +9,7 @@ change which breaks the NAVSIM route's few large-batch steps cannot land.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -74,3 +75,36 @@ def test_cophy_scores_above_constant_velocity_under_navsim_scorer(tmp_path_facto
     assert cophy["score"] > cv["score"], (
         f"CoPhy {cophy['score']:.3f} below constant velocity {cv['score']:.3f} under NAVSIM's {env.label}"
     )
+
+
+def test_cophy_overrides_reach_the_scorer_as_well_as_training(tmp_path, monkeypatch):
+    """``--set`` changes the agent NAVSIM builds from its yaml: the scorer must build the same one (a shortlist
+    switched off in training and on at scoring is another network, and the checkpoint does not load)."""
+    from cophy_agent.bench import navsim_official as official
+
+    scripts = tmp_path / "navsim" / "navsim" / "planning" / "script"
+    scripts.mkdir(parents=True)
+    for name in ("run_training.py", "run_pdm_score_one_stage.py"):
+        (scripts / name).write_text("")
+    env = NavsimEnv(str(tmp_path / "navsim"), sys.executable)
+    bench = OfficialBenchmark(str(tmp_path / "out"), [env], scenes=120, cophy_overrides=["wm_candidates=0"])
+    calls = []
+
+    def fake_run(args, environ, log):
+        calls.append(args)
+        if args[:2] == ["bash", "scripts/train_il.sh"]:
+            ckpt = Path(environ["NAVSIM_EXP_ROOT"]) / "il" / "last.ckpt"
+            ckpt.parent.mkdir(parents=True, exist_ok=True)
+            ckpt.write_text("")
+        else:
+            csv = Path(environ["NAVSIM_EXP_ROOT"]) / "score_cophy_tiny" / "s.csv"
+            csv.parent.mkdir(parents=True, exist_ok=True)
+            csv.write_text(",token,valid,score\n0,a,True,1.0\n")
+
+    monkeypatch.setattr(official, "_run", fake_run)
+    monkeypatch.setattr(OfficialBenchmark, "metric_cache", lambda self, env: tmp_path / "cache")
+    monkeypatch.setattr(OfficialBenchmark, "test_tokens", lambda self: ["a"])
+    checkpoint = bench.train("cophy_tiny")
+    assert bench.score(env, "cophy_tiny", checkpoint)["score"] == 1.0
+    train_args, score_args = calls
+    assert "agent.config.wm_candidates=0" in train_args and "agent.config.wm_candidates=0" in score_args

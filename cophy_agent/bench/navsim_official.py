@@ -223,6 +223,8 @@ class OfficialBenchmark:
         args += [f"metric_cache_path={cache}", f"experiment_name=score_{agent}", "worker=sequential"]
         if checkpoint:
             args.append(f"agent.checkpoint_path='{checkpoint}'")
+        if agent.startswith("cophy"):  # the agent is built from its yaml: the same overrides as in training
+            args += [f"agent.config.{o}" for o in self.cophy_overrides]
         self.say(f"scoring {agent} ({env.label})")
         _run(args, self.environ(env, exp_root), self.out / "logs" / f"score_{version}_{agent}.log")
         found = sorted(glob.glob(str(exp_root / f"score_{agent}" / "**" / "*.csv"), recursive=True))
