@@ -71,9 +71,6 @@ TINY_SIZE: Dict[str, object] = dict(
     score_channels=32,
     cognitive_proj_dim=64,
     num_prototypes=64,
-    # the world model's shortlist: 16 of the 64 candidates, 8 random ones beside them in training
-    wm_candidates=16,
-    wm_explore=8,
     lr=2e-3,
     max_epochs=8,
     warmup_epochs=0.5,
@@ -108,10 +105,16 @@ CPU_METHOD: Dict[str, object] = dict(
 )
 
 
+# The tiny preset rolls out every one of its 64 candidates: with a shortlist of 16 (wm_candidates 16, wm_explore
+# 8) it matched them on three seeds of cophy demo's many small steps, but through NAVSIM's run_training.py (24
+# steps of batch 64 on a 240-scene export) its pre-score was not yet trained and CoPhy's EPDMS fell from 0.845 to
+# 0.682 (docs/navsim.md).
 # The paper preset's cost choice (issue "CoPhy at TransFuser's cost"): the world model rolls out the pre-score's
 # best 32 of the 256 candidates (16 random ones beside them in training), not every one.  Not in the paper
 # (``wm_candidates: 0`` is): the rollout of all 256 was 72 % of an inference and 4.1-4.4x the TransFuser-style
-# planner's time (docs/benchmarks.md); its quality was checked at the tiny size (docs/results.md).
+# planner's time (docs/benchmarks.md); its quality was checked at the tiny size (docs/results.md), where a
+# shortlist needs a trained pre-score: the paper's 30 epochs of navtrain are ~47k steps of batch 64, but a few
+# dozen steps are not enough (the tiny preset above).
 PAPER_COST: Dict[str, object] = dict(wm_candidates=32, wm_explore=16)
 
 

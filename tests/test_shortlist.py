@@ -31,10 +31,10 @@ def test_the_shortlist_holds_the_kept_candidates_then_the_best_pre_scores():
 def test_wm_candidates_is_checked_and_at_least_n_rolls_out_every_candidate():
     with pytest.raises(ValueError, match="wm_candidates must be 0"):
         CoPhyConfig.tiny(wm_candidates=-1)
-    assert CoPhyConfig.tiny().shortlist_size == 16 and CoPhyConfig.paper().shortlist_size == 32  # the presets'
-    small_world = CoPhyConfig.tiny(num_prototypes=16)  # a vocabulary no larger than the shortlist: every one
+    assert CoPhyConfig.tiny().shortlist_size == 0 and CoPhyConfig.paper().shortlist_size == 32  # the presets'
+    small_world = CoPhyConfig.tiny(num_prototypes=16, wm_candidates=16)  # no larger than the shortlist: all
     assert small_world.wm_candidates == 16 and small_world.shortlist_size == 0
-    assert CoPhyConfig.tiny(num_prototypes=17).shortlist_size == 16
+    assert CoPhyConfig.tiny(num_prototypes=17, wm_candidates=16).shortlist_size == 16
     assert CoPhyConfig.paper().with_shortlist(0).wm_explore == 0  # the paper's rollout of all N, no exploration
     with pytest.raises(ValueError, match="under safety_top_k=8"):
         CoPhyConfig.tiny(wm_candidates=4, safety_top_k=8)
@@ -135,7 +135,7 @@ def test_a_shortlist_of_all_n_gives_the_full_rollouts_scores(batch):
     """The shortlist machinery (gather, scatter, slots) is exact: with every candidate on it, s_phy and the
     selection are those of the model without one (same weights)."""
     torch.manual_seed(0)
-    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=3)
+    cfg = small_config(vocab_path=batch["vocab"], safety_top_k=3, wm_candidates=N)
     full = CoPhyAgent(cfg).eval()
     assert full.model.pre_score is None  # wm_candidates >= N: every candidate rolled out, no pre-score
     listed = CoPhyAgent(cfg.replace(wm_candidates=R)).eval()
@@ -160,4 +160,4 @@ def test_shortlist_recall_compares_the_choice_with_the_full_rollouts(shortlisted
     assert report["scenes"] == 4 and 0.0 <= report["agreement"] <= report["recall"] <= 1.0
     assert agent.config.wm_candidates == R  # restored after the full rollout
     with pytest.raises(ValueError, match="needs a model with a shortlist"):
-        shortlist_recall(CoPhyAgent(small_config(vocab_path=batch["vocab"])), pairs)  # wm_candidates 16 of N = 16
+        shortlist_recall(CoPhyAgent(small_config(vocab_path=batch["vocab"])), pairs)  # every candidate
