@@ -84,8 +84,9 @@ class PlannerFields:
     # scored by s_phy (the others get s_phy = 0); the expert-nearest prototype in training and a command's
     # command_top_k matches are always kept besides.  At most: wm_candidates >= num_prototypes (a small world's
     # vocabulary) rolls out every candidate, without a pre-score (``shortlist_size``).  0: every candidate (the
-    # paper).  The world model is most of the paper preset's cost (docs/benchmarks.md); the presets' 16 of 64 and
-    # 32 of 256, the recall and the quality are measured in docs/results.md
+    # paper; the tiny preset's).  The world model is most of the paper preset's cost (docs/benchmarks.md), whose
+    # preset rolls out 32 of 256; the recall and the quality of 16 of 64 are measured in docs/results.md, and 16 of
+    # 64 lost through NAVSIM's few training steps (docs/navsim.md)
     wm_candidates: int = 0
     # training only, with a shortlist: this many random candidates join it (beside the expert-nearest prototype), so
     # that the world model and s_phy also learn the candidates the pre-score ranks low, which a command can still
