@@ -69,7 +69,7 @@ def main(argv=None) -> int:
         "metrics": metrics,
         "world_model": imagination_metrics(agent, test_set),
     }
-    if cfg.shortlist_size > 0:  # how often the full rollout's choice is on the shortlist
+    if agent.config.shortlist_size > 0:  # how often the full rollout's choice is on the shortlist (the run's config)
         result["shortlist"] = shortlist_recall(agent, test_set)
     if not args.no_intent:
         result["intent"] = command_report(agent, test_set, data.loader("test"))

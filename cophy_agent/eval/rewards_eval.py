@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.features import status_velocity
-from cophy_agent.rl.grpo import imagined_rewards
+from cophy_agent.rl.grpo import group_advantages, imagined_rewards
 from cophy_agent.rl.rewards import COMPONENTS, ground_truth_rewards, total_reward
 
 REWARD_KEYS = COMPONENTS + ("phy", "pdms")
@@ -121,16 +121,17 @@ def reward_agreement(
     }
 
 
-def _group_stats(imagined: np.ndarray, truth: np.ndarray) -> Dict[str, float]:
+def _group_stats(imagined: np.ndarray, truth: np.ndarray, eps: float = 1e-4) -> Dict[str, float]:
     """Rewards of G samples per group (M, G), imagined and ground truth -> the mean within-group Spearman (groups
     where both vary), how often both rank the same sample best, and the ground-truth reward gained by following
     the imagined advantages: mean over groups of mean_i A_i (R_i^gt - mean R^gt), with A the group-normalised
-    imagined reward (GRPO's direction, in ground-truth reward units; > 0: it points up)."""
+    imagined reward (``rl.grpo.group_advantages`` at ``eps``: GRPO's direction, in ground-truth reward units;
+    > 0: it points up)."""
     varies = (imagined.std(axis=1) > 0) & (truth.std(axis=1) > 0)
     rho = [_pearson(_ranks(a), _ranks(b)) for a, b in zip(imagined[varies], truth[varies])]
-    adv = (imagined - imagined.mean(axis=1, keepdims=True)) / (imagined.std(axis=1, keepdims=True) + 1e-4)
+    adv = group_advantages(torch.from_numpy(imagined), eps).numpy()  # GRPO's own normalisation
+    ideal = group_advantages(torch.from_numpy(truth), eps).numpy()
     centred = truth - truth.mean(axis=1, keepdims=True)
-    ideal = (truth - truth.mean(axis=1, keepdims=True)) / (truth.std(axis=1, keepdims=True) + 1e-4)
     return {
         "spearman": float(np.mean(rho)) if rho else float("nan"),
         "groups_varying": int(varies.sum()),
@@ -175,15 +176,15 @@ def group_agreement(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, se
                 truth[k].append(gt[k].float().cpu().numpy())
     finally:
         policy.raw_log_std.copy_(saved)
-    result = {}
+    result: Dict[str, object] = {}
     for k in keys:
         a, b = np.concatenate(imagined[k]), np.concatenate(truth[k])  # (M, G)
         result[k] = {
-            **_group_stats(a, b),
+            **_group_stats(a, b, rl_cfg.rl_adv_eps),
             "std_imagined": float(a.std(axis=1).mean()),
             "std_ground_truth": float(b.std(axis=1).mean()),
             "mean_imagined": float(a.mean()),
             "mean_ground_truth": float(b.mean()),
         }
-    result["groups"] = int(len(np.concatenate(truth["phy"])))
+    result["groups"] = int(a.shape[0])
     return result

@@ -285,8 +285,9 @@ class CoPhyModel(nn.Module):
         """``command_in_view``: candidates (B, N, T, 3), a command's eligible ones (B, k') and the plain choice (B,)
         -> (B, k') whether each leaves the BEV window (``rl.rewards.beyond_view``) no further than the plain choice
         (the imagined maps, and so the collision check, end at its edges)."""
-        beyond = beyond_view(candidates.detach().float(), self.cfg)  # (B, N): metres out of the window
-        return beyond.gather(1, eligible) <= beyond.gather(1, reference[:, None]) + 1e-3
+        index = torch.cat([reference[:, None], eligible], dim=1)  # (B, 1 + k'): only these are judged
+        beyond = beyond_view(gather_candidates(candidates, index).detach().float(), self.cfg)  # metres out of view
+        return beyond[:, 1:] <= beyond[:, :1] + 1e-3
 
     def forward(
         self,

@@ -143,8 +143,9 @@ class GRPOTrainer:
                     "rl_reward_maps: log reads the ground-truth maps of the targets ('bev_semantic_map', "
                     "'future_bev_semantic_maps'): pass the batch's targets (CoPhyAgent.compute_loss does)"
                 )
-            rewards = log_rewards(model, encoded, targets, co_cond, samples, cfg)
-            mean_reward = log_rewards(model, encoded, targets, co_cond, mean[:, None], cfg)["reward"][:, 0]
+            # the samples and the selected candidate in one call (the ground-truth maps are one-hot encoded once)
+            both = log_rewards(model, encoded, targets, co_cond, torch.cat([samples, mean[:, None]], dim=1), cfg)
+            rewards, mean_reward = {k: v[:, :-1] for k, v in both.items()}, both["reward"][:, -1]
         else:
             rewards = imagined_rewards(model, encoded, cond, co_cond, samples, cfg)
             # the selected candidate was already rolled out by the plan: decode its states, not a second rollout
