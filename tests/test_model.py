@@ -463,19 +463,61 @@ def test_safety_check_moves_the_choice_off_an_imagined_collision(batch):
     # nothing safe: the least hazardous of the first four in order (all tie at 1.0 -> the first, plain's choice)
     torch.testing.assert_close(out["selected_index"], base["selected_index"])
     # the plain choice imagined colliding, the next in order clear: the next one is taken
-    seen = {}
+    seen = []
 
-    def scores(encoded, plan, index):
-        seen["index"] = index
-        collision = torch.tensor([[0.9, 0.1, 0.0, 0.0]]).expand(index.shape[0], -1)  # hazard 1.8, 0.2, 0, 0
+    def scores(encoded, plan, index):  # the walk scores one place of the order per call: hazard 1.8, then 0.2
+        seen.append(index)
+        collision = torch.full(index.shape, 0.9 if len(seen) == 1 else 0.1)
         return collision, torch.zeros_like(collision)
 
     agent.model.imagined_scores = scores
     with torch.no_grad():
         moved = agent(features)
-    assert torch.equal(seen["index"][:, 0], base["selected_index"])
-    torch.testing.assert_close(moved["selected_index"], seen["index"][:, 1])
+    assert len(seen) == 2 and seen[0].shape == seen[1].shape == (2, 1)  # the first two places, then it stops
+    assert torch.equal(seen[0][:, 0], base["selected_index"])
+    torch.testing.assert_close(moved["selected_index"], seen[1][:, 0])
     assert not torch.equal(moved["selected_index"], base["selected_index"])
+    assert torch.isnan(moved["safety_hazard"][:, 2:]).all()  # past the first safe one: not decoded
+
+
+def test_the_safety_walk_scores_only_undecided_scenes_and_matches_the_full_scores(batch):
+    """``CoPhyModel.walk`` decodes a place of the order only in the scenes with no passing candidate before it, and
+    the scores it gives equal ``imagined_scores`` of the whole order there."""
+    torch.manual_seed(0)
+    agent = CoPhyAgent(small_config(vocab_path=batch["vocab"], safety_top_k=4)).eval()
+    model = agent.model
+    features = {k: v[:4] for k, v in batch["features"].items()}
+    with torch.no_grad():
+        encoded = model.encode(features)
+        plan = model.plan(encoded, encoded["cognitive_vector"])
+        order = model.selection_order(plan).topk(4, dim=1).indices  # (4, 4)
+        full_c, full_o = model.imagined_scores(encoded, plan, order)
+        stop_at = torch.tensor([0, 1, 3, 3])  # scene i passes at place stop_at[i] (3: scene 3 never passes)
+        calls = []
+
+        def passes(rows, pos, c, o):
+            calls.append(rows.tolist())
+            return (stop_at[rows] == pos) & (rows != 3)
+
+        c, o = model.walk(encoded, plan, order, passes)
+    assert calls == [[0, 1, 2, 3], [1, 2, 3], [2, 3], [2, 3]]
+    scored = torch.arange(4)[None] <= torch.tensor([0, 1, 3, 3])[:, None]  # (4, 4)
+    assert torch.isnan(c[~scored]).all() and torch.isnan(o[~scored]).all()
+    torch.testing.assert_close(c[scored], full_c[scored].float())
+    torch.testing.assert_close(o[scored], full_o[scored].float())
+    # a later walk (a command's) reuses the scores of the candidates the first one decoded: only the rest are decoded
+    decoded = []
+    real = model.imagined_scores
+
+    def counted(encoded, plan, index):
+        decoded.append(index.numel())
+        return real(encoded, plan, index)
+
+    model.imagined_scores = counted
+    with torch.no_grad():
+        again_c, _ = model.walk(encoded, plan, order, lambda rows, pos, c, o: rows < 0, known=(order, c, o))
+    assert sum(decoded) == int((~scored).sum())  # every scene walks all 4 places; 11 of the 16 were known
+    torch.testing.assert_close(again_c[scored], c[scored])
 
 
 def test_the_hazard_is_each_score_over_its_threshold(batch):

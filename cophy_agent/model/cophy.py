@@ -38,6 +38,12 @@ def gather_candidates(values: Optional[torch.Tensor], index: torch.Tensor) -> Op
     return values.gather(1, index.view(*index.shape, *([1] * (values.dim() - 2))).expand(-1, -1, *values.shape[2:]))
 
 
+def rows_of(values: Dict, rows: torch.Tensor, batch: int) -> Dict:
+    """A plan's or an encoded state's per-scene tensors (first dimension ``batch``) at scenes ``rows`` (b',); the
+    other values unchanged."""
+    return {k: v[rows] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == batch else v for k, v in values.items()}
+
+
 class CoPhyModel(nn.Module):
     """All CoPhy modules but the VLM.  ``prototypes`` (N, T, 3) is a frozen buffer (not a parameter)."""
 
@@ -262,33 +268,76 @@ class CoPhyModel(nn.Module):
         imagined-safe one (else the least hazardous) is the choice without a command; with a command,
         ``command_declined`` (B,): where none of the command's ``command_top_k`` candidates is imagined safe and
         at most ``command_safety_margin`` more colliding than that choice (with ``command_in_view``, nor leaving the
-        BEV window further: ``in_view``), which is then kept."""
+        BEV window further: ``in_view``), which is then kept.  Both walks decode a candidate's imagined maps only
+        while its scene has no choice yet (``walk``): ``safety_hazard`` is NaN past a scene's first safe one."""
         if self.cfg.safety_top_k <= 0:
             return self.selection_order(plan, command).argmax(dim=1), {}
         n = plan["s_phy"].shape[1]
         top = self.selection_order(plan).topk(min(self.cfg.safety_top_k, n), dim=1).indices  # (B, k)
-        k = top.shape[1]
-        index = top
-        if command:  # the command's eligible candidates in its order (by s_phy), scored in the same decoder call
-            eligible = self.selection_order(plan, command=True).topk(min(self.cfg.command_top_k, n), dim=1).indices
-            index = torch.cat([top, eligible], dim=1)  # (B, k + k')
-        collision, offroad = self.imagined_scores(encoded, plan, index)  # (B, k [+ k']) each
-        hazard = self.hazard(collision, offroad)
-        first = first_safe_position(hazard[:, :k], 1.0)[:, None]  # (B, 1): the plain choice's place in top
+        collision, offroad = self.walk(encoded, plan, top, lambda rows, pos, c, o: self.hazard(c, o) < 1.0)
+        hazard = self.hazard(collision, offroad)  # (B, k), NaN where not scored
+        first = first_safe_position(hazard.nan_to_num(nan=float("inf")), 1.0)[:, None]  # (B, 1): the plain choice
         reference = top.gather(1, first)[:, 0]  # (B,)
-        extra: Selection = {"safety_hazard": hazard[:, :k]}
+        extra: Selection = {"safety_hazard": hazard}
         if not command:
             return reference, extra
+        # the command's eligible candidates in its order (by s_phy)
+        eligible = self.selection_order(plan, command=True).topk(min(self.cfg.command_top_k, n), dim=1).indices
+        reference_collision = collision.gather(1, first)[:, 0]  # (B,)
+        margin = self.cfg.command_safety_margin
+        view = self.in_view(plan["candidates"], eligible, reference) if self.cfg.command_in_view else None
+
+        def passes(rows, pos, c, o):  # command_choice's test, for the candidates at ``pos`` of scenes ``rows``
+            ok = (self.hazard(c, o) < 1.0) & (c <= reference_collision[rows] + margin)
+            return ok if view is None else ok & view[rows, pos]
+
+        collision, offroad = self.walk(encoded, plan, eligible, passes, known=(top, collision, offroad))
         chosen, extra["command_declined"] = command_choice(
             eligible,
-            hazard[:, k:],
-            collision[:, k:],
+            self.hazard(collision, offroad).nan_to_num(nan=float("inf")),  # not scored: past the first that passed
+            collision.nan_to_num(nan=float("inf")),
             reference,
-            collision[:, :k].gather(1, first)[:, 0],
-            self.cfg.command_safety_margin,
-            self.in_view(plan["candidates"], eligible, reference) if self.cfg.command_in_view else None,
+            reference_collision,
+            margin,
+            view,
         )
         return chosen, extra
+
+    def walk(
+        self, encoded: EncodedState, plan: Plan, order: torch.Tensor, passes, known: Optional[Tuple] = None
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The imagined collision and off-road scores (B, k) of candidates ``order`` (B, k), scored position by
+        position and only in the scenes where no earlier candidate ``passes(rows, pos, collision, offroad)`` (a
+        bool (b',) for scenes ``rows`` (b',)); NaN where not scored.  ``known``: an earlier walk's (order, collision,
+        offroad), whose scored candidates are reused, not decoded again (the same candidate gets the same score).
+        The same scores as ``imagined_scores`` of the whole order where they are scored (rows do not interact in
+        eval mode), at a fraction of its decoding: the first candidate is imagined safe in most scenes."""
+        self.forecast(encoded)  # made once for every scene, before the scenes are split
+        b, k = order.shape
+        collision = torch.full((b, k), float("nan"), device=order.device)
+        offroad = torch.full_like(collision, float("nan"))
+        pending = torch.ones(b, dtype=torch.bool, device=order.device)
+        for pos in range(k):
+            rows = pending.nonzero()[:, 0]  # (b',)
+            if rows.numel() == 0:
+                break
+            c, o = collision[rows, pos], offroad[rows, pos]  # (b',) NaN
+            if known is not None:  # candidates the earlier walk scored
+                known_order, known_c, known_o = known
+                match = (known_order[rows] == order[rows, pos : pos + 1]) & ~torch.isnan(known_c[rows])  # (b', k0)
+                at = match.float().argmax(dim=1)
+                c = torch.where(match.any(dim=1), known_c[rows, at], c)
+                o = torch.where(match.any(dim=1), known_o[rows, at], o)
+            new = torch.isnan(c)
+            if new.any():
+                fresh = rows[new]
+                scores = self.imagined_scores(
+                    rows_of(encoded, fresh, b), rows_of(plan, fresh, b), order[fresh, pos : pos + 1]
+                )
+                c[new], o[new] = scores[0][:, 0].float(), scores[1][:, 0].float()
+            collision[rows, pos], offroad[rows, pos] = c, o
+            pending[rows] = ~passes(rows, pos, c, o)
+        return collision, offroad
 
     def in_view(self, candidates: torch.Tensor, eligible: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         """``command_in_view``: candidates (B, N, T, 3), a command's eligible ones (B, k') and the plain choice (B,)
