@@ -15,7 +15,7 @@ from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
 from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import load_vocabulary
 from cophy_agent.io_utils import load_torch
-from cophy_agent.losses import il_losses, nearest_prototype, training_subset
+from cophy_agent.losses import anchor_losses, il_losses, nearest_prototype, training_subset
 from cophy_agent.model.cophy import CoPhyModel
 
 
@@ -276,8 +276,11 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
             size, nearest = self._config.train_subset_size, self._config.wm_train_nearest
             subset = training_subset(self.model.prototypes, targets["trajectory"], size, nearest)  # (B, R_train)
         plan = self.model.plan(predictions, cond, keep=keep, subset=subset)
-        commands = self.command_vectors() if self._config.w_cmd > 0 else None
-        losses = il_losses(self._config, self.model, predictions, plan, targets, prior, commands)
+        if self._config.stage == "il":
+            commands = self.command_vectors() if self._config.w_cmd > 0 else None
+            losses = il_losses(self._config, self.model, predictions, plan, targets, prior, commands)
+        else:  # RL stage: only the refiner trains, and only L_IL's refiner terms reach it
+            losses = anchor_losses(self._config, self.model, plan, targets)
         self.last_loss_terms = {k: float(v.detach()) for k, v in losses.items() if k != "loss"}
         if self._config.stage == "il":
             return losses["loss"]

@@ -161,11 +161,9 @@ def il_losses(
     candidates = plan["candidates"].float()  # (B, N, T, 3)
     expert = targets["trajectory"].to(candidates)  # (B, T, 3)
     prior = prior.float()
-    b, n = candidates.shape[:2]
-    rows = torch.arange(b, device=candidates.device)
 
-    # L_traj: the candidate of the prototype nearest the expert
-    l_traj = F.l1_loss(candidates[rows, nearest_prototype(model.prototypes, expert)], expert)
+    refiner = refiner_terms(model, plan, targets)  # L_traj [, L_kin]
+    l_traj = refiner["traj"]
 
     # L_distill = 1 - cos(BE(B0), C)
     l_distill = (1.0 - F.cosine_similarity(encoded["cognitive_vector"].float(), prior, dim=-1)).mean()
@@ -197,8 +195,8 @@ def il_losses(
         if not commands:
             raise ValueError("w_cmd > 0 needs the intent commands' vectors (il_losses(..., commands=...))")
         terms["cmd"] = command_loss(scorer, scored, expert, list(commands), torch.stack(list(commands.values())), cfg)
-    if "kinematic_trajectory" in plan:  # L_kin: the refiner's kinematic prior regresses the expert
-        terms["kin"] = F.l1_loss(plan["kinematic_trajectory"].float(), expert)
+    if "kin" in refiner:
+        terms["kin"] = refiner["kin"]
     weights = {
         "traj": cfg.w_traj,
         "distill": cfg.w_distill,
@@ -214,3 +212,24 @@ def il_losses(
     out = {f"loss_{k}": v for k, v in terms.items()}
     out["loss"] = sum(weights[k] * v for k, v in terms.items())
     return out
+
+
+def refiner_terms(model, plan: Dict, targets: Dict) -> Dict[str, torch.Tensor]:
+    """The IL terms that reach the refiner: ``traj``, L1 of the expert-nearest prototype's candidate to the expert,
+    and with ``refiner_kinematic_prior`` ``kin``, L1 of T_kin to the expert (fp32)."""
+    candidates = plan["candidates"].float()  # (B, N, T, 3)
+    expert = targets["trajectory"].to(candidates)  # (B, T, 3)
+    rows = torch.arange(candidates.shape[0], device=candidates.device)
+    terms = {"traj": F.l1_loss(candidates[rows, nearest_prototype(model.prototypes, expert)], expert)}
+    if "kinematic_trajectory" in plan:  # L_kin: the refiner's kinematic prior regresses the expert
+        terms["kin"] = F.l1_loss(plan["kinematic_trajectory"].float(), expert)
+    return terms
+
+
+def anchor_losses(cfg: CoPhyConfig, model, plan: Dict, targets: Dict) -> Dict[str, torch.Tensor]:
+    """The RL stage's L_IL anchor: w_traj L_traj, the one IL term that reaches the refiner's trainable parameters
+    (the refiner but its frozen kinematic prior; ``refiner_terms``).  Every other IL term reads frozen modules and
+    detached candidates only, so its gradient there is zero: it is not computed (the world model's, the detector's
+    and the decoder's losses were a tenth of a GRPO step's time)."""
+    traj = refiner_terms(model, plan, targets)["traj"]
+    return {"loss_traj": traj, "loss": cfg.w_traj * traj}

@@ -10,6 +10,7 @@ import torch
 
 from cophy_agent.agent import CoPhyAgent
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.losses import anchor_losses, il_losses
 from cophy_agent.rl.grpo import GRPOTrainer, clipped_surrogate, group_advantages
 from cophy_agent.rl.rewards import (
     comfort_reward,
@@ -195,6 +196,29 @@ def test_rl_step_trains_only_the_refiner(batch, tmp_path):
     terms = agent.last_loss_terms
     assert terms["rl_groups"] == 2.0 and abs(terms["rl_adv_mean"]) < 1e-4
     assert 0 <= terms["rl_clip_fraction"] <= 1 and terms["rl_reward_nc"] <= 1.0
+
+
+def test_the_rl_anchor_has_the_full_il_losss_gradient_on_the_trainable_parameters(batch, tmp_path):
+    """The RL stage computes only L_IL's refiner term (``anchor_losses``): on the parameters it trains, its gradient is
+    that of the whole L_IL."""
+    il_cfg = small_config(vocab_path=batch["vocab"], refiner_kinematic_prior=True, score_kinematic_offset=True)
+    il = CoPhyAgent(il_cfg)
+    ckpt = str(tmp_path / "il.ckpt")
+    torch.save({"state_dict": {f"agent.{k}": v for k, v in il.state_dict().items()}}, ckpt)
+    agent = CoPhyAgent(il_cfg.replace(stage="rl", rl_init_checkpoint=ckpt, vocab_path="", w_cmd=0.5)).train()
+    features, targets = batch["features"], batch["targets"]
+    encoded = agent.forward(features)
+    prior = targets["cognitive_prior"].float()
+    plan = agent.model.plan(encoded, prior)
+    trainable = [p for p in agent.parameters() if p.requires_grad]
+    full = il_losses(agent.config, agent.model, encoded, plan, targets, prior, agent.command_vectors())["loss"]
+    anchor = anchor_losses(agent.config, agent.model, plan, targets)["loss"]
+    assert float(anchor) < float(full)  # the frozen modules' terms are not in it ...
+    full_grad = torch.autograd.grad(full, trainable, allow_unused=True, retain_graph=True)
+    anchor_grad = torch.autograd.grad(anchor, trainable, allow_unused=True)  # (the policy's std is not in L_IL)
+    assert sum(g is not None for g in anchor_grad) > 5
+    for p, a, b in zip(trainable, full_grad, anchor_grad):  # ... and its gradient is the same
+        torch.testing.assert_close(torch.zeros_like(p) if a is None else a, torch.zeros_like(p) if b is None else b)
 
 
 def test_the_rl_stage_explores_with_its_own_rl_init_std_not_the_il_checkpoints(batch, tmp_path):
