@@ -15,7 +15,7 @@ from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
 from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.data.vocabulary import load_vocabulary
 from cophy_agent.io_utils import load_torch
-from cophy_agent.losses import anchor_losses, il_losses, nearest_prototype, training_subset
+from cophy_agent.losses import anchor_losses, il_losses, nearest_prototype
 from cophy_agent.model.cophy import CoPhyModel
 
 
@@ -271,11 +271,7 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
                 n = self.model.prototypes.shape[0]
                 explore = torch.randint(0, n, (keep.shape[0], self._config.wm_explore), device=keep.device)
                 keep = torch.cat([keep, explore], dim=1)  # (B, 1 + wm_explore)
-        subset = None  # wm_train_candidates: IL training rolls out the expert's nearest prototypes and random others
-        if self._config.stage == "il" and self.training and self._config.train_subset_size:
-            size, nearest = self._config.train_subset_size, self._config.wm_train_nearest
-            subset = training_subset(self.model.prototypes, targets["trajectory"], size, nearest)  # (B, R_train)
-        plan = self.model.plan(predictions, cond, keep=keep, subset=subset)
+        plan = self.model.plan(predictions, cond, keep=keep)
         if self._config.stage == "il":
             commands = self.command_vectors() if self._config.w_cmd > 0 else None
             losses = il_losses(self._config, self.model, predictions, plan, targets, prior, commands)

@@ -23,11 +23,6 @@ from cophy_agent.io_utils import atomic_write_text, max_rss_mib, rss_mib
 
 # share of the training budget per planner (all train the same number of epochs; the budget is a safety stop)
 BUDGET_SHARES = {"cophy": 0.7, "transfuser_style": 0.25, "ego_status_mlp": 0.05}
-# the demo's CoPhy IL on the tiny preset: each training step rolls out 16 of the 64 candidates, the expert's 8 nearest
-# prototypes and 8 random ones (``wm_train_candidates``; inference rolls out all 64): 42 % less time per step, the
-# quality within seed noise on three seeds (docs/results.md, "Training on a subset of the candidates").  Not yet in
-# the tiny preset itself: NAVSIM's run_training.py route (few large steps) is not measured with it
-DEMO_IL = {"wm_train_candidates": 16, "wm_train_nearest": 8}
 # the demo's GRPO stage on the tiny preset (the paper's lr 1e-5 over 10 epochs is for the full model)
 DEMO_RL = {"rl_lr": 3e-4, "rl_max_epochs": 2}
 
@@ -50,7 +45,7 @@ def run_demo(
     progress = not quiet
     counts = split_counts(scenes, (0.8, 0.1, 0.1))
     # the tiny preset's N = 64 prototypes, fewer for small worlds (k-means needs several trajectories per cluster)
-    cfg = CoPhyConfig.tiny(num_prototypes=small_world_prototypes(counts["train"]), **DEMO_IL)
+    cfg = CoPhyConfig.tiny(num_prototypes=small_world_prototypes(counts["train"]))
     world = SyntheticWorldConfig(camera_hw=camera_hw)
 
     phases, memory, clock = {}, {}, time.perf_counter()

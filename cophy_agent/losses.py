@@ -35,16 +35,6 @@ def nearest_prototype(prototypes: torch.Tensor, expert: torch.Tensor) -> torch.T
     return trajectory_distance(prototypes[None].expand(expert.shape[0], -1, -1, -1), expert.to(prototypes)).argmin(1)
 
 
-def training_subset(prototypes: torch.Tensor, expert: torch.Tensor, size: int, nearest: int) -> torch.Tensor:
-    """The candidates (B, size) an IL step rolls out with ``wm_train_candidates``: the ``nearest`` prototypes of
-    ``prototypes`` (N, T, 3) nearest each expert trajectory (B, T, 3) first, then distinct random others."""
-    dist = trajectory_distance(prototypes[None].expand(expert.shape[0], -1, -1, -1), expert.to(prototypes))  # (B, N)
-    key = torch.rand(dist.shape, device=dist.device)  # in [0, 1): a random order of the others
-    if nearest:
-        key = key.scatter(1, dist.topk(nearest, dim=1, largest=False).indices, 2.0)  # the nearest ones come first
-    return key.topk(size, dim=1).indices
-
-
 def ego_box_mask(poses: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
     """Pixels of the BEV grid covered by the ego footprint at rear-axle poses (B, 3) -> bool (B, H, W)."""
     h, w, size = cfg.bev_pixel_height, cfg.bev_pixel_width, cfg.bev_pixel_size

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 
 from cophy_agent.cognition.intent import INTENT_COMMANDS
-from cophy_agent.demo import DEMO_IL, budget_stops, run_demo
+from cophy_agent.demo import budget_stops, run_demo
 from cophy_agent.io_utils import read_json
 
 
@@ -19,8 +19,6 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
         r = results[name]
         assert r["scenes"] == 3 and 0.0 <= r["gt_reward"]["pdms"] <= 1.0 and 0.0 <= r["proxy"]["pdms"] <= 1.0
     assert results["cophy_rl"]["training"]["trained"] and results["cophy_rl"]["training"]["epochs"] >= 1
-    il_config = read_json(os.path.join(out, "runs", "cophy", "config.json"))["config"]
-    assert {k: il_config[k] for k in DEMO_IL} == DEMO_IL  # the demo's CoPhy IL trains on a subset of the candidates
     assert set(results["cophy"]["reward_agreement"]) >= {"pearson_phy", "nc_accuracy", "dac_accuracy"}
     wm = results["cophy"]["world_model"]
     assert wm["scenes"] == 3 and set(wm["iou"]["selected"]) == {"vehicle", "pedestrian", "static_object", "road"}

@@ -9,7 +9,7 @@ import torch
 from cophy_agent.agent import CoPhyAgent
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.eval.shortlist import full_rollout, shortlist_recall
-from cophy_agent.losses import il_losses, nearest_prototype, training_subset, trajectory_distance
+from cophy_agent.losses import il_losses, nearest_prototype
 from cophy_agent.model.selection import shortlist, shortlisted_only
 
 from .conftest import N, small_config
@@ -129,58 +129,6 @@ def test_wm_explore_rolls_out_random_candidates_in_training_only(shortlisted, ba
     assert plain.shape[1] == R and all(r.shape[1] > R + 1 for r in rolled)
     outside = [set(r[i].tolist()) - set(plain[i].tolist()) for r in rolled for i in range(r.shape[0])]
     assert sum(len(o) > 1 for o in outside) > 0  # more than the expert-nearest one outside the pre-score's R
-
-
-def test_the_training_subset_holds_the_nearest_prototypes_then_distinct_random_ones():
-    torch.manual_seed(0)
-    protos = torch.randn(N, 8, 3)
-    expert = torch.randn(6, 8, 3)
-    subset = training_subset(protos, expert, 7, 3)  # (B, 7)
-    assert subset.shape == (6, 7)
-    nearest = trajectory_distance(protos[None].expand(6, -1, -1, -1), expert).topk(3, dim=1, largest=False).indices
-    for row, near in zip(subset.tolist(), nearest.tolist()):
-        assert len(set(row)) == 7 and set(near) == set(row[:3])  # distinct; the 3 nearest first
-    others = {c for _ in range(20) for c in training_subset(protos, expert[:1], 4, 0)[0].tolist()}
-    assert len(others) > 8  # random: over draws, most of the 16 prototypes
-    with pytest.raises(ValueError, match="wm_train_nearest"):
-        CoPhyConfig.tiny(wm_train_candidates=4, wm_train_nearest=5)
-    with pytest.raises(ValueError, match="between 0 and it"):
-        CoPhyConfig.tiny(wm_train_nearest=2)  # without wm_train_candidates
-    with pytest.raises(ValueError, match="both choose what training rolls out"):
-        CoPhyConfig.tiny(wm_candidates=16, wm_train_candidates=8)
-    assert CoPhyConfig.tiny(wm_train_candidates=64).train_subset_size == 0  # at least N: every candidate
-
-
-def test_wm_train_candidates_rolls_out_the_subset_in_il_training_only(batch):
-    """IL training rolls out R_train candidates (the expert's nearest among them) and L_phy and L_WM stay inside
-    them; validation (eval mode) and inference roll out all N; the RL stage selects over all N."""
-    torch.manual_seed(0)
-    cfg = small_config(vocab_path=batch["vocab"], wm_train_candidates=5, wm_train_nearest=2)
-    agent = CoPhyAgent(cfg)
-    features = {k: v[:4] for k, v in batch["features"].items()}
-    targets = {k: v[:4] for k, v in batch["targets"].items()}
-    plans = []
-    original = agent.model.plan
-
-    def spy(*args, **kwargs):
-        plans.append(original(*args, **kwargs))
-        return plans[-1]
-
-    agent.model.plan = spy
-    agent.train()
-    loss = agent.compute_loss(features, targets, agent(features))
-    assert torch.isfinite(loss)
-    rolled = plans[-1]["rolled"]  # (B, 5)
-    assert rolled.shape == (4, 5) and plans[-1]["wm_states"].shape[1] == 5
-    assert (rolled == nearest_prototype(agent.model.prototypes, targets["trajectory"])[:, None]).any(dim=1).all()
-    assert (plans[-1]["s_phy"] > 0).sum(dim=1).eq(5).all()  # s_phy lives on the subset
-    loss.backward()
-    assert agent.model.world_model.c_proj.weight.grad.abs().sum() > 0
-    agent.eval()
-    with torch.no_grad():
-        agent.compute_loss(features, targets, agent(features))  # validation
-        out = agent(features)
-    assert "rolled" not in plans[-1] and "rolled" not in out and out["wm_states"].shape[1] == N
 
 
 def test_a_shortlist_of_all_n_gives_the_full_rollouts_scores(batch):

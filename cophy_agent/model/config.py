@@ -92,18 +92,6 @@ class PlannerFields:
     # that the world model and s_phy also learn the candidates the pre-score ranks low, which a command can still
     # pick (its matches are rolled out at inference).  0: the shortlist alone; without a shortlist it has no effect
     wm_explore: int = 0
-    # training only (IL stage), without a shortlist: the world model rolls out, and s_phy and L_phy score, this many
-    # of the N candidates per sample, the wm_train_nearest prototypes nearest the expert and random others (a sampled
-    # softmax: L_phy's target is renormalised over them); validation and inference roll out every candidate.  The
-    # rollout and its backward pass are most of a tiny-preset IL step (docs/benchmarks.md).  0: every candidate
-    # (the paper); at least num_prototypes: every candidate too
-    wm_train_candidates: int = 0
-    wm_train_nearest: int = 0
-
-    @property
-    def train_subset_size(self) -> int:
-        """R_train, the candidates an IL training step rolls out (``wm_train_candidates``); 0 for every one."""
-        return self.wm_train_candidates if 0 < self.wm_train_candidates < self.num_prototypes else 0
 
     @property
     def shortlist_size(self) -> int:
@@ -172,17 +160,6 @@ class PlannerFields:
             )
         if self.wm_explore < 0:
             raise ValueError(f"wm_explore must be >= 0, got {self.wm_explore}")
-        if self.wm_train_candidates < 0 or not 0 <= self.wm_train_nearest <= max(self.wm_train_candidates, 0):
-            raise ValueError(
-                f"wm_train_candidates ({self.wm_train_candidates}) must be >= 0 and wm_train_nearest "
-                f"({self.wm_train_nearest}) between 0 and it: the nearest prototypes are part of the training rollout"
-            )
-        if self.wm_train_candidates and self.shortlist_size:
-            raise ValueError(
-                f"wm_train_candidates={self.wm_train_candidates} and a shortlist (wm_candidates={self.wm_candidates}) "
-                "both choose what training rolls out: with a shortlist, set wm_train_candidates=0 (the shortlist "
-                "and wm_explore pick it)"
-            )
         if 0 < self.shortlist_size < self.safety_top_k:
             raise ValueError(
                 f"wm_candidates={self.wm_candidates} is under safety_top_k={self.safety_top_k}: the safety check "

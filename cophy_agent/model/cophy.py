@@ -110,18 +110,12 @@ class CoPhyModel(nn.Module):
         return scored - kinematic.detach()[:, None]
 
     def plan(
-        self,
-        encoded: EncodedState,
-        c: torch.Tensor,
-        keep: Optional[torch.Tensor] = None,
-        command: bool = False,
-        subset: Optional[torch.Tensor] = None,
+        self, encoded: EncodedState, c: torch.Tensor, keep: Optional[torch.Tensor] = None, command: bool = False
     ) -> Plan:
         """Refine the N prototypes, imagine K steps for each (with ``wm_candidates``: for the pre-score's
         shortlist, ``rolled``), score them.  c: (B, cognitive_dim).  ``keep`` (B, j): candidates the shortlist
         must hold (training: the expert-nearest prototype); ``command``: C is a user command, whose
-        ``command_top_k`` matches (highest s_co) the shortlist holds too.  ``subset`` (B, R): without a
-        shortlist, the candidates to roll out instead of all N (IL training's ``wm_train_candidates``)."""
+        ``command_top_k`` matches (highest s_co) the shortlist holds too."""
         bev, status = encoded["bev_tokens"], encoded["status_token"]
         kinematic = self.kinematic_prior(encoded)  # computed once, for the refiner and for L_kin
         candidates = self.refine(encoded, c, kinematic)  # (B, N, T, 3)
@@ -132,9 +126,6 @@ class CoPhyModel(nn.Module):
         out = {} if kinematic is None else {"kinematic_trajectory": kinematic}
         if self.pre_score is not None:
             out["pre_logits"], out["rolled"] = self.make_shortlist(encoded, e0, offset, s_co, keep, command)
-        elif subset is not None:
-            out["rolled"] = subset
-        if "rolled" in out:
             e0, offset = gather_candidates(e0, out["rolled"]), gather_candidates(offset, out["rolled"])
         maps, egos = self.world_model(bev, e0, c)  # (B, R, K, L, d), (B, R, K, d); R = N without a shortlist
         s_phy_logits = self.physical_head(maps, egos, status, e0, offset)  # (B, R)
