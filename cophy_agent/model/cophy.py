@@ -39,8 +39,10 @@ def gather_candidates(values: Optional[torch.Tensor], index: torch.Tensor) -> Op
 
 
 def rows_of(values: Dict, rows: torch.Tensor, batch: int) -> Dict:
-    """A plan's or an encoded state's per-scene tensors (first dimension ``batch``) at scenes ``rows`` (b',); the
-    other values unchanged."""
+    """A plan's or an encoded state's per-scene tensors (first dimension ``batch``) at scenes ``rows`` (b', sorted and
+    distinct); the other values unchanged.  Every scene: ``values`` itself (no copy of the rollout)."""
+    if rows.numel() == batch:
+        return values
     return {k: v[rows] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == batch else v for k, v in values.items()}
 
 
