@@ -248,6 +248,7 @@ def cmd_demo(args) -> int:
         minutes=args.minutes,
         rl_minutes=args.rl_minutes,
         quiet=args.quiet,
+        wm_candidates=args.wm_candidates,
     )
     print(json.dumps(summary, indent=2))
     return 0
@@ -424,6 +425,8 @@ def _add_eval_parser(sub) -> None:
 
 def _add_demo_parser(sub) -> None:
     """``cophy demo``: the main job on the embedded synthetic world."""
+    from cophy_agent.demo import DEMO_WM_CANDIDATES
+
     p = sub.add_parser("demo", help="the main job on the embedded synthetic world")
     p.add_argument("--out", default=DEFAULT_OUT, help="output folder: data, runs, results.json, report.md, figures")
     p.add_argument("--scenes", type=int, default=500, help="scenes over train / val / test (80 / 10 / 10 %%)")
@@ -445,6 +448,13 @@ def _add_demo_parser(sub) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="world and training seed")
     p.add_argument("--camera-hw", type=parse_camera_hw, default=(270, 480), help="camera size HxW for the demo world")
+    p.add_argument(
+        "--wm-candidates",
+        type=int,
+        default=DEMO_WM_CANDIDATES,
+        help="CoPhy's world model rolls out the pre-score's best N candidates (N / 2 random ones beside them in "
+        "training); 0 rolls out every candidate, as the tiny preset does",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 

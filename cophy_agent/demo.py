@@ -25,6 +25,12 @@ from cophy_agent.io_utils import atomic_write_text, max_rss_mib, rss_mib
 BUDGET_SHARES = {"cophy": 0.7, "transfuser_style": 0.25, "ego_status_mlp": 0.05}
 # the demo's GRPO stage on the tiny preset (the paper's lr 1e-5 over 10 epochs is for the full model)
 DEMO_RL = {"rl_lr": 3e-4, "rl_max_epochs": 2}
+# the demo's CoPhy rolls out the pre-score's best 16 of its 64 candidates (8 random ones beside them in training),
+# the paper preset's cost choice at the tiny size (config.PAPER_COST): on the demo's route of many small steps it
+# matched every candidate rolled out on three seeds (docs/results.md, "Foresight on a shortlist").  The tiny preset
+# itself rolls out every candidate because NAVSIM's run_training.py gives its pre-score a few dozen steps only.
+# ``cophy demo --wm-candidates 0`` rolls out every candidate.
+DEMO_WM_CANDIDATES = 16
 
 
 def run_demo(
@@ -35,9 +41,12 @@ def run_demo(
     minutes: float = 35.0,
     rl_minutes: float = 6.0,
     quiet: bool = False,
+    wm_candidates: int = DEMO_WM_CANDIDATES,
 ) -> Dict:
     """The demo's steps in order (see the module docstring); returns the results without per-family rows and
-    the summary."""
+    the summary.  ``wm_candidates``: CoPhy's world model rolls out the pre-score's best ``wm_candidates``
+    (``CoPhyConfig.wm_candidates``, with ``wm_explore`` = half as many random ones beside them in training); 0 rolls
+    out every candidate."""
     from cophy_agent.data.vocabulary import load_vocabulary
     from cophy_agent.synthetic.splits import small_world_prototypes, split_counts
     from cophy_agent.training.pipeline import prepare
@@ -46,6 +55,8 @@ def run_demo(
     counts = split_counts(scenes, (0.8, 0.1, 0.1))
     # the tiny preset's N = 64 prototypes, fewer for small worlds (k-means needs several trajectories per cluster)
     cfg = CoPhyConfig.tiny(num_prototypes=small_world_prototypes(counts["train"]))
+    if wm_candidates:
+        cfg = cfg.replace(wm_candidates=wm_candidates, wm_explore=wm_candidates // 2)
     world = SyntheticWorldConfig(camera_hw=camera_hw)
 
     phases, memory, clock = {}, {}, time.perf_counter()
@@ -95,6 +106,8 @@ def run_demo(
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "budget_minutes": {"il": minutes, "rl": rl_minutes},
+        "wm_candidates": cfg.shortlist_size,  # 0: every candidate rolled out
+        "wm_explore": cfg.wm_explore,
     }
     atomic_write_text(os.path.join(out, "summary.json"), json.dumps(summary, indent=2))
     atomic_write_text(os.path.join(out, "report.md"), _report(summary, results))
@@ -288,6 +301,16 @@ def _cost_lines(s: Dict, planners: Dict) -> list:
     return lines
 
 
+def _shortlist_line(s: Dict) -> str:
+    """What CoPhy's world model rolled out (the summary's ``wm_candidates`` / ``wm_explore``)."""
+    if not s.get("wm_candidates"):
+        return "CoPhy's world model rolls out every candidate."
+    return (
+        f"CoPhy's world model rolls out the pre-score's best {s['wm_candidates']} candidates ({s['wm_explore']} random "
+        "ones beside them in training; `--wm-candidates 0`: every candidate)."
+    )
+
+
 def _report(s: Dict, results: Dict) -> str:
     from cophy_agent.eval.imagination import imagination_markdown
     from cophy_agent.eval.proxy_score import proxy_table
@@ -300,7 +323,7 @@ def _report(s: Dict, results: Dict) -> str:
         f"Synthetic world, seed {s['seed']}: {s['scenes']['train']} train / {s['scenes']['val']} val / "
         f"{s['scenes']['test']} test scenes, cameras {s['camera_hw'][0]}x{s['camera_hw'][1]}; NAVSIM backend "
         f"`{s['navsim_backend']}`. Simulation {s['simulation_scenes_per_second']} scenes/s, with sensors "
-        f"{s['dataset_scenes_per_second']} scenes/s.",
+        f"{s['dataset_scenes_per_second']} scenes/s. " + _shortlist_line(s),
         "",
         *_cost_lines(s, planners),
         "## Open-loop metrics on the test split",

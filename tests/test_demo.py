@@ -28,6 +28,8 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
     assert "Raster driving score" in report and "Intent commands" in report and "rl_changed" in report
     assert "The world model's foresight" in report and "imagination.png" in report
     summary = read_json(os.path.join(out, "summary.json"))
+    # the demo's shortlist of 16 is more than this small world's 8 prototypes: every candidate is rolled out
+    assert summary["wm_candidates"] == 0 and "rolls out every candidate" in report
     pictures = [os.path.join(out, p) for p in summary["pictures"].values()]
     assert any("rl_changed" in p for p in pictures) and all(os.path.isfile(p) for p in pictures)
     wall = summary["wall_seconds"]
