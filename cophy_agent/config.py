@@ -92,6 +92,9 @@ CPU_METHOD: Dict[str, object] = dict(
     # that are imagined to collide or leave the road
     decoder_lidar_skip=True,
     safety_top_k=8,
+    # where none of the 8 is imagined safe, the least hazardous replaces the first only if clearly less hazardous
+    # (docs/results.md, "Why CoPhy still collides")
+    safety_fallback_margin=0.1,
     # and the other agents' boxes from a LiDAR detector, moved by their motion between the last two
     # sweeps into the imagined maps (docs/results.md, "Agent foresight")
     lidar_history_frames=2,

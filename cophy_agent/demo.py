@@ -201,7 +201,9 @@ def _evaluate(runs: Dict[str, Dict], data, cfg: CoPhyConfig, prepared: Dict, pro
     test_set = cached_dataset(runs["cophy"]["agent"], prepared["cache_dir"], data.tokens("test"), in_memory=True)
     results["cophy"]["reward_agreement"] = reward_agreement(runs["cophy"]["agent"], test_set)
     results["cophy_rl"]["reward_agreement"] = reward_agreement(runs["cophy_rl"]["agent"], test_set)
-    results["cophy"]["world_model"] = imagination_metrics(runs["cophy"]["agent"], test_set, progress=progress)
+    results["cophy"]["world_model"] = imagination_metrics(
+        runs["cophy"]["agent"], test_set, progress=progress, scene_loader=data.loader("test")
+    )
     results["intent"] = command_report(runs["cophy"]["agent"], test_set, data.loader("test"), progress=progress)
     return results, predictions, test_set
 

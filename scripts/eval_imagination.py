@@ -36,7 +36,9 @@ def main(argv=None) -> int:
     agent = load_trained_agent(a.checkpoint)
     data = SyntheticDataset(a.data)
     dataset = cached_dataset(agent, cache_dir_for(a.data, agent.config), data.tokens(a.split), in_memory=True)
-    result = imagination_metrics(agent, dataset, candidates_per_scene=a.candidates, progress=not a.quiet)
+    result = imagination_metrics(
+        agent, dataset, candidates_per_scene=a.candidates, progress=not a.quiet, scene_loader=data.loader(a.split)
+    )
     print(imagination_markdown(result))
     if a.out:
         os.makedirs(a.out, exist_ok=True)

@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         "max_epochs": cfg.max_epochs,
         "train_seconds": info.get("train_seconds"),
         "metrics": metrics,
-        "world_model": imagination_metrics(agent, test_set),
+        "world_model": imagination_metrics(agent, test_set, scene_loader=data.loader("test")),
     }
     if agent.config.shortlist_size > 0:  # how often the full rollout's choice is on the shortlist (the run's config)
         result["shortlist"] = shortlist_recall(agent, test_set)

@@ -10,14 +10,12 @@ import torch
 from cophy_agent.eval.imagination import (
     auroc,
     class_iou_counts,
-    collision_scores,
     imagination_markdown,
-    offroad_scores,
     within_scene_auroc,
     within_scene_spearman,
 )
 from cophy_agent.losses import world_model_targets
-from cophy_agent.rl.rewards import one_hot_maps
+from cophy_agent.rl.rewards import collision_scores, offroad_scores, one_hot_maps
 
 from .test_rl import CFG, IDS, _road_map, _straight
 
@@ -119,3 +117,4 @@ def test_imagination_metrics_end_to_end_and_markdown(batch):
         assert 0.0 <= out[key]["gt_rate"] <= 1.0 and 0.0 <= out[key]["imagined_rate"] <= 1.0
     text = imagination_markdown(out)
     assert "imagined collision vs GT NC = 0" in text and "Spearman" in text
+    assert "collision_boxes" not in out and "logged boxes" not in text  # no scenes given

@@ -439,6 +439,14 @@ def test_selection_order_and_the_safety_check():
     hazard = torch.tensor([[0.9, 0.2, 0.1], [0.7, 0.6, 0.8]])
     # row 0: the first below 0.5 in order is candidate 2; row 1: none is safe -> the least hazardous (0)
     assert first_safe(order, hazard, 0.5).tolist() == [2, 0]
+    # with a fallback margin the least hazardous replaces the first only if it is clearly less hazardous
+    assert first_safe(order, hazard, 0.5, margin=0.05).tolist() == [2, 0]  # 0.6 < 0.7 - 0.05
+    assert first_safe(order, hazard, 0.5, margin=0.2).tolist() == [2, 3]  # 0.6 is not below 0.7 - 0.2
+    flat = torch.tensor([[1.04, 1.04, 1.0399, 1.04]])  # one score under every candidate, rounding apart
+    assert first_safe(torch.tensor([[5, 6, 7, 8]]), flat, 1.0).tolist() == [7]
+    assert first_safe(torch.tensor([[5, 6, 7, 8]]), flat, 1.0, margin=0.1).tolist() == [5]
+    with pytest.raises(ValueError, match="safety_fallback_margin must be >= 0"):
+        CoPhyConfig.tiny(safety_fallback_margin=-0.1)
 
 
 def test_safety_check_moves_the_choice_off_an_imagined_collision(batch):

@@ -28,12 +28,12 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from cophy_agent.data.features import status_velocity
+from cophy_agent.eval.metrics import SceneGeometry
 from cophy_agent.eval.rewards_eval import scoring_config, to_device
 from cophy_agent.losses import world_model_targets
 from cophy_agent.model.cophy import gather_candidates
 from cophy_agent.rl.rewards import (
     bev_pixel_index,
-    collision_scores,
     ground_truth_rewards,
     offroad_scores,
     physical_rewards,
@@ -107,6 +107,17 @@ def forecast_counts(encoded: Dict, targets: Dict, cfg, radius: float = 1.5) -> n
 
 
 # ----------------------------------------------------------------------------- the evaluation
+def box_collisions(traj: torch.Tensor, tokens: Sequence[str], scene_loader, cfg) -> np.ndarray:
+    """Whether each trajectory (B, k, T, 3) of the scenes ``tokens`` (B,) meets a logged box at any pose (the
+    open-loop collision rate's test, ``eval.metrics.SceneGeometry``) -> bool (B, k)."""
+    poses = traj.detach().double().cpu().numpy()
+    out = np.zeros(poses.shape[:2], dtype=bool)
+    for i, token in enumerate(tokens):
+        geo = SceneGeometry(scene_loader.get_scene_from_token(token), cfg)
+        out[i] = [geo.collides(p, cfg) for p in poses[i]]
+    return out
+
+
 def scored_candidates(selected: torch.Tensor, n: int, k: int, gen: torch.Generator) -> torch.Tensor:
     """The candidates a scene is measured on (B, k): the selected one (B,) first, then k - 1 random others."""
     others = []
@@ -159,8 +170,10 @@ def summarize(arr: Dict[str, np.ndarray], counts: Dict[str, np.ndarray], hits: n
             "precision": [float(h[3] / h[2]) if h[2] else float("nan") for h in hits],
             "radius_m": 1.5,
         }
+    boxes = {"collision_boxes": binary("coll_score", "coll_box")} if "coll_box" in arr else {}
     return {
         **({"forecast": forecast} if forecast else {}),
+        **boxes,
         "iou": iou,
         "collision": binary("coll_score", "coll_gt"),
         "offroad": binary("off_score", "off_gt"),
@@ -180,11 +193,14 @@ def imagination_metrics(
     batch_size: int = 8,
     seed: int = 0,
     progress: bool = False,
+    scene_loader=None,
 ) -> Dict:
     """World-model foresight metrics of a trained CoPhy ``agent`` on a cached ``dataset`` (see the module
     docstring).  Returns a JSON-ready dict: ``iou`` (group -> class -> per-step list), ``collision`` and
     ``offroad`` (pooled and within-scene AUROC, imagined and ground-truth rates at the reward threshold),
-    ``spearman_phy`` (within-scene), ``pearson_phy`` (pooled) and counts."""
+    ``spearman_phy`` (within-scene), ``pearson_phy`` (pooled) and counts.  With ``scene_loader`` (the scenes of
+    ``dataset.tokens``) also ``collision_boxes``: the collision score against the logged boxes at every pose
+    (``eval.metrics``, as the open-loop collision rate counts them) instead of the ground-truth maps of t_1..t_K."""
     agent.eval()
     cfg, model = scoring_config(agent.config), agent.model
     device = next(agent.parameters()).device
@@ -192,6 +208,9 @@ def imagination_metrics(
     ids = [cfg.bev_class_ids[c] for c in IOU_CLASSES]
     counts = {g: np.zeros((len(IOU_CLASSES), cfg.wm_steps, 2)) for g in ("selected", "random")}
     rows: Dict[str, list] = {k: [] for k in ("coll_score", "coll_gt", "off_score", "off_gt", "phy_im", "phy_gt")}
+    if scene_loader is not None:
+        rows["coll_box"] = []
+        tokens = iter(dataset.tokens)  # the loader below keeps their order
     hits = np.zeros((cfg.wm_steps + 1, 4))  # agent_forecast: recall / precision counts now and at every t_k
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     for features, targets in tqdm(loader, desc="imagination", unit="batch", disable=not progress):
@@ -213,12 +232,14 @@ def imagination_metrics(
 
         gt = ground_truth_rewards(traj, targets, velocity, cfg)
         imagined = physical_rewards(traj, current, probs, velocity, cfg)
-        rows["coll_score"].append(collision_scores(traj, current, probs, cfg).cpu().numpy())
+        rows["coll_score"].append(model.collision_scores(out, traj, current, probs).cpu().numpy())
         rows["coll_gt"].append((gt["nc"] < 0.5).cpu().numpy())
         rows["off_score"].append(offroad_scores(traj, current, cfg).cpu().numpy())
         rows["off_gt"].append((gt["dac"] < 0.5).cpu().numpy())
         rows["phy_im"].append(imagined["phy"].cpu().numpy())
         rows["phy_gt"].append(gt["phy"].cpu().numpy())
+        if scene_loader is not None:
+            rows["coll_box"].append(box_collisions(traj, [next(tokens) for _ in range(len(traj))], scene_loader, cfg))
     return summarize({key: np.concatenate(v, axis=0) for key, v in rows.items()}, counts, hits, cfg)
 
 
@@ -236,8 +257,11 @@ def imagination_markdown(result: Dict) -> str:
     ]
     for key, label in (
         ("collision", "imagined collision vs GT NC = 0"),
+        ("collision_boxes", "imagined collision vs the logged boxes at every pose"),
         ("offroad", "imagined off-road vs GT DAC = 0"),
     ):
+        if key not in result:
+            continue
         r = result[key]
         ws = r["within_scene_auroc"]
         lines.append(

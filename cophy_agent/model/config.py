@@ -78,6 +78,10 @@ class PlannerFields:
     safety_top_k: int = 0
     safety_collision_threshold: float = 0.5
     safety_offroad_threshold: float = 0.5
+    # where none of the safety_top_k is imagined safe, the least hazardous one replaces the order's first only if
+    # its hazard is lower by more than this (hazard units: 1 is the threshold); 0 takes the least hazardous however
+    # small the difference (a constant score under every candidate then picks by float rounding)
+    safety_fallback_margin: float = 0.0
     decode_imagined: bool = True  # decode the selected candidate's imagined maps at inference
     # foresight on a shortlist: a light pre-score on e_0, the status token and B0 (trained by L_pre to the physical
     # score's target) keeps the best wm_candidates candidates, and only they are rolled out by the world model and
@@ -146,6 +150,11 @@ class PlannerFields:
                 f"{upsampled}, but bev_pixel_height is {self.bev_pixel_height}; use "
                 f"log2({self.bev_pixel_height} / {self.bev_grid // 2}) stages"
             )
+        if self.safety_fallback_margin < 0:
+            raise ValueError(
+                f"safety_fallback_margin must be >= 0 (hazard units; 0: the least hazardous), got "
+                f"{self.safety_fallback_margin}"
+            )
         for name in ("safety_collision_threshold", "safety_offroad_threshold"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in (0, 1] (a soft score's threshold), got {getattr(self, name)}")
@@ -189,6 +198,9 @@ class ForesightFields:
     # boxes moved to each t_k (NAVSIM replays the other agents from the log: their future is the same for every
     # candidate).  Not in the paper; needs lidar_history_frames >= 2; measured in docs/results.md
     agent_forecast: bool = False
+    # the imagined collision score also reads the detected agents moved to every pose's own time (each
+    # interval_length), not only to the maps of t_1..t_K that the poses between them read (nearest in time)
+    forecast_every_pose: bool = False
     agent_detector_channels: int = 32
     agent_detector_stride: int = 4  # LiDAR pixels per detector cell (1 m on the 0.25 m grid)
     agent_score_threshold: float = 0.3  # detections below it draw nothing in the forecast
@@ -202,6 +214,8 @@ class ForesightFields:
     agent_match_gain: float = 0.05  # share of points a shift must explain beyond no shift
 
     def _check_foresight(self) -> None:
+        if self.forecast_every_pose and not self.agent_forecast:
+            raise ValueError("forecast_every_pose reads the agents' forecast: it needs agent_forecast: true")
         if not self.agent_forecast:
             return
         if not self.use_lidar or self.lidar_history_frames < 2:

@@ -39,17 +39,21 @@ def hierarchical_select(s_phy: torch.Tensor, s_co: torch.Tensor, psi: float) -> 
     return preference(s_phy, threshold_eligible(s_co, psi)).argmax(dim=1)
 
 
-def first_safe_position(hazard: torch.Tensor, threshold: float) -> torch.Tensor:
+def first_safe_position(hazard: torch.Tensor, threshold: float, margin: float = 0.0) -> torch.Tensor:
     """hazard (B, k) of candidates in preference order -> the position (B,) of the first whose hazard is below
-    ``threshold``; of the least hazardous one where none is."""
+    ``threshold``; where none is, of the least hazardous one if its hazard is below the first's by more than
+    ``margin``, else 0 (the order's first)."""
     safe = hazard < threshold
-    return torch.where(safe.any(dim=1), safe.float().argmax(dim=1), hazard.argmin(dim=1))
+    least = hazard.argmin(dim=1)  # (B,)
+    clearly = hazard.gather(1, least[:, None])[:, 0] < hazard[:, 0] - margin
+    fallback = torch.where(clearly, least, torch.zeros_like(least))
+    return torch.where(safe.any(dim=1), safe.float().argmax(dim=1), fallback)
 
 
-def first_safe(order: torch.Tensor, hazard: torch.Tensor, threshold: float) -> torch.Tensor:
+def first_safe(order: torch.Tensor, hazard: torch.Tensor, threshold: float, margin: float = 0.0) -> torch.Tensor:
     """order (B, k) candidate indices in preference order, hazard (B, k) -> the first candidate (B,) whose hazard
-    is below ``threshold``; the least hazardous one where none is."""
-    return order.gather(1, first_safe_position(hazard, threshold)[:, None])[:, 0]
+    is below ``threshold``; where none is, the least hazardous one if clearly so (``first_safe_position``)."""
+    return order.gather(1, first_safe_position(hazard, threshold, margin)[:, None])[:, 0]
 
 
 def command_choice(
