@@ -10,15 +10,13 @@ from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.agent_forecast import (
     REG_CHANNELS,
     AgentDetector,
-    agent_forecast,
     decode_boxes,
     detector_loss,
     detector_targets,
     forecast_occupancy,
     match_velocity,
-    pose_times,
 )
-from cophy_agent.rl.rewards import collision_scores, pose_forecast_scores
+from cophy_agent.rl.rewards import collision_scores
 
 
 @pytest.fixture(scope="module")
@@ -134,52 +132,6 @@ def test_imagined_collision_reads_the_forecast(fcfg):
     seen = model.with_forecast({"agent_forecast": occ, "lidar_feature": torch.zeros(1)}, probs)
     assert float(collision_scores(straight, current, seen, fcfg)[0, 0]) == pytest.approx(1.0)
     assert float(collision_scores(straight, current, probs, fcfg)[0, 0]) == 0.0
-
-
-def test_every_pose_forecast_sees_an_agent_that_crosses_between_the_maps(fcfg):
-    """A vehicle crossing the plan at 3 s, beside it at 2 s and past it at 4 s: the maps of t_1, t_2 = 2, 4 s (poses
-    read the nearest) miss it; the forecast at every pose's own time (``forecast_every_pose``) sees it."""
-    vehicle = fcfg.reward_obstacle_classes.index("vehicle")
-    boxes, scores, classes = (
-        torch.tensor([[[15.0, -9.0, 0.0, 4.5, 2.0]]]),
-        torch.ones(1, 1),
-        torch.full((1, 1), vehicle),
-    )
-    velocity = torch.tensor([[[0.0, 3.0]]])  # y = -9 + 3 t: on the plan's line at 3 s
-    at_steps = forecast_occupancy(boxes, scores, classes, velocity, fcfg)  # (1, K, C_obs, H, W)
-    at_poses = forecast_occupancy(boxes, scores, classes, velocity, fcfg, times=pose_times(fcfg))  # (1, T, ...)
-    assert at_poses.shape[1] == fcfg.num_poses == len(pose_times(fcfg))
-    steps = [int(round(t / fcfg.interval_length)) - 1 for t in fcfg.wm_step_times]
-    assert torch.equal(at_poses[:, steps], at_steps)  # the maps' forecast is the slice of t_1..t_K
-    probs = torch.zeros(1, 1, fcfg.wm_steps, fcfg.num_bev_classes, fcfg.bev_pixel_height, fcfg.bev_pixel_width)
-    probs[:, :, :, fcfg.bev_class_ids["road"]] = 1.0
-    probs[:, :, :, [fcfg.bev_class_ids[c] for c in fcfg.reward_obstacle_classes]] = at_steps[:, None]
-    xs = torch.arange(1, fcfg.num_poses + 1) * 2.5  # 5 m/s: x = 15 m at 3 s
-    straight = torch.stack([xs, torch.zeros_like(xs), torch.zeros_like(xs)], -1)[None, None].float()  # (1, 1, T, 3)
-    assert float(collision_scores(straight, probs[:, 0, 0], probs, fcfg)[0, 0]) == 0.0
-    assert float(pose_forecast_scores(straight, at_poses, fcfg)[0, 0]) == pytest.approx(1.0)
-    left = straight.clone()
-    left[..., 1] = 6.0  # a lane well to the left: the agent never gets there within 4 s
-    assert float(pose_forecast_scores(left, at_poses, fcfg)[0, 0]) == 0.0
-
-
-def test_agent_forecast_draws_every_pose_only_when_asked(fcfg):
-    state = [12.0, 2.0, 0.0, 4.5, 2.0]
-    t = detector_targets(one_agent_targets(fcfg, state), fcfg, (64, 64))
-    reg = torch.zeros(1, REG_CHANNELS, 64 * 64)
-    reg[0, :, t["cell"][0, 0]] = t["reg"][0, 0]
-    detected = {
-        "agent_heat": torch.logit(t["heat"].clamp(1e-4, 1 - 1e-4)),
-        "agent_reg": reg.view(1, REG_CHANNELS, 64, 64),
-    }
-    lidar = torch.zeros(1, 2, *fcfg.lidar_hw)
-    plain = agent_forecast(detected, lidar, fcfg)
-    every = agent_forecast(detected, lidar, fcfg.replace(forecast_every_pose=True))
-    assert "agent_forecast_poses" not in plain and every["agent_forecast_poses"].shape[1] == fcfg.num_poses
-    assert torch.equal(every["agent_forecast"], plain["agent_forecast"])
-    assert float(every["agent_forecast_poses"].amax()) > 0.5  # the box is drawn
-    with pytest.raises(ValueError, match="forecast_every_pose reads the agents' forecast"):
-        CoPhyConfig.tiny(agent_forecast=False, forecast_every_pose=True)
 
 
 def test_agent_forecast_needs_two_sweeps():

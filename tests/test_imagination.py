@@ -10,12 +10,14 @@ import torch
 from cophy_agent.eval.imagination import (
     auroc,
     class_iou_counts,
+    collision_scores,
     imagination_markdown,
+    offroad_scores,
     within_scene_auroc,
     within_scene_spearman,
 )
 from cophy_agent.losses import world_model_targets
-from cophy_agent.rl.rewards import collision_scores, offroad_scores, one_hot_maps
+from cophy_agent.rl.rewards import one_hot_maps
 
 from .test_rl import CFG, IDS, _road_map, _straight
 

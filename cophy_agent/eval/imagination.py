@@ -34,6 +34,7 @@ from cophy_agent.losses import world_model_targets
 from cophy_agent.model.cophy import gather_candidates
 from cophy_agent.rl.rewards import (
     bev_pixel_index,
+    collision_scores,
     ground_truth_rewards,
     offroad_scores,
     physical_rewards,
@@ -232,7 +233,7 @@ def imagination_metrics(
 
         gt = ground_truth_rewards(traj, targets, velocity, cfg)
         imagined = physical_rewards(traj, current, probs, velocity, cfg)
-        rows["coll_score"].append(model.collision_scores(out, traj, current, probs).cpu().numpy())
+        rows["coll_score"].append(collision_scores(traj, current, probs, cfg).cpu().numpy())
         rows["coll_gt"].append((gt["nc"] < 0.5).cpu().numpy())
         rows["off_score"].append(offroad_scores(traj, current, cfg).cpu().numpy())
         rows["off_gt"].append((gt["dac"] < 0.5).cpu().numpy())

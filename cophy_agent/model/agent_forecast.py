@@ -22,7 +22,7 @@ Grids: the LiDAR histogram has rows along x from ``lidar_min_x`` and columns alo
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict
 
 import numpy as np
 import torch
@@ -217,27 +217,21 @@ def match_velocity(current: torch.Tensor, previous: torch.Tensor, boxes: torch.T
 
 # ----------------------------------------------------------------------------- the forecast map
 def forecast_occupancy(
-    boxes: torch.Tensor,
-    scores: torch.Tensor,
-    class_index: torch.Tensor,
-    velocity: torch.Tensor,
-    cfg: CoPhyConfig,
-    times: Optional[Sequence[float]] = None,
+    boxes: torch.Tensor, scores: torch.Tensor, class_index: torch.Tensor, velocity: torch.Tensor, cfg: CoPhyConfig
 ) -> torch.Tensor:
     """Boxes (B, M, 5), scores (B, M), class_index (B, M), velocity (B, M, 2) -> soft occupancy
-    (B, K, C_obs, H, W) at ``times`` (default the world model's t_1..t_K; K = len(times)): per obstacle class, the
-    highest score of a box (moved by velocity x t, heading kept) over each BEV pixel; scores under
-    ``agent_score_threshold`` draw nothing.  Drawn by ``BEVRasterizer.boxes_mask``, as the ground-truth maps are,
-    so that a forecast box and the logged box at the same pose cover the same pixels."""
-    times = cfg.wm_step_times if times is None else tuple(times)
+    (B, K, C_obs, H, W) at the world model's times t_1..t_K: per obstacle class, the highest score of a box
+    (moved by velocity x t_k, heading kept) over each BEV pixel; scores under ``agent_score_threshold`` draw
+    nothing.  Drawn by ``BEVRasterizer.boxes_mask``, as the ground-truth maps are, so that a forecast box and the
+    logged box at the same pose cover the same pixels."""
     raster = BEVRasterizer(cfg)
-    b, k, c = boxes.shape[0], len(times), len(cfg.reward_obstacle_classes)
+    b, k, c = boxes.shape[0], cfg.wm_steps, len(cfg.reward_obstacle_classes)
     out = np.zeros((b, k, c, cfg.bev_pixel_height, cfg.bev_pixel_width), dtype=np.float32)
     box, score = boxes.detach().float().cpu().numpy(), scores.detach().float().cpu().numpy()
     cls, vel = class_index.cpu().numpy(), velocity.detach().float().cpu().numpy()
     for i in range(b):
         order = [j for j in np.argsort(score[i]) if score[i, j] >= cfg.agent_score_threshold]  # the strongest last
-        for step, t in enumerate(times):
+        for step, t in enumerate(cfg.wm_step_times):
             for j in order:
                 moved = box[i, j].copy()  # (5,) x, y, heading, length, width
                 moved[:2] += vel[i, j] * t
@@ -247,18 +241,10 @@ def forecast_occupancy(
 
 def agent_forecast(out: Dict[str, torch.Tensor], lidar: torch.Tensor, cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:
     """Detector outputs and ``lidar_feature`` (B, F >= 2, Hl, Wl) -> the decoded boxes, their velocities and
-    ``agent_forecast`` (B, K, C_obs, H, W); with ``forecast_every_pose`` also ``agent_forecast_poses``
-    (B, T, C_obs, H, W) at every pose's time, of which ``agent_forecast`` is the t_1..t_K slice."""
+    ``agent_forecast`` (B, K, C_obs, H, W)."""
     boxes = decode_boxes(out, cfg)
     velocity = match_velocity(lidar[:, 0], lidar[:, 1], boxes["agent_boxes"], cfg)
-    drawn = (boxes["agent_boxes"], boxes["agent_scores"], boxes["agent_class_index"], velocity, cfg)
-    if not cfg.forecast_every_pose:
-        return {**boxes, "agent_velocity": velocity, "agent_forecast": forecast_occupancy(*drawn)}
-    poses = forecast_occupancy(*drawn, times=pose_times(cfg))  # (B, T, C_obs, H, W)
-    steps = [int(round(t / cfg.interval_length)) - 1 for t in cfg.wm_step_times]  # t_k is a pose's time
-    return {**boxes, "agent_velocity": velocity, "agent_forecast": poses[:, steps], "agent_forecast_poses": poses}
-
-
-def pose_times(cfg: CoPhyConfig) -> Tuple[float, ...]:
-    """The plan's pose times (T,): interval_length, 2 interval_length, ..."""
-    return tuple(cfg.interval_length * (i + 1) for i in range(cfg.num_poses))
+    occupancy = forecast_occupancy(
+        boxes["agent_boxes"], boxes["agent_scores"], boxes["agent_class_index"], velocity, cfg
+    )
+    return {**boxes, "agent_velocity": velocity, "agent_forecast": occupancy}

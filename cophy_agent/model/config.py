@@ -198,9 +198,6 @@ class ForesightFields:
     # boxes moved to each t_k (NAVSIM replays the other agents from the log: their future is the same for every
     # candidate).  Not in the paper; needs lidar_history_frames >= 2; measured in docs/results.md
     agent_forecast: bool = False
-    # the imagined collision score also reads the detected agents moved to every pose's own time (each
-    # interval_length), not only to the maps of t_1..t_K that the poses between them read (nearest in time)
-    forecast_every_pose: bool = False
     agent_detector_channels: int = 32
     agent_detector_stride: int = 4  # LiDAR pixels per detector cell (1 m on the 0.25 m grid)
     agent_score_threshold: float = 0.3  # detections below it draw nothing in the forecast
@@ -214,8 +211,6 @@ class ForesightFields:
     agent_match_gain: float = 0.05  # share of points a shift must explain beyond no shift
 
     def _check_foresight(self) -> None:
-        if self.forecast_every_pose and not self.agent_forecast:
-            raise ValueError("forecast_every_pose reads the agents' forecast: it needs agent_forecast: true")
         if not self.agent_forecast:
             return
         if not self.use_lidar or self.lidar_history_frames < 2:

@@ -28,7 +28,7 @@ from cophy_agent.model.selection import (
 )
 from cophy_agent.model.trajectory import Refiner, TrajectoryEncoder
 from cophy_agent.model.world_model import WorldModel
-from cophy_agent.rl.rewards import beyond_view, collision_scores, offroad_scores, pose_forecast_scores
+from cophy_agent.rl.rewards import beyond_view, collision_scores, offroad_scores
 
 
 def gather_candidates(values: Optional[torch.Tensor], index: torch.Tensor) -> Optional[torch.Tensor]:
@@ -232,19 +232,7 @@ class CoPhyModel(nn.Module):
         future = imagined.float().softmax(dim=3)
         future = self.with_forecast(encoded, future)  # (B, k, K, C, H, W)
         current = encoded["bev_semantic_map"].float().softmax(dim=1)  # (B, C, H, W)
-        return self.collision_scores(encoded, traj, current, future), offroad_scores(traj, current, self.cfg)
-
-    def collision_scores(
-        self, encoded: Dict[str, torch.Tensor], traj: torch.Tensor, current: torch.Tensor, future: torch.Tensor
-    ) -> torch.Tensor:
-        """The imagined collision score (B, S) of trajectories (B, S, T, 3) on the current and imagined
-        probabilities (``collision_scores``; ``future`` with the forecast merged, ``with_forecast``); with
-        ``forecast_every_pose`` the larger of that and the forecast's score at every pose's own time."""
-        score = collision_scores(traj, current, future, self.cfg)
-        poses = encoded.get("agent_forecast_poses")
-        if poses is None:
-            return score
-        return torch.maximum(score, pose_forecast_scores(traj, poses, self.cfg))
+        return collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg)
 
     def hazard(self, collision: torch.Tensor, offroad: torch.Tensor) -> torch.Tensor:
         """The imagined hazard of collision and off-road scores (``imagined_scores``): the larger of the two, each

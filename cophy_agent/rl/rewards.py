@@ -181,16 +181,6 @@ def collision_scores(traj: torch.Tensor, current_probs: torch.Tensor, future_pro
     return torch.where(valid, values, torch.zeros_like(values)).flatten(2).amax(-1)
 
 
-def pose_forecast_scores(traj: torch.Tensor, forecast: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
-    """The forecast's collision score: the highest forecast obstacle score under the ego footprint, each pose on the
-    forecast of its own time.  traj (B, S, T, 3), forecast (B, T, C_obs, H, W) at every pose's time
-    (``agent_forecast_poses``) -> (B, S) in [0, 1]; footprint points outside the BEV window count as 0."""
-    occupied = forecast.amax(dim=2)[:, None]  # (B, 1, T, H, W): any obstacle class
-    index = torch.arange(traj.shape[2], device=traj.device)  # pose i reads the forecast at its own time
-    values, valid = sample_at_poses(occupied.to(traj.dtype), index, traj, cfg)  # (B, S, T, P)
-    return torch.where(valid, values, torch.zeros_like(values)).flatten(2).amax(-1)
-
-
 def offroad_scores(traj: torch.Tensor, current_probs: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
     """Soft off-road score: 1 - the lowest drivable probability under the shrunk footprint on the current map.
     traj (B, S, T, 3), current_probs (B, C, H, W) -> (B, S)."""
