@@ -120,3 +120,5 @@ def test_imagination_metrics_end_to_end_and_markdown(batch):
     text = imagination_markdown(out)
     assert "imagined collision vs GT NC = 0" in text and "Spearman" in text
     assert "collision_boxes" not in out and "logged boxes" not in text  # no scenes given
+    with pytest.raises(ValueError, match="reads each scene's logged boxes by token"):
+        imagination_metrics(agent, dataset, candidates_per_scene=4, scene_loader=object())  # a list has no tokens

@@ -210,6 +210,11 @@ def imagination_metrics(
     counts = {g: np.zeros((len(IOU_CLASSES), cfg.wm_steps, 2)) for g in ("selected", "random")}
     rows: Dict[str, list] = {k: [] for k in ("coll_score", "coll_gt", "off_score", "off_gt", "phy_im", "phy_gt")}
     if scene_loader is not None:
+        if len(getattr(dataset, "tokens", ())) != len(dataset):
+            raise ValueError(
+                "imagination_metrics(scene_loader=...) reads each scene's logged boxes by token: pass a cached "
+                "dataset with its tokens (data.dataset.cached_dataset), or no scene_loader"
+            )
         rows["coll_box"] = []
         tokens = iter(dataset.tokens)  # the loader below keeps their order
     hits = np.zeros((cfg.wm_steps + 1, 4))  # agent_forecast: recall / precision counts now and at every t_k
