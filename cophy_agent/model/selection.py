@@ -44,8 +44,8 @@ def first_safe_position(hazard: torch.Tensor, threshold: float, margin: float = 
     ``threshold``; where none is, of the least hazardous one if its hazard is below the first's by more than
     ``margin``, else 0 (the order's first)."""
     safe = hazard < threshold
-    least = hazard.argmin(dim=1)  # (B,)
-    clearly = hazard.gather(1, least[:, None])[:, 0] < hazard[:, 0] - margin
+    lowest, least = hazard.min(dim=1)  # (B,), (B,): the first of equal minima, as argmin
+    clearly = lowest < hazard[:, 0] - margin
     fallback = torch.where(clearly, least, torch.zeros_like(least))
     return torch.where(safe.any(dim=1), safe.float().argmax(dim=1), fallback)
 
