@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.features import status_velocity
+from cophy_agent.model.trajectory import GaussianWaypointPolicy
 from cophy_agent.rl.grpo import group_advantages, imagined_rewards
 from cophy_agent.rl.rewards import COMPONENTS, ground_truth_rewards, total_reward
 
@@ -147,35 +148,30 @@ def group_agreement(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, se
     drawn as the RL stage draws them (the selected candidate's mean, the policy's std set to ``rl_cfg``'s
     ``rl_init_std``), each scored on its imagined maps and on the ground-truth maps; per reward term (and R_phy)
     ``_group_stats`` of imagined vs ground truth, plus the term's mean within-group std on both; ``reward`` is
-    GRPO's R = R_phy + R_co (R_co, the same function of the trajectory on both sides).  The policy's std is
-    restored after."""
+    GRPO's R = R_phy + R_co (R_co, the same function of the trajectory on both sides).  The
+    agent's own policy is not touched (a fresh one of ``rl_cfg``'s noise and std samples)."""
     agent.eval()
     cfg, model = scoring_config(agent.config), agent.model
-    policy = model.refiner.policy
-    saved = policy.raw_log_std.detach().clone()
-    policy.reset_std(rl_cfg)
     device = next(agent.parameters()).device
+    policy = GaussianWaypointPolicy(rl_cfg).to(device)
     gen = torch.Generator().manual_seed(seed)
     keys = COMPONENTS + ("phy", "reward")
     imagined: Dict[str, list] = {k: [] for k in keys}
     truth: Dict[str, list] = {k: [] for k in keys}
-    try:
-        for features, targets in DataLoader(dataset, batch_size=batch_size, shuffle=False):
-            features, targets = to_device(features, device), to_device(targets, device)
-            out = model(features, decode_imagined=False)
-            rows = torch.arange(out["selected_index"].shape[0], device=device)
-            mean = out["candidates"][rows, out["selected_index"]]  # (B, T, 3)
-            samples = policy.sample(mean, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
-            c = out["cognitive_vector"]
-            encoded = {**out, "velocity": status_velocity(features["status_feature"])}
-            im = imagined_rewards(model, encoded, c, c, samples, cfg)
-            gt = ground_truth_rewards(samples, targets, encoded["velocity"], cfg)
-            gt["reward"] = total_reward(gt, im["co"], cfg)
-            for k in keys:
-                imagined[k].append(im[k].float().cpu().numpy())
-                truth[k].append(gt[k].float().cpu().numpy())
-    finally:
-        policy.raw_log_std.copy_(saved)
+    for features, targets in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+        features, targets = to_device(features, device), to_device(targets, device)
+        out = model(features, decode_imagined=False)
+        rows = torch.arange(out["selected_index"].shape[0], device=device)
+        mean = out["candidates"][rows, out["selected_index"]]  # (B, T, 3)
+        samples = policy.sample(mean, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
+        c = out["cognitive_vector"]
+        encoded = {**out, "velocity": status_velocity(features["status_feature"])}
+        im = imagined_rewards(model, encoded, c, c, samples, cfg)
+        gt = ground_truth_rewards(samples, targets, encoded["velocity"], cfg)
+        gt["reward"] = total_reward(gt, im["co"], cfg)
+        for k in keys:
+            imagined[k].append(im[k].float().cpu().numpy())
+            truth[k].append(gt[k].float().cpu().numpy())
     result: Dict[str, object] = {}
     for k in keys:
         a, b = np.concatenate(imagined[k]), np.concatenate(truth[k])  # (M, G)
