@@ -236,35 +236,6 @@ def test_the_rl_stage_explores_with_its_own_rl_init_std_not_the_il_checkpoints(b
     assert torch.equal(agent.model.refiner.head[-1].weight, il.model.refiner.head[-1].weight)
 
 
-def test_polynomial_noise_moves_only_smooth_profiles_and_starts_from_an_acceleration_il_checkpoint(batch, tmp_path):
-    il_cfg = small_config(vocab_path=batch["vocab"])  # rl_noise "acceleration": a (T, 3) std in the checkpoint
-    il = CoPhyAgent(il_cfg)
-    ckpt = str(tmp_path / "il.ckpt")
-    torch.save({"state_dict": {f"agent.{k}": v for k, v in il.state_dict().items()}}, ckpt)
-    cfg = il_cfg.replace(stage="rl", rl_init_checkpoint=ckpt, vocab_path="", rl_noise="polynomial", rl_noise_terms=2)
-    policy = CoPhyAgent(cfg).model.refiner.policy
-    assert policy.log_std().shape == (2, 3)
-    mean = torch.randn(2, cfg.num_poses, 3)
-    offsets = policy.sample(mean, 6) - mean[:, None]  # (2, 6, T, 3)
-    tau = (torch.arange(cfg.num_poses) + 1.0) / cfg.num_poses
-    basis = torch.stack([tau**2, tau**3], dim=1)  # (T, 2)
-    coef = torch.linalg.lstsq(basis, offsets.permute(0, 1, 3, 2).reshape(-1, cfg.num_poses).T).solution
-    assert torch.allclose(basis @ coef, offsets.permute(0, 1, 3, 2).reshape(-1, cfg.num_poses).T, atol=1e-4)
-    # with equal std the last pose spreads as the acceleration noise's (sqrt of sum k^2, k = 1..T, times the std)
-    accel = CoPhyAgent(il_cfg).model.refiner.policy
-    assert policy.mix[-1].norm().item() == pytest.approx(accel.mix[-1].norm().item(), rel=1e-5)
-    # the density is the coefficients' Gaussian: a rough (non-polynomial) change of the mean leaves it unchanged
-    samples = mean[:, None] + offsets
-    rough = torch.zeros(cfg.num_poses, 3)
-    rough[::2, 0] = 1.0
-    rough = rough - basis @ torch.linalg.lstsq(basis, rough).solution  # orthogonal to both profiles
-    torch.testing.assert_close(policy.log_prob(mean + rough, samples), policy.log_prob(mean, samples))
-    smooth = mean + basis[:, :1].expand(-1, 3)
-    assert not torch.allclose(policy.log_prob(smooth, samples), policy.log_prob(mean, samples))
-    with pytest.raises(ValueError, match="rl_noise_terms"):
-        il_cfg.replace(rl_noise="polynomial", rl_noise_terms=0)
-
-
 def test_group_agreement_samples_with_the_rl_configs_noise_and_leaves_the_agents_policy(batch):
     from cophy_agent.eval.rewards_eval import group_agreement
 
@@ -277,11 +248,12 @@ def test_group_agreement_samples_with_the_rl_configs_noise_and_leaves_the_agents
     before = agent.model.refiner.policy.raw_log_std.detach().clone()
     wide = cfg.replace(rl_init_std=(0.3, 0.12, 0.018), rl_group_size=4)
     accel = group_agreement(agent, items, wide, batch_size=2)
-    poly = group_agreement(agent, items, wide.replace(rl_noise="polynomial"), batch_size=2)
+    white = group_agreement(agent, items, wide.replace(rl_noise="white"), batch_size=2)
     assert torch.equal(agent.model.refiner.policy.raw_log_std, before)
-    assert accel["groups"] == poly["groups"] == 4
-    assert poly["ep"]["std_ground_truth"] > 0 and accel["ep"]["std_ground_truth"] > 0
-    assert poly["comf"]["std_ground_truth"] != pytest.approx(accel["comf"]["std_ground_truth"])
+    assert accel["groups"] == white["groups"] == 4
+    assert white["ep"]["std_ground_truth"] > 0 and accel["ep"]["std_ground_truth"] > 0
+    # the double-integrated noise spreads the last pose about 14x wider than per-waypoint noise of the same std
+    assert accel["ep"]["std_ground_truth"] > 3 * white["ep"]["std_ground_truth"]
 
 
 def test_rl_stage_needs_an_il_checkpoint(batch):

@@ -130,21 +130,6 @@ class Refiner(nn.Module):
         return base + offsets  # (B, N, T, 3)
 
 
-def noise_mixing(cfg: CoPhyConfig) -> torch.Tensor:
-    """The policy's noise-to-offset matrix A (T, R) per coordinate for ``cfg.rl_noise`` (GaussianWaypointPolicy)."""
-    t = torch.arange(cfg.num_poses, dtype=torch.float32)
-    accel = (t[:, None] - t[None] + 1).clamp(min=0)  # A[t, s] = t - s + 1 for s <= t
-    if cfg.rl_noise == "acceleration":
-        return accel
-    if cfg.rl_noise == "white":
-        return torch.eye(cfg.num_poses)
-    tau = (t + 1) / cfg.num_poses  # (T,) pose time over the horizon, 1 at the last pose
-    powers = torch.arange(2, 2 + cfg.rl_noise_terms, dtype=torch.float32)  # tau^2, tau^3, ...
-    # with equal std per coefficient the last pose's spread equals the acceleration noise's
-    scale = accel[-1].norm() / math.sqrt(cfg.rl_noise_terms)
-    return scale * tau[:, None] ** powers[None]  # (T, R)
-
-
 def full_precision(device: torch.device):
     """A context with autocast off on ``device`` (fp32 arithmetic inside a mixed-precision step); a no-op on
     device types that autocast does not know (it refuses them even to be turned off)."""
@@ -156,19 +141,13 @@ def full_precision(device: torch.device):
 class GaussianWaypointPolicy(nn.Module):
     """The RL stage's stochastic refiner: a Gaussian over waypoint offsets around a refined candidate.
 
-    Offsets are ``A @ eta`` per coordinate (x, y, heading) with ``eta ~ N(0, diag(std^2))`` and ``A`` (T, R)
+    Offsets are ``A @ eta`` per coordinate (x, y, heading) with ``eta ~ N(0, diag(std^2))`` and ``A`` (T, T)
     the lower-triangular double-integration matrix (``rl_noise="acceleration"``: noise on the acceleration,
-    so samples stay smooth; R = T) or the identity (``"white"``: independent per-waypoint noise), both
+    so samples stay smooth) or the identity (``"white"``: independent per-waypoint noise).  ``A`` is
     invertible with unit diagonal, so the density of a trajectory is exact, log det A = 0, and the
     log-probabilities, ratios and entropy are those of the diagonal Gaussian over eta.
-    ``"polynomial"``: ``A``'s R = ``rl_noise_terms`` columns are tau^2, tau^3, ... (tau = pose time / horizon:
-    constant acceleration, constant jerk, ...), so a sample changes only the plan's smooth components; eta is
-    read back with A's pseudo-inverse, the density is the Gaussian of those R coefficients (of the projection
-    of ``sample - mean`` onto A's columns), and the gradient reaches the mean only along those smooth
-    directions.  Columns are scaled so that with equal std the last pose's spread is the acceleration noise's.
-    The std is state-independent, one value per noise coefficient and coordinate (R, 3), learned
-    (``rl_learn_std``) and bounded: log_std = lo + (hi - lo) * (tanh(raw) + 1) / 2 with lo, hi =
-    ``rl_log_std_min / max``.
+    The std is state-independent, one value per pose and coordinate (T, 3), learned (``rl_learn_std``) and
+    bounded: log_std = lo + (hi - lo) * (tanh(raw) + 1) / 2 with lo, hi = ``rl_log_std_min / max``.
     Samples and log-probabilities are fp32 with autocast off: they enter exp(log-ratio) (GRPO's ratio), and
     the mixing matmuls would otherwise run in fp16 / bf16 under mixed precision.
     """
@@ -176,16 +155,20 @@ class GaussianWaypointPolicy(nn.Module):
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
         self.lo, self.hi = cfg.rl_log_std_min, cfg.rl_log_std_max
-        mix = noise_mixing(cfg)  # (T, R)
-        self.register_buffer("mix", mix, persistent=False)
-        self.register_buffer("unmix", torch.linalg.pinv(mix), persistent=False)  # (R, T); the inverse if R = T
-        self.raw_log_std = nn.Parameter(self._raw_log_std(cfg))  # (R, 3)
+        self.raw_log_std = nn.Parameter(self._raw_log_std(cfg))  # (T, 3)
+        t = torch.arange(cfg.num_poses, dtype=torch.float32)
+        if cfg.rl_noise == "acceleration":
+            mix = (t[:, None] - t[None] + 1).clamp(min=0)  # A[t, s] = t - s + 1 for s <= t
+        else:
+            mix = torch.eye(cfg.num_poses)
+        self.register_buffer("mix", mix, persistent=False)  # (T, T)
+        self.register_buffer("unmix", torch.linalg.inv(mix), persistent=False)
 
     def _raw_log_std(self, cfg: CoPhyConfig) -> torch.Tensor:
-        """The raw parameter (R, 3) whose squashed value is log(``rl_init_std``) for every noise coefficient."""
+        """The raw parameter (T, 3) whose squashed value is log(``rl_init_std``) at every pose."""
         init = torch.tensor([math.log(v) for v in cfg.rl_init_std])  # inside (lo, hi): checked by the config
         raw = torch.atanh(2 * (init - self.lo) / (self.hi - self.lo) - 1)  # inverse of the squash
-        return raw[None].repeat(self.mix.shape[1], 1)
+        return raw[None].repeat(cfg.num_poses, 1)
 
     @torch.no_grad()
     def reset_std(self, cfg: CoPhyConfig) -> None:
@@ -200,14 +183,13 @@ class GaussianWaypointPolicy(nn.Module):
         mean = mean.float()
         with full_precision(mean.device):
             std = self.log_std().exp()
-            shape = (mean.shape[0], num, self.mix.shape[1], mean.shape[-1])  # (B, G, R, 3)
-            eta = torch.randn(shape, generator=generator, device=mean.device)
+            eta = torch.randn((mean.shape[0], num) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
             return mean[:, None] + torch.einsum("ts,bgsc->bgtc", self.mix, eta * std)
 
     def log_prob(self, mean: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
         """log pi(samples | mean): mean (B, T, 3), samples (B, G, T, 3) -> (B, G) (summed over T and xyh)."""
         with full_precision(mean.device):
-            eta = torch.einsum("rt,bgtc->bgrc", self.unmix, samples.float() - mean.float()[:, None])  # (B, G, R, 3)
+            eta = torch.einsum("ts,bgsc->bgtc", self.unmix, samples.float() - mean.float()[:, None])
             return Normal(torch.zeros_like(eta), self.log_std().exp().expand_as(eta)).log_prob(eta).sum(dim=(-1, -2))
 
     def entropy(self) -> torch.Tensor:

@@ -57,11 +57,8 @@ class GRPOFields:
     rl_entropy_coef: float = 1e-3
     rl_il_coef: float = 0.2  # objective = surrogate + entropy bonus - rl_il_coef * L_IL
     rl_adv_eps: float = 1e-4  # phi in A = (R - mean) / (std + phi)
-    # policy noise: "acceleration" (offsets = double integral of white noise: smooth samples) | "white" |
-    # "polynomial" (offsets = a combination of rl_noise_terms smooth profiles tau^2, tau^3, ...: GRPO moves only
-    # the plan's smooth components, docs/rl.md)
+    # policy noise: "acceleration" (offsets = double integral of white noise: smooth samples) | "white"
     rl_noise: str = "acceleration"
-    rl_noise_terms: int = 2  # "polynomial": the profiles per coordinate (2: constant acceleration and jerk)
     # std of the noise per coordinate x, y (m), heading (rad); with "acceleration" the offset at the last pose
     # has about 14x this std (0.7 m, 0.3 m, 0.04 rad)
     rl_init_std: Tuple[float, float, float] = (0.05, 0.02, 0.003)
@@ -85,10 +82,8 @@ class GRPOFields:
                 f"rl_reward_maps must be 'imagined' (the world model's maps, the paper) or 'log' (the sample's "
                 f"ground-truth maps), got {self.rl_reward_maps!r}"
             )
-        if self.rl_noise not in ("acceleration", "white", "polynomial"):
-            raise ValueError(f"rl_noise must be 'acceleration', 'white' or 'polynomial', got {self.rl_noise!r}")
-        if not 1 <= self.rl_noise_terms <= self.num_poses:
-            raise ValueError(f"rl_noise_terms must be in 1..num_poses ({self.num_poses}), got {self.rl_noise_terms}")
+        if self.rl_noise not in ("acceleration", "white"):
+            raise ValueError(f"rl_noise must be 'acceleration' or 'white', got {self.rl_noise!r}")
         if self.rl_group_size < 2:
             raise ValueError(
                 f"rl_group_size must be >= 2 (advantages are normalised per group), got {self.rl_group_size}"
