@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional
 
 import torch
 
@@ -37,10 +37,9 @@ CHECKPOINT_FIX = (
 )
 
 
-def load_agent_state(agent: torch.nn.Module, checkpoint_path: str, keep_own: Tuple[str, ...] = ()) -> None:
-    """Load a Lightning checkpoint (keys prefixed ``agent.``) or a plain state dict into ``agent``; strict but for
-    the parameters under the ``keep_own`` prefixes, which keep the agent's values (the RL stage's policy std,
-    which its config sets).  A missing, truncated or foreign file raises an error naming it and the fix."""
+def load_agent_state(agent: torch.nn.Module, checkpoint_path: str) -> None:
+    """Load a Lightning checkpoint (keys prefixed ``agent.``) or a plain state dict into ``agent``; strict.  A
+    missing, truncated or foreign file raises an error naming it and the fix."""
     if not os.path.isfile(checkpoint_path):
         raise FileNotFoundError(f"checkpoint_path {checkpoint_path!r} does not exist; {CHECKPOINT_FIX}")
     ckpt = load_torch(checkpoint_path, CHECKPOINT_FIX)
@@ -51,9 +50,6 @@ def load_agent_state(agent: torch.nn.Module, checkpoint_path: str, keep_own: Tup
         )
     state = {(k[len("agent.") :] if k.startswith("agent.") else k): v for k, v in state.items()}
     own = agent.state_dict()
-    if keep_own:
-        state = {k: v for k, v in state.items() if not k.startswith(keep_own)}
-        state.update({k: v for k, v in own.items() if k.startswith(keep_own)})
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     wrong = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
@@ -149,9 +145,9 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         self._grpo = None
         if cfg.stage == "rl":
             if cfg.rl_init_checkpoint:  # NAVSIM's run_training does not call initialize(): load here
-                # the IL stage never trains the policy's std: its checkpoint holds the IL config's rl_init_std
-                # (and its rl_noise's shape), which would silently replace this stage's
-                load_agent_state(self, cfg.rl_init_checkpoint, keep_own=("model.refiner.policy.",))
+                load_agent_state(self, cfg.rl_init_checkpoint)
+                # the IL stage never trains the policy's std: its checkpoint holds the IL config's rl_init_std,
+                # which would silently replace this stage's
                 self.model.refiner.policy.reset_std(cfg)
             elif not checkpoint_path:
                 raise ValueError(

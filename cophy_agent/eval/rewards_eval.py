@@ -148,8 +148,8 @@ def group_agreement(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, se
     drawn as the RL stage draws them (the selected candidate's mean, the policy's std set to ``rl_cfg``'s
     ``rl_init_std``), each scored on its imagined maps and on the ground-truth maps; per reward term (and R_phy)
     ``_group_stats`` of imagined vs ground truth, plus the term's mean within-group std on both; ``reward`` is
-    GRPO's R = R_phy + R_co (R_co, the same function of the trajectory on both sides).  The
-    agent's own policy is not touched (a fresh one of ``rl_cfg``'s noise and std samples)."""
+    GRPO's R = R_phy + R_co (R_co, the same function of the trajectory on both sides).  A fresh policy of
+    ``rl_cfg`` samples; the agent's own is not touched."""
     agent.eval()
     cfg, model = scoring_config(agent.config), agent.model
     device = next(agent.parameters()).device
