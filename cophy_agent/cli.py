@@ -12,6 +12,7 @@ from typing import Optional, Sequence
 from cophy_agent.cli_common import add_scene_arguments, parse_camera_hw, parse_overrides, parse_split_fractions
 from cophy_agent.synthetic.scene_items import one_per_family, scene_items
 from cophy_agent.synthetic.splits import split_counts
+from cophy_agent.workers import default_workers
 
 DEFAULT_OUT = os.path.join("outputs", "demo")
 
@@ -49,7 +50,13 @@ def cmd_synth(args) -> int:
         if args.out is None:
             return 0
     stats = write_dataset(
-        args.out, world, args.seed, counts, _sensor_config(args.sensors, CoPhyConfig()), progress=not args.quiet
+        args.out,
+        world,
+        args.seed,
+        counts,
+        _sensor_config(args.sensors, CoPhyConfig()),
+        progress=not args.quiet,
+        workers=args.workers,
     )
     print(json.dumps({"out": args.out, "counts": counts, **{k: round(v, 3) for k, v in stats.items()}}, indent=2))
     return 0
@@ -249,6 +256,7 @@ def cmd_demo(args) -> int:
         rl_minutes=args.rl_minutes,
         quiet=args.quiet,
         wm_candidates=args.wm_candidates,
+        workers=args.workers,
     )
     print(json.dumps(summary, indent=2))
     return 0
@@ -269,6 +277,7 @@ def cmd_bench(args) -> int:
         rows=args.rows,
         progress=not args.quiet,
         overrides=parse_overrides(args.set),
+        workers=args.workers,
     )
     print(json.dumps(result["meta"], indent=2))
     print(open(os.path.join(args.out, "results.md")).read())
@@ -333,6 +342,12 @@ def _add_synth_parser(sub) -> None:
         action="store_true",
         help="--navsim-out: skip the second-stage scenes of NAVSIM v2's two-stage split of the test logs "
         "(train_test_split=synthetic_two_stage; written by default)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=default_workers(),
+        help="processes writing --out's scenes (default: one per CPU core, here %(default)s; 1: this process)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_synth)
@@ -455,6 +470,12 @@ def _add_demo_parser(sub) -> None:
         help="CoPhy's world model rolls out the pre-score's best N candidates (N / 2 random ones beside them in "
         "training); 0 rolls out every candidate, as the tiny preset does",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=default_workers(),
+        help="processes writing the world's scenes (default: one per CPU core, here %(default)s; 1: this process)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 
@@ -472,6 +493,12 @@ def _add_bench_parser(sub) -> None:
     p.add_argument("--batch-size", type=int, default=4, help="IL and RL batch size of every row")
     p.add_argument("--rows", nargs="+", default=None, help="a subset of A0 A1 A2 B1 B2 B3 K1 K4")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="a CoPhyConfig field of every row")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=default_workers(),
+        help="processes writing the world's scenes (default: one per CPU core, here %(default)s; 1: this process)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_bench)
 

@@ -42,11 +42,12 @@ def run_demo(
     rl_minutes: float = 6.0,
     quiet: bool = False,
     wm_candidates: int = DEMO_WM_CANDIDATES,
+    workers: int = 1,
 ) -> Dict:
     """The demo's steps in order (see the module docstring); returns the results without per-family rows and
     the summary.  ``wm_candidates``: CoPhy's world model rolls out the pre-score's best ``wm_candidates``
     (``CoPhyConfig.wm_candidates``, with ``wm_explore`` = half as many random ones beside them in training); 0 rolls
-    out every candidate."""
+    out every candidate.  ``workers``: processes writing the world (the same scenes whatever the number)."""
     from cophy_agent.data.vocabulary import load_vocabulary
     from cophy_agent.synthetic.splits import small_world_prototypes, split_counts
     from cophy_agent.training.pipeline import prepare
@@ -71,7 +72,7 @@ def run_demo(
         clock = time.perf_counter()
 
     # 1. the world
-    data, synth, sim_rate = _write_world(out, world, seed, counts, cfg, progress)
+    data, synth, sim_rate = _write_world(out, world, seed, counts, cfg, progress, workers)
     lap("world")
     # 2. priors, cache, vocabulary
     prepared = prepare(data, cfg, data.splits, progress=progress)
@@ -104,6 +105,7 @@ def run_demo(
         "peak_memory_mib": round(max_rss_mib()),  # VmHWM: this process, every phase
         "memory_after_phase": memory,  # resident now (VmRSS) and the peak so far, at the end of each phase
         "torch_threads": torch.get_num_threads(),
+        "world_workers": workers,
         "cpu_count": os.cpu_count(),
         "budget_minutes": {"il": minutes, "rl": rl_minutes},
         "wm_candidates": cfg.shortlist_size,  # 0: every candidate rolled out
@@ -117,7 +119,9 @@ def run_demo(
     }
 
 
-def _write_world(out: str, world: SyntheticWorldConfig, seed: int, counts: Dict, cfg: CoPhyConfig, progress: bool):
+def _write_world(
+    out: str, world: SyntheticWorldConfig, seed: int, counts: Dict, cfg: CoPhyConfig, progress: bool, workers: int
+):
     """The simulation rate (scenes per second, timed on another seed) and the dataset written to ``out/data``:
     returns (the SyntheticDataset, write_dataset's statistics, the simulation rate)."""
     from cophy_agent.data.features import CoPhyFeatureBuilder
@@ -130,7 +134,13 @@ def _write_world(out: str, world: SyntheticWorldConfig, seed: int, counts: Dict,
         generate_record(world, seed + 1_000_003, "train", i)  # another seed: timing only
     sim_rate = probe / (time.perf_counter() - t0)
     synth = write_dataset(
-        os.path.join(out, "data"), world, seed, counts, CoPhyFeatureBuilder(cfg).sensor_config(), progress=progress
+        os.path.join(out, "data"),
+        world,
+        seed,
+        counts,
+        CoPhyFeatureBuilder(cfg).sensor_config(),
+        progress=progress,
+        workers=workers,
     )
     return SyntheticDataset(os.path.join(out, "data")), synth, sim_rate
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 
 import numpy as np
 import pytest
@@ -122,6 +123,41 @@ def test_dataset_on_disk_matches_generation_and_resumes(tmp_path, world_cfg, cfg
     assert back.image is not None and back.image.shape == (135, 240, 3)
     with pytest.raises(ValueError, match="different seed"):
         write_dataset(root, world_cfg, 8, counts, agent_sensors(cfg), progress=False)
+
+
+def _files(root: str) -> dict:
+    """Relative path -> the bytes of every sensor file, or the record of every scene file (its gzip header holds
+    the time of writing, so records are compared, not their files)."""
+    out = {}
+    for folder, _, names in os.walk(root):
+        for name in names:
+            path = os.path.join(folder, name)
+            rel = os.path.relpath(path, root)
+            if name.endswith(".pkl.gz"):
+                out[rel] = load_gzip_pickle(path)
+            elif name != "manifest.json":
+                out[rel] = open(path, "rb").read()
+    return out
+
+
+def test_worker_processes_write_the_same_world_and_resume(tmp_path, world_cfg, cfg):
+    counts = {"train": 5, "val": 1, "test": 2}
+    one, two = str(tmp_path / "one"), str(tmp_path / "two")
+    write_dataset(one, world_cfg, 3, counts, agent_sensors(cfg), progress=False)
+    # two processes, over a world whose first scene and one sensor file are already there (an interrupted run)
+    write_dataset(two, world_cfg, 3, {"train": 1}, agent_sensors(cfg), progress=False)
+    first = SyntheticDataset(two).tokens("train")[0]
+    lidar = next(p for p in (tmp_path / "two" / "sensors" / first).rglob("lidar_pc.npy"))
+    lidar.unlink()
+    stats = write_dataset(two, world_cfg, 3, counts, agent_sensors(cfg), progress=False, workers=2)
+    assert stats["generated"] == 7 and stats["skipped"] == 1
+    assert SyntheticDataset(one).manifest["tokens"] == SyntheticDataset(two).manifest["tokens"]
+    a, b = _files(one), _files(two)
+    assert sorted(a) == sorted(b) and len(a) > 8
+    for rel in a:
+        assert pickle.dumps(a[rel]) == pickle.dumps(b[rel]), rel  # sensor bytes, or every array of a record
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        write_dataset(str(tmp_path / "three"), world_cfg, 3, counts, agent_sensors(cfg), progress=False, workers=0)
 
 
 def test_a_truncated_scene_file_is_named_with_the_fix(tmp_path, world_cfg, cfg):

@@ -89,9 +89,11 @@ def run_ablation(
     camera_hw=(135, 240),
     progress: bool = True,
     overrides: Optional[Dict] = None,
+    workers: int = 1,
 ) -> Dict:
     """Train and score every (row, seed); write ``out/results.json``, ``out/results.md`` and ``out/ablation.png``.
-    ``overrides``: CoPhyConfig fields set on the tiny preset for every row (``cophy bench ablation --set``)."""
+    ``overrides``: CoPhyConfig fields set on the tiny preset for every row (``cophy bench ablation --set``);
+    ``workers``: processes writing the world (the same scenes whatever the number)."""
     from cophy_agent.data.features import CoPhyFeatureBuilder
     from cophy_agent.synthetic.storage import SyntheticDataset, write_dataset
 
@@ -125,6 +127,7 @@ def run_ablation(
         counts,
         CoPhyFeatureBuilder(base_cfg).sensor_config(),
         progress=progress,
+        workers=workers,
     )
     data = SyntheticDataset(data_dir)
     results: Dict[str, List[Dict]] = {}

@@ -15,6 +15,7 @@ when a loader asks for them, so any ``SensorConfig`` works on any dataset.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import json
 import os
@@ -24,7 +25,6 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import SyntheticWorldConfig
@@ -48,6 +48,7 @@ from cophy_agent.synthetic.world import (
     render_frame_sensors,
     scene_token_of,
 )
+from cophy_agent.workers import check_workers, ordered_map
 
 FORMAT = "cophy-synthetic-v1"
 SENSOR_NAMES = tuple(sensors.CAMERA_NAMES) + ("lidar_pc",)
@@ -125,10 +126,38 @@ def _write_sensors(root: str, record: SceneRecord, sensor_config, cfg: Synthetic
                 atomic_write_bytes(path, png.tobytes())
 
 
+def write_scene(
+    root: str, cfg: SyntheticWorldConfig, seed: int, sensor_config, job: Tuple[str, int]
+) -> Tuple[str, bool]:
+    """Scene ``job`` = (split, index) of the world written into ``root`` (its record and the sensors of
+    ``sensor_config``), each file only where it is missing; returns (its token, whether the record was generated
+    here rather than read back)."""
+    split, index = job
+    token = scene_token_of(cfg, seed, split, index)
+    path = _scene_path(root, split, token)
+    fresh = not os.path.isfile(path)
+    if fresh:
+        record = generate_record(cfg, seed, split, index)
+        dump_gzip_pickle(path, record)
+    else:
+        record = load_record(root, split, token)
+    _write_sensors(root, record, sensor_config, cfg)
+    return token, fresh
+
+
 def write_dataset(
-    root: str, cfg: SyntheticWorldConfig, seed: int, counts: Dict[str, int], sensor_config, progress: bool = True
+    root: str,
+    cfg: SyntheticWorldConfig,
+    seed: int,
+    counts: Dict[str, int],
+    sensor_config,
+    progress: bool = True,
+    workers: int = 1,
 ) -> Dict[str, float]:
-    """Generate ``counts[split]`` scenes per split into ``root``; resumable. Returns timing figures."""
+    """Generate ``counts[split]`` scenes per split into ``root``; resumable. Returns timing figures.
+    ``workers`` > 1 writes the scenes in that many processes (every scene depends only on the seed, its split
+    and its index, so the files are the same whatever the number)."""
+    check_workers(workers)
     for split in counts:
         if split not in SPLITS:
             raise ValueError(f"unknown split {split!r}; use {list(SPLITS)}")
@@ -153,26 +182,16 @@ def write_dataset(
         for split, n in old.get("counts", {}).items():  # resuming never forgets scenes already listed
             manifest["counts"][split] = max(int(n), manifest["counts"].get(split, 0))
     atomic_write_text(manifest_path, json.dumps(manifest, indent=2))
-    tokens: Dict[str, List[str]] = {}
+    tokens: Dict[str, List[str]] = {split: [] for split in manifest["counts"]}
     generated = skipped = 0
     t0 = time.perf_counter()
-    total = sum(manifest["counts"].values())
-    with tqdm(total=total, desc="synthetic scenes", unit="scene", disable=not progress) as bar:
-        for split, n in manifest["counts"].items():
-            tokens[split] = []
-            for index in range(n):
-                token = scene_token_of(cfg, seed, split, index)
-                path = _scene_path(root, split, token)
-                if os.path.isfile(path):
-                    record = load_record(root, split, token)
-                    skipped += 1
-                else:
-                    record = generate_record(cfg, seed, split, index)
-                    dump_gzip_pickle(path, record)
-                    generated += 1
-                _write_sensors(root, record, sensor_config, cfg)
-                tokens[split].append(token)
-                bar.update(1)
+    jobs = [(split, index) for split, n in manifest["counts"].items() for index in range(n)]
+    write = functools.partial(write_scene, root, cfg, seed, sensor_config)
+    for (split, _), (token, fresh) in zip(
+        jobs, ordered_map(write, jobs, workers, desc="synthetic scenes", unit="scene", progress=progress)
+    ):
+        tokens[split].append(token)
+        generated, skipped = generated + fresh, skipped + (not fresh)
     elapsed = time.perf_counter() - t0
     manifest["tokens"] = tokens
     manifest["complete"] = True
