@@ -264,8 +264,11 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         # fp32 whatever autocast made of the network's outputs: C is the teacher's vector, not an activation
         prior = targets["cognitive_prior"].to(predictions["bev_tokens"].device).float()
         cond = self.planner_condition(prior, predictions["cognitive_vector"])
-        keep = None  # with a shortlist (wm_candidates), it holds L_traj's candidate, the expert-nearest prototype
-        if self.model.pre_score is not None:
+        # with a shortlist (wm_candidates), IL's holds L_traj's candidate, the expert-nearest prototype, and
+        # wm_explore random ones; the RL stage's is inference's (the pre-score's best): GRPO samples around the
+        # candidate inference would select, and reads no other candidate's rollout
+        keep = None
+        if self.model.pre_score is not None and self._config.stage == "il":
             keep = nearest_prototype(self.model.prototypes, targets["trajectory"])[:, None]  # (B, 1)
             if self._config.wm_explore:  # and random ones, that the pre-score need not rank high
                 n = self.model.prototypes.shape[0]

@@ -131,6 +131,31 @@ def test_wm_explore_rolls_out_random_candidates_in_training_only(shortlisted, ba
     assert sum(len(o) > 1 for o in outside) > 0  # more than the expert-nearest one outside the pre-score's R
 
 
+def test_the_rl_stage_rolls_out_inferences_shortlist_and_samples_around_its_choice(shortlisted, batch, tmp_path):
+    """GRPO's plan is inference's: the pre-score's R (no expert-nearest or wm_explore candidates, which IL adds),
+    and its group is centred on the first of that plan's selection order."""
+    from cophy_agent.rl.grpo import GRPOTrainer
+
+    base, features = shortlisted
+    ckpt = str(tmp_path / "il.ckpt")
+    torch.save({"state_dict": {f"agent.{k}": v for k, v in base.state_dict().items()}}, ckpt)
+    rl_cfg = base.config.replace(wm_explore=3, stage="rl", rl_init_checkpoint=ckpt, vocab_path="", rl_group_size=2)
+    agent = CoPhyAgent(rl_cfg).train()
+    targets = {k: v[:4] for k, v in batch["targets"].items()}
+    plans, groups = [], []
+    agent._grpo = GRPOTrainer(agent.config)
+    original_plan, original_rollout = agent.model.plan, agent._grpo.rollout
+    agent.model.plan = lambda *a, **k: plans.append(original_plan(*a, **k)) or plans[-1]
+    agent._grpo.rollout = lambda *a, **k: groups.append(original_rollout(*a, **k)) or groups[-1]
+    encoded = agent(features)
+    assert torch.isfinite(agent.compute_loss(features, targets, encoded))
+    cond = agent.planner_condition(targets["cognitive_prior"].float(), encoded["cognitive_vector"])
+    with torch.no_grad():
+        plain = original_plan(encoded, cond)  # no candidate kept: inference's shortlist
+    assert plans[0]["rolled"].shape[1] == R and torch.equal(plans[0]["rolled"], plain["rolled"])
+    assert torch.equal(groups[0]["index"], agent.model.selection_order(plain).argmax(dim=1))
+
+
 def test_a_shortlist_of_all_n_gives_the_full_rollouts_scores(batch):
     """The shortlist machinery (gather, scatter, slots) is exact: with every candidate on it, s_phy and the
     selection are those of the model without one (same weights)."""
