@@ -82,7 +82,7 @@ def run_demo(
     runs = _train_planners(data, cfg, prepared, out, seed, minutes, rl_minutes, progress)
     lap("training")
     # 4. evaluate on the test split
-    results, predictions, test_set = _evaluate(runs, data, cfg, prepared, progress)
+    results, predictions, test_set, evaluation_seconds = _evaluate(runs, data, cfg, prepared, progress)
     atomic_write_text(os.path.join(out, "results.json"), json.dumps(results, indent=2))
     lap("evaluation")
     # 5. pictures
@@ -102,6 +102,7 @@ def run_demo(
         "vocabulary_shape": list(vocab.shape),
         "pictures": {k: os.path.relpath(v, out) for k, v in pictures.items()},
         "wall_seconds": dict(phases, total=round(sum(phases.values()), 1)),
+        "evaluation_seconds": evaluation_seconds,  # the evaluation phase by part
         "peak_memory_mib": round(max_rss_mib()),  # VmHWM: this process, every phase
         "memory_after_phase": memory,  # resident now (VmRSS) and the peak so far, at the end of each phase
         "torch_threads": torch.get_num_threads(),
@@ -186,12 +187,20 @@ def _train_planners(
 def _evaluate(runs: Dict[str, Dict], data, cfg: CoPhyConfig, prepared: Dict, progress: bool):
     """Every planner and the expert on the test split (open-loop metrics, raster driving score, proxy, training
     facts), the imagined-vs-ground-truth reward agreement, CoPhy IL's world-model metrics and the intent report.
-    Returns (results, predictions: kind -> token -> (8, 3) poses, the in-memory test set)."""
+    Returns (results, predictions: kind -> token -> (8, 3) poses, the in-memory test set, wall seconds per part:
+    ``planners`` (every planner's metrics), ``reward_agreement``, ``world_model``, ``intent``))."""
     from cophy_agent.data.dataset import cached_dataset
     from cophy_agent.eval.imagination import imagination_metrics
     from cophy_agent.eval.intent_eval import command_report
     from cophy_agent.eval.rewards_eval import reward_agreement
     from cophy_agent.training.pipeline import evaluate_agent, expert_metrics
+
+    seconds, clock = {}, time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        seconds[name] = round(time.perf_counter() - clock, 1)
+        clock = time.perf_counter()
 
     results = {"expert": expert_metrics(data, "test", cfg)}
     predictions = {}
@@ -208,14 +217,18 @@ def _evaluate(runs: Dict[str, Dict], data, cfg: CoPhyConfig, prepared: Dict, pro
             "parameters": info.get("parameters", 0),
         }
         results[kind] = metrics
+    lap("planners")
     test_set = cached_dataset(runs["cophy"]["agent"], prepared["cache_dir"], data.tokens("test"), in_memory=True)
     results["cophy"]["reward_agreement"] = reward_agreement(runs["cophy"]["agent"], test_set)
     results["cophy_rl"]["reward_agreement"] = reward_agreement(runs["cophy_rl"]["agent"], test_set)
+    lap("reward_agreement")
     results["cophy"]["world_model"] = imagination_metrics(
         runs["cophy"]["agent"], test_set, progress=progress, scene_loader=data.loader("test")
     )
+    lap("world_model")
     results["intent"] = command_report(runs["cophy"]["agent"], test_set, data.loader("test"), progress=progress)
-    return results, predictions, test_set
+    lap("intent")
+    return results, predictions, test_set, seconds
 
 
 def _pictures(runs, data, cfg: CoPhyConfig, vocab, test_set, predictions: Dict, fig_dir: str) -> Dict[str, str]:
@@ -295,6 +308,10 @@ def _cost_lines(s: Dict, planners: Dict) -> list:
         + f"); peak resident memory {s.get('peak_memory_mib', 0) / 1024:.1f} GiB; {s.get('torch_threads')} torch "
         f"threads on {s.get('cpu_count')} CPUs."
     )
+    parts = s.get("evaluation_seconds", {})
+    if parts:
+        cost += " The evaluation by part: " + ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in parts.items())
+        cost += "."
     if memory:
         by_phase = ", ".join(f"{k.replace('_', ' ')} {v['peak_mib'] / 1024:.1f} GiB" for k, v in memory.items())
         cost += f" Peak resident memory by the end of each phase: {by_phase}."

@@ -38,6 +38,9 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
     assert set(wall) == {"world", "priors_cache_vocabulary", "training", "evaluation", "pictures", "total"}
     assert abs(sum(v for k, v in wall.items() if k != "total") - wall["total"]) < 0.5
     assert summary["peak_memory_mib"] > 100 and f"Wall time {wall['total'] / 60:.1f} min" in report
+    parts = summary["evaluation_seconds"]
+    assert set(parts) == {"planners", "reward_agreement", "world_model", "intent"}
+    assert sum(parts.values()) <= wall["evaluation"] + 0.5 and "The evaluation by part: planners" in report
     peaks = [summary["memory_after_phase"][k]["peak_mib"] for k in wall if k != "total"]
     assert peaks == sorted(peaks) and peaks[-1] <= summary["peak_memory_mib"]  # the peak so far never falls
     assert "Peak resident memory by the end of each phase: world" in report
