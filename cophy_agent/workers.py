@@ -38,8 +38,8 @@ _FN: Optional[Callable] = None  # a worker's job function, sent once by the init
 
 
 def _start_worker(fn: Callable) -> None:
-    """Worker initialiser: keep the job function (with what it carries: a scene loader, builders) and run OpenCV
-    and torch on one thread (the workers are the parallelism)."""
+    """Worker initialiser: keep the job function (and what its partial carries) and run OpenCV and torch on one
+    thread each (the workers are the parallelism)."""
     import cv2
     import torch
 
