@@ -316,6 +316,16 @@ class _SubcommandParser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
+def _add_workers_argument(p, what: str) -> None:
+    """``--workers``: the processes writing ``what`` (``write_dataset``'s workers), one per CPU core by default."""
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=default_workers(),
+        help=f"processes writing {what} (default: one per CPU core, here %(default)s; 1: this process)",
+    )
+
+
 def _add_synth_parser(sub) -> None:
     """``cophy synth``: write a synthetic world's scenes (cophy's format and / or NAVSIM's)."""
     p = sub.add_parser("synth", help="write a synthetic NAVSIM-shaped dataset to disk")
@@ -343,12 +353,7 @@ def _add_synth_parser(sub) -> None:
         help="--navsim-out: skip the second-stage scenes of NAVSIM v2's two-stage split of the test logs "
         "(train_test_split=synthetic_two_stage; written by default)",
     )
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=default_workers(),
-        help="processes writing --out's scenes (default: one per CPU core, here %(default)s; 1: this process)",
-    )
+    _add_workers_argument(p, "--out's scenes")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_synth)
 
@@ -470,12 +475,7 @@ def _add_demo_parser(sub) -> None:
         help="CoPhy's world model rolls out the pre-score's best N candidates (N / 2 random ones beside them in "
         "training); 0 rolls out every candidate, as the tiny preset does",
     )
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=default_workers(),
-        help="processes writing the world's scenes (default: one per CPU core, here %(default)s; 1: this process)",
-    )
+    _add_workers_argument(p, "the world's scenes")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 
@@ -493,12 +493,7 @@ def _add_bench_parser(sub) -> None:
     p.add_argument("--batch-size", type=int, default=4, help="IL and RL batch size of every row")
     p.add_argument("--rows", nargs="+", default=None, help="a subset of A0 A1 A2 B1 B2 B3 K1 K4")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="a CoPhyConfig field of every row")
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=default_workers(),
-        help="processes writing the world's scenes (default: one per CPU core, here %(default)s; 1: this process)",
-    )
+    _add_workers_argument(p, "the world's scenes")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_bench)
 

@@ -27,11 +27,10 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def check_workers(workers: int, field: str = "workers") -> int:
-    """``workers`` itself when it is an integer >= 1, else a ValueError naming ``field``."""
+def check_workers(workers: int) -> None:
+    """A ValueError unless ``workers`` is an integer >= 1."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"{field} must be an integer >= 1 (1: in this process), got {workers!r}")
-    return workers
+        raise ValueError(f"workers must be an integer >= 1 (1: in this process), got {workers!r}")
 
 
 _FN: Optional[Callable] = None  # a worker's job function, sent once by the initialiser
