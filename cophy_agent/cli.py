@@ -486,8 +486,14 @@ def _add_bench_parser(sub) -> None:
     p.add_argument("what", choices=["ablation"], help="the experiment (the paper's ablation table)")
     p.add_argument("--out", default=os.path.join("outputs", "ablation"), help="output folder (resumable)")
     # defaults: the budget of docs/results.md (3 seeds in under an hour on 2 CPU cores)
-    p.add_argument("--scenes", type=int, default=200, help="scenes per world seed")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="world seeds, one run of every row each")
+    p.add_argument("--scenes", type=int, default=200, help="scenes of the world (world seed 0)")
+    p.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=[0, 1, 2],
+        help="training seeds (initialisation and batches) on the one world, one run of every row each",
+    )
     p.add_argument("--epochs", type=int, default=3, help="IL epochs per run")
     p.add_argument("--rl-epochs", type=int, default=1, help="GRPO epochs of the B rows")
     p.add_argument("--batch-size", type=int, default=4, help="IL and RL batch size of every row")
