@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional
 
 import torch
 
@@ -37,11 +37,9 @@ CHECKPOINT_FIX = (
 )
 
 
-def load_agent_state(agent: torch.nn.Module, checkpoint_path: str, own: Sequence[str] = ()) -> None:
+def load_agent_state(agent: torch.nn.Module, checkpoint_path: str) -> None:
     """Load a Lightning checkpoint (keys prefixed ``agent.``) or a plain state dict into ``agent``; strict.  A
-    missing, truncated or foreign file raises an error naming it and the fix.  ``own``: key prefixes that the
-    checkpoint may lack or hold in another shape; those keep the agent's own values (the RL stage's policy and
-    smooth head, which an IL checkpoint has not trained).  A key the agent lacks is an error whatever ``own``."""
+    missing, truncated or foreign file raises an error naming it and the fix."""
     if not os.path.isfile(checkpoint_path):
         raise FileNotFoundError(f"checkpoint_path {checkpoint_path!r} does not exist; {CHECKPOINT_FIX}")
     ckpt = load_torch(checkpoint_path, CHECKPOINT_FIX)
@@ -51,13 +49,10 @@ def load_agent_state(agent: torch.nn.Module, checkpoint_path: str, own: Sequence
             f"checkpoint {checkpoint_path} holds no state dict of tensors (a {type(state).__name__}); {CHECKPOINT_FIX}"
         )
     state = {(k[len("agent.") :] if k.startswith("agent.") else k): v for k, v in state.items()}
-    mine = agent.state_dict()
-    for key in [k for k in mine if k.startswith(tuple(own))]:
-        if key not in state or state[key].shape != mine[key].shape:
-            state[key] = mine[key]
-    missing = sorted(set(mine) - set(state))
-    unexpected = sorted(set(state) - set(mine))
-    wrong = sorted(k for k in set(mine) & set(state) if mine[k].shape != state[k].shape)
+    own = agent.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    wrong = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
     if missing or unexpected or wrong:
         parts = []
         if missing:
@@ -67,7 +62,7 @@ def load_agent_state(agent: torch.nn.Module, checkpoint_path: str, own: Sequence
         if wrong:
             parts.append(
                 f"{len(wrong)} with other shapes (e.g. {wrong[0]}: {tuple(state[wrong[0]].shape)} in the "
-                f"checkpoint vs {tuple(mine[wrong[0]].shape)} here)"
+                f"checkpoint vs {tuple(own[wrong[0]].shape)} here)"
             )
         raise ValueError(
             f"checkpoint {checkpoint_path} does not match {type(agent).__name__}: "
@@ -150,9 +145,9 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         self._grpo = None
         if cfg.stage == "rl":
             if cfg.rl_init_checkpoint:  # NAVSIM's run_training does not call initialize(): load here
-                # the IL stage never trains the policy: its std is the IL config's rl_init_std (reset below, or
-                # it would silently replace this stage's), its shape and the smooth head the IL config's noise's
-                load_agent_state(self, cfg.rl_init_checkpoint, own=("model.refiner.policy.", "model.refiner.smooth."))
+                load_agent_state(self, cfg.rl_init_checkpoint)
+                # the IL stage never trains the policy's std: its checkpoint holds the IL config's rl_init_std,
+                # which would silently replace this stage's
                 self.model.refiner.policy.reset_std(cfg)
             elif not checkpoint_path:
                 raise ValueError(
@@ -166,8 +161,7 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
     def _set_trainable(self) -> None:
         """IL: everything but the RL policy's std trains; RL: only ``model.refiner.*`` (its std if learned) but
         its kinematic prior: T_kin and the gate are an ego-status regression shared by every candidate, and
-        the policy gradient moved them (and so every plan) by metres in two epochs of the demo.  With
-        ``rl_noise="smooth"`` the RL stage trains the refiner's smooth head (and the std) only."""
+        the policy gradient moved them (and so every plan) by metres in two epochs of the demo."""
         cfg = self._config
         for name, param in self.named_parameters():
             is_std = name.startswith("model.refiner.policy.")
@@ -176,8 +170,6 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
             else:
                 is_prior = name.startswith(("model.refiner.kinematic.", "model.refiner.kinematic_gate"))
                 policy = name.startswith("model.refiner.") and not is_prior
-                if cfg.rl_noise == "smooth":
-                    policy = name.startswith(("model.refiner.smooth.", "model.refiner.policy."))
                 param.requires_grad_(policy and (cfg.rl_learn_std or not is_std))
 
     def frozen_modules(self) -> List[torch.nn.Module]:

@@ -198,55 +198,6 @@ def test_rl_step_trains_only_the_refiner(batch, tmp_path):
     assert 0 <= terms["rl_clip_fraction"] <= 1 and terms["rl_reward_nc"] <= 1.0
 
 
-def test_smooth_noise_rl_starts_at_the_il_plans_and_moves_them_along_the_profiles_only(batch, tmp_path):
-    """``rl_noise="smooth"``: the IL checkpoint (no smooth head, a (T, 3) std) loads; the plans start as IL's;
-    after GRPO steps only the smooth head and the std moved, every candidate's change lies in the span of the
-    profiles, and the log-density of a sample is that of its profile coefficients."""
-    from cophy_agent.model.trajectory import smooth_profiles
-
-    il_cfg = small_config(vocab_path=batch["vocab"], refiner_kinematic_prior=True, score_kinematic_offset=True)
-    il = CoPhyAgent(il_cfg)
-    ckpt = str(tmp_path / "il.ckpt")
-    torch.save({"state_dict": {f"agent.{k}": v for k, v in il.state_dict().items()}}, ckpt)
-    wide = (0.5, 0.2, 0.02)
-    cfg = il_cfg.replace(stage="rl", rl_init_checkpoint=ckpt, vocab_path="", rl_lr=1e-2, rl_group_size=4)
-    agent = CoPhyAgent(cfg.replace(rl_noise="smooth", rl_init_std=wide))
-    profiles = smooth_profiles(cfg)  # (T, 2)
-    policy = agent.model.refiner.policy
-    torch.testing.assert_close(policy.log_std().exp(), torch.tensor(wide).expand(2, 3), rtol=1e-4, atol=1e-6)
-    mean = torch.randn(3, cfg.num_poses, 3)
-    samples = policy.sample(mean, 5)  # (3, 5, T, 3)
-    pinv = torch.linalg.pinv(profiles)  # (2, T): least squares onto the profiles
-    coeffs = torch.einsum("pt,ntc->npc", pinv, (samples - mean[:, None]).flatten(0, 1))  # (15, 2, 3)
-    torch.testing.assert_close(torch.einsum("tp,npc->ntc", profiles, coeffs), (samples - mean[:, None]).flatten(0, 1))
-    std = policy.log_std().exp()
-    manual = (-(coeffs**2) / (2 * std**2) - std.log() - 0.5 * math.log(2 * math.pi)).sum((-1, -2)).view(3, 5)
-    torch.testing.assert_close(policy.log_prob(mean, samples), manual, atol=1e-3, rtol=1e-4)
-
-    def candidates(a):
-        a.eval()
-        with torch.no_grad():
-            return a.forward(batch["features"])["candidates"]
-
-    start = candidates(agent)
-    torch.testing.assert_close(start, candidates(il))  # the smooth head starts at zero
-    agent.train()
-    before = {n: p.detach().clone() for n, p in agent.named_parameters()}
-    optimizer = agent.get_optimizers()["optimizer"]
-    for _ in range(3):
-        loss = agent.compute_loss(batch["features"], batch["targets"], agent.forward(batch["features"]))
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    changed = {n for n, p in agent.named_parameters() if not torch.equal(p, before[n])}
-    assert any(n.startswith("model.refiner.smooth.") for n in changed)
-    assert all(n.startswith(("model.refiner.smooth.", "model.refiner.policy.")) for n in changed)
-    delta = (candidates(agent) - start).flatten(0, 1)  # (B * N, T, 3)
-    assert delta.abs().max() > 1e-4  # the plans moved ...
-    fit = torch.einsum("pt,ntc->npc", pinv, delta)
-    torch.testing.assert_close(torch.einsum("tp,npc->ntc", profiles, fit), delta, atol=1e-5, rtol=1e-4)  # ... smoothly
-
-
 def test_the_rl_anchor_has_the_full_il_losss_gradient_on_the_trainable_parameters(batch, tmp_path):
     """The RL stage computes only L_IL's refiner term (``anchor_losses``): on the parameters it trains, its gradient is
     that of the whole L_IL."""

@@ -51,14 +51,6 @@ def kinematic_rollout(ego_status: torch.Tensor, cfg: CoPhyConfig) -> torch.Tenso
     return torch.stack([x, y, heading0 + turn], dim=-1)  # (B, T, 3)
 
 
-def smooth_profiles(cfg: CoPhyConfig) -> torch.Tensor:
-    """The offset profiles (T, P) of ``rl_noise="smooth"``: tau^2 and tau^3 at the poses, tau = t / horizon (a
-    constant acceleration and a constant jerk from the current pose, no offset or speed change at t = 0), 1 at the
-    last pose: a profile's coefficient is the offset it adds there."""
-    tau = torch.arange(1, cfg.num_poses + 1, dtype=torch.float32) / cfg.num_poses
-    return torch.stack([tau**2, tau**3], dim=1)
-
-
 def initial_gate_logits(cfg: CoPhyConfig) -> torch.Tensor:
     """The kinematic gate's initial logits (T, 3): linear from ``kinematic_gate_init[0]`` at the first pose to
     ``kinematic_gate_init[1]`` at the last, the same for x, y and heading."""
@@ -92,12 +84,6 @@ class Refiner(nn.Module):
         self.head = mlp([head_in, d, 3 * cfg.num_poses])
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
-        self.smooth = None
-        if cfg.rl_noise == "smooth":  # the RL stage's residual: coefficients of smooth profiles, zero until GRPO
-            self.register_buffer("profiles", smooth_profiles(cfg), persistent=False)  # (T, P)
-            self.smooth = mlp([head_in, d, 3 * self.profiles.shape[1]])
-            nn.init.zeros_(self.smooth[-1].weight)
-            nn.init.zeros_(self.smooth[-1].bias)
         self.policy = GaussianWaypointPolicy(cfg)  # the stochastic refiner of the RL stage
 
     def kinematic_trajectory(self, ego_status: torch.Tensor) -> torch.Tensor:
@@ -133,20 +119,14 @@ class Refiner(nn.Module):
         """prototypes (B, N, T, 3), proto_emb (B, N, d), memory (B, M, d), c (B, cognitive_dim), ego_status
         (B, status_dim) [, T_kin (B, T, 3)] -> T_hat = base + offsets (B, N, T, 3).  The offset head reads each
         query's output, the normalised base itself (an offset is relative to it) and, optionally, the
-        ego-status embedding; offsets are in metres / rad, scaled by ``refiner_offset_norm``.  With
-        ``rl_noise="smooth"`` a second head adds a combination of ``smooth_profiles`` (zero at the start; the only
-        part of the refiner the RL stage trains, so GRPO changes a plan along the profiles it explores)."""
+        ego-status embedding; offsets are in metres / rad, scaled by ``refiner_offset_norm``."""
         base = self.base(prototypes, ego_status, kinematic)  # (B, N, T, 3)
         queries = proto_emb + self.c_proj(c)[:, None]
         out = self.decoder(queries, memory)  # (B, N, d)
         ego = self.ego_proj(ego_status)[:, None].expand_as(out)  # (B, N, d)
         parts = [out, flatten_trajectory(base, self.cfg), ego]  # (B, N, d), (B, N, 3T), (B, N, d)
         scale = out.new_tensor(self.cfg.refiner_offset_norm)
-        features = self.head_norm(torch.cat(parts, dim=-1))  # (B, N, head_in)
-        offsets = self.head(features).unflatten(-1, (self.cfg.num_poses, 3)) * scale  # (B, N, T, 3)
-        if self.smooth is not None:
-            coeffs = self.smooth(features).unflatten(-1, (self.profiles.shape[1], 3)) * scale  # (B, N, P, 3)
-            offsets = offsets + torch.einsum("tp,bnpc->bntc", self.profiles.to(coeffs), coeffs)
+        offsets = self.head(self.head_norm(torch.cat(parts, dim=-1))).unflatten(-1, (self.cfg.num_poses, 3)) * scale
         return base + offsets  # (B, N, T, 3)
 
 
@@ -165,11 +145,8 @@ class GaussianWaypointPolicy(nn.Module):
     the lower-triangular double-integration matrix (``rl_noise="acceleration"``: noise on the acceleration,
     so samples stay smooth) or the identity (``"white"``: independent per-waypoint noise).  ``A`` is
     invertible with unit diagonal, so the density of a trajectory is exact, log det A = 0, and the
-    log-probabilities, ratios and entropy are those of the diagonal Gaussian over eta.  With ``"smooth"``, ``A``
-    is ``smooth_profiles`` (T, P), eta (P, 3) the profiles' coefficients, and eta is read back with A's
-    pseudo-inverse: exact because the RL stage then moves the mean only along the same profiles (the refiner's
-    smooth head); the density is that of eta (the Gaussian lives on the profiles' span).
-    The std is state-independent, one value per noise row and coordinate (T or P, 3), learned (``rl_learn_std``) and
+    log-probabilities, ratios and entropy are those of the diagonal Gaussian over eta.
+    The std is state-independent, one value per pose and coordinate (T, 3), learned (``rl_learn_std``) and
     bounded: log_std = lo + (hi - lo) * (tanh(raw) + 1) / 2 with lo, hi = ``rl_log_std_min / max``.
     Samples and log-probabilities are fp32 with autocast off: they enter exp(log-ratio) (GRPO's ratio), and
     the mixing matmuls would otherwise run in fp16 / bf16 under mixed precision.
@@ -178,24 +155,20 @@ class GaussianWaypointPolicy(nn.Module):
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
         self.lo, self.hi = cfg.rl_log_std_min, cfg.rl_log_std_max
+        self.raw_log_std = nn.Parameter(self._raw_log_std(cfg))  # (T, 3)
         t = torch.arange(cfg.num_poses, dtype=torch.float32)
         if cfg.rl_noise == "acceleration":
             mix = (t[:, None] - t[None] + 1).clamp(min=0)  # A[t, s] = t - s + 1 for s <= t
-        elif cfg.rl_noise == "smooth":
-            mix = smooth_profiles(cfg)  # (T, P)
         else:
             mix = torch.eye(cfg.num_poses)
-        self.register_buffer("mix", mix, persistent=False)  # (T, P); P = T but for "smooth"
-        unmix = torch.linalg.pinv(mix) if mix.shape[0] != mix.shape[1] else torch.linalg.inv(mix)
-        self.register_buffer("unmix", unmix, persistent=False)  # (P, T)
-        self.rows = mix.shape[1]  # P
-        self.raw_log_std = nn.Parameter(self._raw_log_std(cfg))  # (P, 3)
+        self.register_buffer("mix", mix, persistent=False)  # (T, T)
+        self.register_buffer("unmix", torch.linalg.inv(mix), persistent=False)
 
     def _raw_log_std(self, cfg: CoPhyConfig) -> torch.Tensor:
-        """The raw parameter (P, 3) whose squashed value is log(``rl_init_std``) on every noise row."""
+        """The raw parameter (T, 3) whose squashed value is log(``rl_init_std``) at every pose."""
         init = torch.tensor([math.log(v) for v in cfg.rl_init_std])  # inside (lo, hi): checked by the config
         raw = torch.atanh(2 * (init - self.lo) / (self.hi - self.lo) - 1)  # inverse of the squash
-        return raw[None].repeat(self.rows, 1)
+        return raw[None].repeat(cfg.num_poses, 1)
 
     @torch.no_grad()
     def reset_std(self, cfg: CoPhyConfig) -> None:
@@ -203,21 +176,20 @@ class GaussianWaypointPolicy(nn.Module):
         self.raw_log_std.copy_(self._raw_log_std(cfg).to(self.raw_log_std))
 
     def log_std(self) -> torch.Tensor:
-        return self.lo + (self.hi - self.lo) * (torch.tanh(self.raw_log_std) + 1) / 2  # (P, 3)
+        return self.lo + (self.hi - self.lo) * (torch.tanh(self.raw_log_std) + 1) / 2  # (T, 3)
 
     def sample(self, mean: torch.Tensor, num: int, generator=None) -> torch.Tensor:
         """``num`` samples around mean (B, T, 3) -> (B, num, T, 3)."""
         mean = mean.float()
         with full_precision(mean.device):
             std = self.log_std().exp()
-            shape = (mean.shape[0], num, self.rows, mean.shape[-1])
-            eta = torch.randn(shape, generator=generator, device=mean.device)  # (B, G, P, 3)
-            return mean[:, None] + torch.einsum("tp,bgpc->bgtc", self.mix, eta * std)
+            eta = torch.randn((mean.shape[0], num) + tuple(mean.shape[1:]), generator=generator, device=mean.device)
+            return mean[:, None] + torch.einsum("ts,bgsc->bgtc", self.mix, eta * std)
 
     def log_prob(self, mean: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
         """log pi(samples | mean): mean (B, T, 3), samples (B, G, T, 3) -> (B, G) (summed over T and xyh)."""
         with full_precision(mean.device):
-            eta = torch.einsum("pt,bgtc->bgpc", self.unmix, samples.float() - mean.float()[:, None])  # (B, G, P, 3)
+            eta = torch.einsum("ts,bgsc->bgtc", self.unmix, samples.float() - mean.float()[:, None])
             return Normal(torch.zeros_like(eta), self.log_std().exp().expand_as(eta)).log_prob(eta).sum(dim=(-1, -2))
 
     def entropy(self) -> torch.Tensor:

@@ -57,10 +57,7 @@ class GRPOFields:
     rl_entropy_coef: float = 1e-3
     rl_il_coef: float = 0.2  # objective = surrogate + entropy bonus - rl_il_coef * L_IL
     rl_adv_eps: float = 1e-4  # phi in A = (R - mean) / (std + phi)
-    # policy noise: "acceleration" (offsets = double integral of white noise: smooth samples) | "white" |
-    # "smooth" (coefficients of tau^2 and tau^3, model.trajectory.smooth_profiles; the RL stage then trains
-    # only a zero-initialised refiner head of the same profiles, so GRPO moves a plan along what it explores,
-    # and rl_init_std is the std of each profile's offset at the last pose)
+    # policy noise: "acceleration" (offsets = double integral of white noise: smooth samples) | "white"
     rl_noise: str = "acceleration"
     # std of the noise per coordinate x, y (m), heading (rad); with "acceleration" the offset at the last pose
     # has about 14x this std (0.7 m, 0.3 m, 0.04 rad)
@@ -85,8 +82,8 @@ class GRPOFields:
                 f"rl_reward_maps must be 'imagined' (the world model's maps, the paper) or 'log' (the sample's "
                 f"ground-truth maps), got {self.rl_reward_maps!r}"
             )
-        if self.rl_noise not in ("acceleration", "white", "smooth"):
-            raise ValueError(f"rl_noise must be 'acceleration', 'white' or 'smooth', got {self.rl_noise!r}")
+        if self.rl_noise not in ("acceleration", "white"):
+            raise ValueError(f"rl_noise must be 'acceleration' or 'white', got {self.rl_noise!r}")
         if self.rl_group_size < 2:
             raise ValueError(
                 f"rl_group_size must be >= 2 (advantages are normalised per group), got {self.rl_group_size}"
