@@ -278,6 +278,7 @@ def cmd_bench(args) -> int:
         progress=not args.quiet,
         overrides=parse_overrides(args.set),
         workers=args.workers,
+        world_seed=args.world_seed,
     )
     print(json.dumps(result["meta"], indent=2))
     print(open(os.path.join(args.out, "results.md")).read())
@@ -486,7 +487,13 @@ def _add_bench_parser(sub) -> None:
     p.add_argument("what", choices=["ablation"], help="the experiment (the paper's ablation table)")
     p.add_argument("--out", default=os.path.join("outputs", "ablation"), help="output folder (resumable)")
     # defaults: the budget of docs/results.md (3 seeds in under an hour on 2 CPU cores)
-    p.add_argument("--scenes", type=int, default=200, help="scenes of the world (world seed 0)")
+    p.add_argument("--scenes", type=int, default=200, help="scenes of the world")
+    p.add_argument(
+        "--world-seed",
+        type=int,
+        default=0,
+        help="the world's seed (the same seed, the same scenes); another one checks a claim on a second world",
+    )
     p.add_argument(
         "--seeds",
         type=int,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 import pytest
 
@@ -66,3 +67,24 @@ def test_set_values_are_checked_against_the_field_types():
     ):
         with pytest.raises(ValueError, match=match):
             parse_overrides([bad])
+
+
+def test_bench_ablation_passes_the_world_seed_and_training_seeds(monkeypatch, tmp_path):
+    """``cophy bench ablation --world-seed`` reaches run_ablation (the default is world seed 0)."""
+    import cophy_agent.bench.ablation as ablation
+    from cophy_agent.cli import main
+
+    calls = []
+
+    def fake_run(out, **kwargs):
+        calls.append(kwargs)
+        with open(os.path.join(out, "results.md"), "w") as f:
+            f.write("table")
+        return {"meta": {}}
+
+    monkeypatch.setattr(ablation, "run_ablation", fake_run)
+    out = str(tmp_path)
+    assert main(["bench", "ablation", "--out", out, "--world-seed", "3", "--seeds", "0", "4", "--quiet"]) == 0
+    assert main(["bench", "ablation", "--out", out, "--quiet"]) == 0
+    assert calls[0]["world_seed"] == 3 and calls[0]["seeds"] == [0, 4]
+    assert calls[1]["world_seed"] == 0 and calls[1]["seeds"] == [0, 1, 2]
