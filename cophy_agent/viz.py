@@ -94,7 +94,7 @@ def scene_figure(
         extent = (cfg.lidar_max_y, cfg.lidar_min_y, cfg.lidar_min_x, cfg.lidar_max_x)
         ax.imshow(hist[::-1, ::-1], extent=extent, cmap="gray_r", interpolation="nearest")
         draw_trajectory(ax, traj, color="tab:red")
-        ax.set_title("LiDAR histogram (+-32 m)", fontsize=9)
+        ax.set_title(f"LiDAR histogram (x {cfg.lidar_min_x:g}..{cfg.lidar_max_x:g} m)", fontsize=9)
         ax.set_xlabel("y [m]")
     if has_cam:
         ax = fig.add_subplot(grid[1, :])

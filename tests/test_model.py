@@ -14,9 +14,12 @@ from cophy_agent.agent import CoPhyAgent, load_agent_state, warmup_cosine
 from cophy_agent.baseline_agents import ConstantVelocityAgent, EgoStatusMLPAgent, TransFuserStyleAgent
 from cophy_agent.config import RETIRED_FIELDS, CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
+from cophy_agent.data.features import CoPhyFeatureBuilder
+from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.losses import ego_box_mask, focal_loss, world_model_targets
 from cophy_agent.model.selection import hierarchical_select
 from cophy_agent.model.trajectory import kinematic_rollout
+from cophy_agent.synthetic.world import record_to_scene
 
 from .conftest import N, small_config
 
@@ -426,6 +429,57 @@ def test_decoder_lidar_skip_reads_the_histogram_where_it_draws(batch):
     targets = {k: (v[:2] if torch.is_tensor(v) else v[:2]) for k, v in batch["targets"].items()}
     loss = agent.compute_loss(features, targets, agent(features))
     assert torch.isfinite(loss)
+
+
+def test_a_window_reaching_further_ahead_draws_and_decodes_what_lies_beyond_32_m(batch, world_cfg):
+    """With the LiDAR window shifted forward (x from -16 to 48 m, the maps 192 rows) the targets draw what lies 32-48
+    m ahead, their first 128 rows are TransFuser's window's maps (up to a pixel), the decoder reads only the token
+    rows ahead of the ego, and the IL loss runs; the config names the field to fix when the window, the maps or the
+    map query disagree."""
+    from .conftest import agent_sensors
+
+    near = small_config(vocab_path=batch["vocab"])
+    far = near.replace(lidar_min_x=-16.0, lidar_max_x=48.0, bev_pixel_height=192, bev_map_query_radius=58.0)
+    assert (near.bev_forward_token_rows, far.bev_forward_token_rows) == (2, 3)  # of bev_grid 4 (16 m a row)
+    with pytest.raises(ValueError, match="set bev_pixel_height=192"):
+        near.replace(lidar_min_x=-16.0, lidar_max_x=48.0)
+    with pytest.raises(ValueError, match="bev_map_query_radius"):
+        near.replace(lidar_min_x=-16.0, lidar_max_x=48.0, bev_pixel_height=192)
+    with pytest.raises(ValueError, match="token boundary"):
+        near.replace(lidar_min_x=-20.0, lidar_max_x=44.0, bev_pixel_height=176, bev_map_query_radius=58.0)
+
+    box = np.array([[40.0, 0.0, 0.0, 4.5, 2.0]])  # a vehicle 40 m ahead: outside TransFuser's window
+    assert BEVRasterizer(far).boxes_mask(box).any() and not BEVRasterizer(near).boxes_mask(box).any()
+    feats, targs = [], []
+    for record in batch["records"][:2]:
+        scene = record_to_scene(record, world_cfg, agent_sensors(far))
+        near_t = CoPhyTargetBuilder(near).compute_targets(scene)
+        far_t = CoPhyTargetBuilder(far).compute_targets(scene)
+        assert far_t["bev_semantic_map"].shape == (192, 256)
+        assert far_t["future_bev_semantic_maps"].shape == (far.wm_steps, 192, 256)
+        # TransFuser's window's map again, up to a pixel where a polygon crossed its edge at 32 m
+        assert (far_t["bev_semantic_map"][:128] != near_t["bev_semantic_map"]).float().mean() < 1e-3
+        assert (far_t["bev_semantic_map"][128:] == far.bev_class_ids["road"]).any()  # the road goes on past 32 m
+        far_t["cognitive_prior"] = batch["targets"]["cognitive_prior"][len(targs)]
+        feats.append(CoPhyFeatureBuilder(far).compute_features(scene.get_agent_input()))
+        targs.append(far_t)
+    features, targets = (torch.utils.data.default_collate(x) for x in (feats, targs))
+
+    torch.manual_seed(0)
+    agent = CoPhyAgent(far).eval()
+    with torch.no_grad():
+        out = agent(features)
+        assert out["bev_semantic_map"].shape == (2, 8, 192, 256)
+        assert out["imagined_maps"].shape == (2, far.wm_steps, 8, 192, 256)
+        tokens = out["bev_tokens"][:1]  # (1, 16, d): row-major over x rows, row 0 is x in [-16, 0) m
+        base = agent.model.decoder(tokens)
+        behind, ahead = tokens.clone(), tokens.clone()
+        behind[:, :4] += 1.0
+        ahead[:, 4:8] += 1.0
+        torch.testing.assert_close(agent.model.decoder(behind), base)  # the decoder does not read behind the ego
+        assert (agent.model.decoder(ahead) - base).abs().amax() > 1e-3
+    agent.train()
+    assert torch.isfinite(agent.compute_loss(features, targets, agent(features)))
 
 
 def test_selection_order_and_the_safety_check():

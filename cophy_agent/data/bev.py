@@ -1,8 +1,8 @@
 """BEV semantic rasterisation (opencv on shapely geometry), TransFuser's pixel convention.
 
 The BEV map has ``bev_pixel_height`` rows and ``bev_pixel_width`` columns
-(128 x 256 at 0.25 m): row = x / size (x forward from the rear axle, 0..32 m),
-col = y / size + width / 2 (y to the left, -32..32 m).  This is the array
+(128 x 256 at 0.25 m by default): row = x / size (x forward from the rear axle, 0..32 m: up to the LiDAR
+window's ``lidar_max_x``), col = y / size + width / 2 (y to the left, -32..32 m).  This is the array
 layout of NAVSIM's TransFuser target, so maps and checkpoints transfer.
 Displayed with forward up and left on the left, use :func:`bev_to_display`.
 """

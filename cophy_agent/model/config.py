@@ -3,6 +3,7 @@ selection) and the agent foresight.  Composed by ``cophy_agent.config.CoPhyConfi
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Tuple
 
@@ -17,7 +18,7 @@ class EncoderFields:
     backbone_weights_dir: str = ""  # folder with <backbone name>.safetensors / .pth files
     image_downsample: int = 1  # average-pool the stitched camera by this factor before the backbone
     image_token_grid: Tuple[int, int] = (8, 32)  # image tokens after pooling the backbone output
-    bev_grid: int = 8  # B0 is a bev_grid x bev_grid token map over the LiDAR range (+-32 m)
+    bev_grid: int = 8  # B0 is a bev_grid x bev_grid token map over the LiDAR window (lidar_min_x ... lidar_max_y)
     d_model: int = 256
     num_heads: int = 8
     ffn_dim: int = 1024
@@ -104,9 +105,46 @@ class PlannerFields:
         return self.wm_candidates if 0 < self.wm_candidates < self.num_prototypes else 0
 
     @property
+    def bev_forward_token_rows(self) -> int:
+        """Rows of the token grid ahead of the ego (x >= 0), the rows the spatial decoder reads: half the grid for
+        TransFuser's LiDAR window (x from -32 to 32 m), more when the window reaches further ahead (``lidar_min_x``
+        -8, ``lidar_max_x`` 56: 7 of 8).  ``_check_view`` says when x = 0 is not on a token boundary."""
+        return int(round(self.bev_grid * self.lidar_max_x / (self.lidar_max_x - self.lidar_min_x)))
+
+    @property
     def decoder_stage_rows(self) -> Tuple[int, ...]:
-        """BEV rows after each x2 stage of the spatial decoder (it starts from the forward half of the grid)."""
-        return tuple((self.bev_grid // 2) * 2 ** (i + 1) for i in range(len(self.decoder_channels)))
+        """BEV rows after each x2 stage of the spatial decoder (it starts from the grid's forward rows)."""
+        return tuple(self.bev_forward_token_rows * 2 ** (i + 1) for i in range(len(self.decoder_channels)))
+
+    def _check_view(self) -> None:
+        """The LiDAR window, the token grid and the BEV maps must agree: the maps cover x from 0 to lidar_max_x at
+        bev_pixel_size, the token grid's forward rows cover the same, and the map query reaches the window's far
+        corners."""
+        if not self.lidar_min_x < 0.0 < self.lidar_max_x:
+            raise ValueError(
+                f"the LiDAR window must hold the ego: lidar_min_x < 0 < lidar_max_x, got {self.lidar_min_x}, "
+                f"{self.lidar_max_x}"
+            )
+        cell = (self.lidar_max_x - self.lidar_min_x) / self.bev_grid  # metres a token row
+        if abs(self.lidar_max_x / cell - round(self.lidar_max_x / cell)) > 1e-6:
+            raise ValueError(
+                f"x = 0 must fall on a token boundary: lidar_max_x={self.lidar_max_x} is not a multiple of the "
+                f"{cell:g} m token rows of bev_grid={self.bev_grid} over [{self.lidar_min_x}, {self.lidar_max_x}]"
+            )
+        if abs(self.bev_pixel_height * self.bev_pixel_size - self.lidar_max_x) > 1e-6:
+            raise ValueError(
+                f"the BEV maps end {self.bev_pixel_height * self.bev_pixel_size:g} m ahead (bev_pixel_height="
+                f"{self.bev_pixel_height} x bev_pixel_size={self.bev_pixel_size}) but the LiDAR window at "
+                f"lidar_max_x={self.lidar_max_x}: set bev_pixel_height={self.lidar_max_x / self.bev_pixel_size:g}"
+            )
+        half_width = self.bev_pixel_width * self.bev_pixel_size / 2
+        reach = math.hypot(self.lidar_max_x, half_width)
+        if self.bev_map_query_radius < reach:
+            raise ValueError(
+                f"bev_map_query_radius={self.bev_map_query_radius} m does not reach the BEV window's far corners "
+                f"({reach:.1f} m away): a rotated ego would miss map objects there; set it to at least "
+                f"{math.ceil(reach)}"
+            )
 
     @property
     def wm_step_times(self) -> Tuple[float, ...]:
@@ -143,12 +181,14 @@ class PlannerFields:
                 "score_kinematic_offset reads T_hat - T_kin, which needs refiner_kinematic_prior: true "
                 "(set both, or score_kinematic_offset: false)"
             )
-        upsampled = (self.bev_grid // 2) * 2 ** len(self.decoder_channels)
+        self._check_view()
+        first = self.bev_forward_token_rows
+        upsampled = first * 2 ** len(self.decoder_channels)
         if upsampled != self.bev_pixel_height:
             raise ValueError(
-                f"decoder_channels has {len(self.decoder_channels)} x2 stages: {self.bev_grid // 2} rows -> "
+                f"decoder_channels has {len(self.decoder_channels)} x2 stages: {first} forward token rows -> "
                 f"{upsampled}, but bev_pixel_height is {self.bev_pixel_height}; use "
-                f"log2({self.bev_pixel_height} / {self.bev_grid // 2}) stages"
+                f"log2({self.bev_pixel_height} / {first}) stages"
             )
         if self.safety_fallback_margin < 0:
             raise ValueError(
@@ -177,13 +217,12 @@ class PlannerFields:
         if self.decoder_lidar_skip:
             if not self.use_lidar:
                 raise ValueError("decoder_lidar_skip reads the LiDAR histogram: it needs use_lidar: true")
-            rows, cols = self.lidar_hw
-            if (rows // 2, cols) != (self.bev_pixel_height, self.bev_pixel_width) or self.lidar_max_x != (
-                self.bev_pixel_height * self.bev_pixel_size
-            ):
+            ahead = int(round(self.lidar_max_x * self.lidar_pixels_per_meter))
+            _, cols = self.lidar_hw
+            if (ahead, cols) != (self.bev_pixel_height, self.bev_pixel_width):
                 raise ValueError(
-                    f"decoder_lidar_skip needs the LiDAR histogram's forward half ({rows // 2} x {cols}) to be the BEV "
-                    f"map's grid ({self.bev_pixel_height} x {self.bev_pixel_width} at {self.bev_pixel_size} m)"
+                    f"decoder_lidar_skip needs the LiDAR histogram's rows ahead of the ego ({ahead} x {cols}) to be "
+                    f"the BEV map's grid ({self.bev_pixel_height} x {self.bev_pixel_width} at {self.bev_pixel_size} m)"
                 )
             if self.bev_pixel_height // 4 not in self.decoder_stage_rows:
                 raise ValueError("decoder_lidar_skip needs a decoder stage at a quarter of bev_pixel_height")

@@ -1,4 +1,5 @@
-"""The spatial decoder: BEV tokens -> BEV semantic logits (classes, 128, 256), shared by B0 and every B_k."""
+"""The spatial decoder: BEV tokens -> BEV semantic logits (classes, H, W) (128 x 256 for TransFuser's window), shared
+by B0 and every B_k."""
 
 from __future__ import annotations
 
@@ -11,10 +12,11 @@ from cophy_agent.config import CoPhyConfig
 
 
 class SpatialDecoder(nn.Module):
-    """Takes the forward half of the token grid (rows of x >= 0) and upsamples it x2 per stage to the BEV map.
+    """Takes the token grid's rows ahead of the ego (x >= 0: half of them for TransFuser's window,
+    ``cfg.bev_forward_token_rows``) and upsamples them x2 per stage to the BEV map.
 
-    With ``decoder_lidar_skip`` the scene's forward LiDAR histogram (the BEV map's own 0.25 m grid) also enters,
-    through a small stride-4 conv stem added after the stage of that resolution: an 8 m token cannot place a
+    With ``decoder_lidar_skip`` the scene's LiDAR histogram ahead of the ego (the BEV map's own 0.25 m grid) also
+    enters, through a small stride-4 conv stem added after the stage of that resolution: an 8 m token cannot place a
     4.5 x 2 m vehicle under a footprint, the histogram can.  The skip is per scene (the same for B0 and for every
     candidate's B_k); the world model's tokens still say what moves where and where the ego box goes."""
 
@@ -47,19 +49,18 @@ class SpatialDecoder(nn.Module):
             self.skip_proj = nn.Conv2d(c, cfg.decoder_channels[self.skip_stage], 1)
 
     def skip_features(self, features: Dict[str, torch.Tensor]) -> Optional[torch.Tensor]:
-        """The per-scene skip (B, c, H/4, W/4) from ``features["lidar_feature"]`` (B, F, 256, 256) (its forward half
-        is the BEV map's grid), or None without ``decoder_lidar_skip``."""
+        """The per-scene skip (B, c, H/4, W/4) from ``features["lidar_feature"]`` (B, F, 256, 256) (its last H rows,
+        x >= 0, are the BEV map's grid), or None without ``decoder_lidar_skip``."""
         if self.skip_stage is None:
             return None
         lidar = features["lidar_feature"]
-        rows = lidar.shape[-2]
-        return self.skip_stem(lidar[:, :, rows // 2 :])  # x >= 0: (B, F, 128, 256) -> (B, c, 32, 64)
+        ahead = self.cfg.bev_pixel_height  # the config checks these rows are x in [0, lidar_max_x)
+        return self.skip_stem(lidar[:, :, -ahead:])  # x >= 0: (B, F, H, W) -> (B, c, H/4, W/4)
 
     def forward(self, tokens: torch.Tensor, skip: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """tokens (B', G*G, d) [, skip (B', c, H/4, W/4) with ``decoder_lidar_skip``] -> logits (B', classes, 128,
-        256)."""
-        g = self.cfg.bev_grid
-        x = tokens.transpose(1, 2).reshape(tokens.shape[0], -1, g, g)[:, :, g // 2 :]  # forward half: x in [0, 32) m
+        """tokens (B', G*G, d) [, skip (B', c, H/4, W/4) with ``decoder_lidar_skip``] -> logits (B', classes, H, W)."""
+        g, ahead = self.cfg.bev_grid, self.cfg.bev_forward_token_rows
+        x = tokens.transpose(1, 2).reshape(tokens.shape[0], -1, g, g)[:, :, g - ahead :]  # (B', d, ahead, G): x >= 0
         if self.skip_stage is None:
             return self.net(x)
         if skip is None:

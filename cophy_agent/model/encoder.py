@@ -42,8 +42,9 @@ def transformer_encoder(cfg: CoPhyConfig, layers: int) -> nn.TransformerEncoder:
 
 class BEVEncoder(nn.Module):
     """TransFuser-style fusion: both backbones' stride-32 maps become tokens; a transformer mixes them with a
-    status token.  Output: B0 (B, G*G, d) over the LiDAR grid (row = x from -32 m, col = y from -32 m) and
-    the status token (B, d).  Without LiDAR, G*G learned BEV queries take the LiDAR tokens' place."""
+    status token.  Output: B0 (B, G*G, d) over the LiDAR grid (row = x from ``lidar_min_x``, col = y from
+    ``lidar_min_y``) and the status token (B, d).  Without LiDAR, G*G learned BEV queries take the LiDAR tokens'
+    place."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
