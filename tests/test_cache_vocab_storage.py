@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from cophy_agent.cli import main as cli_main
+from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.cache import builder_file, cache_scenes, cached_tokens
 from cophy_agent.data.dataset import CachedFeatureTargetDataset, InMemoryDataset, SceneFeatureTargetDataset
 from cophy_agent.data.features import CoPhyFeatureBuilder
@@ -209,3 +210,24 @@ def test_cli_synth_cache_vocab_viz(tmp_path, capsys):
         )
     )
     assert meta.split == "test"
+
+
+def test_the_cache_folder_names_what_changes_the_cached_arrays():
+    """Configs whose features or targets differ (the world model's steps, the LiDAR sweeps, the LiDAR window, the
+    BEV grid) get their own cache folders; the defaults keep ``<data>/cache``."""
+    from cophy_agent.training.pipeline import cache_dir_for
+
+    names = {
+        "default": CoPhyConfig(),
+        "tiny": CoPhyConfig.tiny(),
+        "far": CoPhyConfig.tiny(lidar_min_x=-8.0, lidar_max_x=56.0, bev_pixel_height=224, bev_map_query_radius=65.0),
+        "K4": CoPhyConfig(wm_steps=4),
+    }
+    folders = {k: os.path.basename(cache_dir_for("data", c)) for k, c in names.items()}
+    assert folders == {
+        "default": "cache",
+        "tiny": "cache_L2",
+        "far": "cache_L2_X-8to56_B224x256at0.25",
+        "K4": "cache_K4",
+    }
+    assert os.path.dirname(cache_dir_for("data", CoPhyConfig())) == "data"

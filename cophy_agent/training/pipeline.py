@@ -48,14 +48,24 @@ def prior_dir(data_dir: str, cfg: CoPhyConfig) -> str:
 
 def cache_dir_for(data_dir: str, cfg: CoPhyConfig) -> str:
     """``<data>/cache``, with ``_K<K>`` when the world model has another number of steps than the default (the
-    targets hold one future map per step) and ``_L<F>`` with another ``lidar_history_frames`` (the LiDAR feature
-    holds one histogram per sweep)."""
-    defaults = CoPhyConfig.__dataclass_fields__
+    targets hold one future map per step), ``_L<F>`` with another ``lidar_history_frames`` (the LiDAR feature
+    holds one histogram per sweep), and ``_X<min>to<max>`` / ``_Y<min>to<max>`` / ``_P<pixels per m>`` /
+    ``_B<H>x<W>at<size>`` with another LiDAR window or BEV grid (the features and maps cover another area)."""
+    default = {name: f.default for name, f in CoPhyConfig.__dataclass_fields__.items()}
+    differs = lambda *names: any(getattr(cfg, n) != default[n] for n in names)  # noqa: E731
     name = "cache"
-    if cfg.wm_steps != defaults["wm_steps"].default:
+    if differs("wm_steps"):
         name += f"_K{cfg.wm_steps}"
-    if cfg.lidar_history_frames != defaults["lidar_history_frames"].default:
+    if differs("lidar_history_frames"):
         name += f"_L{cfg.lidar_history_frames}"
+    if differs("lidar_min_x", "lidar_max_x"):
+        name += f"_X{cfg.lidar_min_x:g}to{cfg.lidar_max_x:g}"
+    if differs("lidar_min_y", "lidar_max_y"):
+        name += f"_Y{cfg.lidar_min_y:g}to{cfg.lidar_max_y:g}"
+    if differs("lidar_pixels_per_meter"):
+        name += f"_P{cfg.lidar_pixels_per_meter:g}"
+    if differs("bev_pixel_height", "bev_pixel_width", "bev_pixel_size"):
+        name += f"_B{cfg.bev_pixel_height}x{cfg.bev_pixel_width}at{cfg.bev_pixel_size:g}"
     return os.path.join(data_dir, name)
 
 
