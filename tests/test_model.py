@@ -250,6 +250,17 @@ def test_hierarchical_selection():
     assert hierarchical_select(s_phy, s_co, 0.5).tolist() == [1, 0]
 
 
+def test_overlapping_polygons_and_boxes_draw_their_union(cfg):
+    """Two boxes (or lane polygons) that overlap cover their union, the overlap included (one fillPoly call over
+    both would leave it empty)."""
+    raster = BEVRasterizer(cfg)
+    boxes = np.array([[10.0, 0.0, 0.0, 4.5, 2.0], [12.0, 0.0, 0.0, 4.5, 2.0]])  # overlapping from 9.75 to 12.25 m
+    mask, col = raster.boxes_mask(boxes), cfg.bev_pixel_width // 2
+    assert mask[int(11.0 / cfg.bev_pixel_size), col]  # the overlap
+    assert mask[int(8.0 / cfg.bev_pixel_size), col] and mask[int(14.0 / cfg.bev_pixel_size), col]
+    assert mask.sum() == (raster.boxes_mask(boxes[:1]) | raster.boxes_mask(boxes[1:])).sum()
+
+
 def test_ego_box_mask_matches_the_rasteriser_and_wm_targets_draw_it(cfg):
     pose = np.array([12.0, -3.0, 0.4])
     cv2_mask = BEVRasterizer(cfg).draw_ego(np.zeros((128, 256), np.uint8), pose) == cfg.bev_class_ids["ego"]

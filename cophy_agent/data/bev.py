@@ -40,11 +40,13 @@ class BEVRasterizer:
         return np.stack([col, row], axis=-1).astype(np.int32)
 
     def polygons_mask(self, polygons: Sequence[np.ndarray]) -> np.ndarray:
-        """Filled polygons (each (P, 2) ego frame) as a bool mask (H, W)."""
+        """Filled polygons (each (P, 2) ego frame) as a bool mask (H, W): their union.  Each is filled on its own,
+        as NAVSIM's TransFuser target does: one ``cv2.fillPoly`` call over several polygons fills by the even-odd
+        rule, which leaves where two overlap empty."""
         mask = np.zeros(self.shape, dtype=np.uint8)
-        pts = [self.to_pixels(p).reshape(-1, 1, 2) for p in polygons if len(p) >= 3]
-        if pts:
-            cv2.fillPoly(mask, pts, color=255)
+        for p in polygons:
+            if len(p) >= 3:
+                cv2.fillPoly(mask, [self.to_pixels(p).reshape(-1, 1, 2)], color=255)
         return mask > 0
 
     def lines_mask(self, lines: Sequence[np.ndarray]) -> np.ndarray:
