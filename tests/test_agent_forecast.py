@@ -113,35 +113,6 @@ def test_the_forecast_draws_each_box_where_it_will_be(fcfg):
     assert float(occ[0, :, [i for i in range(3) if i != vehicle]].max()) == 0.0
 
 
-def test_the_braking_forecast_covers_every_rate_up_to_agent_brake_decel(fcfg):
-    """With ``agent_brake_decel`` a moving box is drawn from where full braking would stop it (or leave it by t_k)
-    to where constant velocity takes it, with no gap between; a box that stands still, and every box at 0, is drawn
-    once where constant velocity puts it; a negative rate is refused."""
-    vehicle = fcfg.reward_obstacle_classes.index("vehicle")
-    boxes = torch.tensor([[[10.0, 0.0, 0.0, 4.5, 2.0], [6.0, 10.0, 0.0, 4.5, 2.0]]])  # ahead; the second parked
-    velocity = torch.tensor([[[8.0, 0.0], [0.0, 0.0]]])
-    classes, scores = torch.full((1, 2), vehicle), torch.ones(1, 2)
-    plain = forecast_occupancy(boxes, scores, classes, velocity, fcfg)
-    braking = forecast_occupancy(boxes, scores, classes, velocity, fcfg.replace(agent_brake_decel=4.0))
-    size, col = fcfg.bev_pixel_size, fcfg.bev_pixel_width // 2
-    parked = int(10.0 / size) + col  # the parked box's column (y = +10 m)
-    assert torch.equal(plain[0, :, vehicle, :, parked], braking[0, :, vehicle, :, parked])
-    for k, t in enumerate(fcfg.wm_step_times):  # 2 s, 4 s
-        stop = min(t, 8.0 / 4.0)
-        near = 10.0 + 8.0 * stop - 2.0 * stop**2  # full braking: 18 m at 2 s, stopped at 18 m by 4 s
-        far = 10.0 + 8.0 * t  # 26 m, 42 m (beyond the window at 4 s)
-        column = braking[0, k, vehicle, :, col]  # (H,) along x at y = 0
-        rows = torch.nonzero(column > 0).flatten()
-        assert rows.min() * size == pytest.approx(near - 2.25, abs=0.5)  # the braked box's rear
-        top = min(far + 2.25, fcfg.bev_pixel_height * size) / size - 1  # its front at constant velocity
-        assert rows.max() == pytest.approx(top, abs=2)
-        assert len(rows) == rows.max() - rows.min() + 1  # no gap between the two
-        assert torch.all(braking[0, k] >= plain[0, k])  # it only adds to the constant-velocity forecast
-    assert braking[0, 0, vehicle, int(18.0 / size), col] > 0 and plain[0, 0, vehicle, int(18.0 / size), col] == 0
-    with pytest.raises(ValueError, match="agent_brake_decel"):
-        fcfg.replace(agent_brake_decel=-1.0)
-
-
 def test_imagined_collision_reads_the_forecast(fcfg):
     """A candidate driving into where a forecast agent will be collides in imagination; the same candidate
     without the forecast's agent does not."""

@@ -12,9 +12,8 @@ frozen where they are now, 0.83).  This module gives that per scene, once for al
    (already moved into the current ego frame): the shift of the box's current points that the previous sweep
    explains best, searched along the box axis (and a little across it; both ways for small boxes); no learnt
    parameter, no motion unless a shift explains clearly more than none does;
-3. ``forecast_occupancy``: the boxes moved by velocity x t_k (with ``agent_brake_decel``, also every place short
-   of it that braking up to that rate would leave them), drawn as soft occupancy (detection confidence) per
-   obstacle class on the BEV map's grid, (B, K, C_obs, H, W).
+3. ``forecast_occupancy``: the boxes moved by velocity x t_k, drawn as soft occupancy (detection confidence)
+   per obstacle class on the BEV map's grid, (B, K, C_obs, H, W).
 
 Grids: the LiDAR histogram has rows along x from ``lidar_min_x`` and columns along y from ``lidar_min_y``
 (``lidar_pixels_per_meter``); the detector's cells are ``agent_detector_stride`` pixels of it.
@@ -222,9 +221,9 @@ def forecast_occupancy(
 ) -> torch.Tensor:
     """Boxes (B, M, 5), scores (B, M), class_index (B, M), velocity (B, M, 2) -> soft occupancy
     (B, K, C_obs, H, W) at the world model's times t_1..t_K: per obstacle class, the highest score of a box
-    (moved by velocity x t_k, heading kept; ``braking_range`` with ``agent_brake_decel``) over each BEV pixel;
-    scores under ``agent_score_threshold`` draw nothing.  Drawn by ``BEVRasterizer.boxes_mask``, as the
-    ground-truth maps are, so that a forecast box and the logged box at the same pose cover the same pixels."""
+    (moved by velocity x t_k, heading kept) over each BEV pixel; scores under ``agent_score_threshold`` draw
+    nothing.  Drawn by ``BEVRasterizer.boxes_mask``, as the ground-truth maps are, so that a forecast box and the
+    logged box at the same pose cover the same pixels."""
     raster = BEVRasterizer(cfg)
     b, k, c = boxes.shape[0], cfg.wm_steps, len(cfg.reward_obstacle_classes)
     out = np.zeros((b, k, c, cfg.bev_pixel_height, cfg.bev_pixel_width), dtype=np.float32)
@@ -234,29 +233,10 @@ def forecast_occupancy(
         order = [j for j in np.argsort(score[i]) if score[i, j] >= cfg.agent_score_threshold]  # the strongest last
         for step, t in enumerate(cfg.wm_step_times):
             for j in order:
-                moved = braking_range(box[i, j], vel[i, j], t, cfg.agent_brake_decel)  # (S, 5)
-                out[i, step, cls[i, j]][raster.boxes_mask(moved)] = score[i, j]
+                moved = box[i, j].copy()  # (5,) x, y, heading, length, width
+                moved[:2] += vel[i, j] * t
+                out[i, step, cls[i, j]][raster.boxes_mask(moved[None])] = score[i, j]
     return torch.from_numpy(out).to(boxes.device)
-
-
-def braking_range(box: np.ndarray, velocity: np.ndarray, t: float, decel: float) -> np.ndarray:
-    """A box (5,) x, y, heading, length, width moving at velocity (2,) m/s -> the boxes (S, 5) that cover where
-    it is at time t for every deceleration from 0 (constant velocity, the last) up to ``decel`` m/s^2 (braking
-    to a stop at most), spaced at most half its length apart; (1, 5) at constant velocity alone (``decel`` 0 or a
-    box that stands still)."""
-    speed = float(np.hypot(*velocity))
-    far = box.copy()
-    far[:2] += velocity * t
-    if decel <= 0 or speed == 0:
-        return far[None]
-    stop = min(t, speed / decel)  # when full braking would have stopped it
-    near = speed * stop - 0.5 * decel * stop**2  # metres travelled at full braking
-    gap = speed * t - near
-    count = int(np.ceil(gap / max(box[3] / 2, 0.1))) + 1
-    along = np.linspace(near, speed * t, count)  # (S,) metres along the velocity
-    out = np.repeat(box[None], count, axis=0)
-    out[:, :2] += along[:, None] * (velocity / speed)[None]
-    return out
 
 
 def agent_forecast(out: Dict[str, torch.Tensor], lidar: torch.Tensor, cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:

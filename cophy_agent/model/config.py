@@ -248,10 +248,6 @@ class ForesightFields:
     agent_match_step: float = 0.25  # m between tried shifts along the axis
     agent_match_min_points: float = 0.4  # summed histogram value under a box below which it stands still
     agent_match_gain: float = 0.05  # share of points a shift must explain beyond no shift
-    # m/s^2: each moving box is also drawn wherever it would be had it braked from now at any rate up to this one
-    # (to a stop), so a lead car that brakes after the last sweep is in the imagined maps; 0: constant velocity
-    # only.  Inference and the RL rewards only (the forecast trains nothing)
-    agent_brake_decel: float = 0.0
 
     def _check_foresight(self) -> None:
         if not self.agent_forecast:
@@ -275,8 +271,3 @@ class ForesightFields:
             )
         if not 0.0 <= self.agent_score_threshold < 1.0:
             raise ValueError(f"agent_score_threshold must be in [0, 1), got {self.agent_score_threshold}")
-        if self.agent_brake_decel < 0:
-            raise ValueError(
-                f"agent_brake_decel is a deceleration in m/s^2 (0: constant velocity only), got "
-                f"{self.agent_brake_decel}"
-            )
