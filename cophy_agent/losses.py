@@ -12,28 +12,12 @@ from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.agent_forecast import detector_loss
 
 
-def focal_loss(
-    logits: torch.Tensor, target: torch.Tensor, gamma: float, class_weight: Optional[torch.Tensor] = None
-) -> torch.Tensor:
-    """Multi-class focal loss; logits (B, C, H, W), target (B, H, W) class ids, ``class_weight`` (C,) the weight of
-    a pixel by its target class (None: 1).  Computed in fp32 whatever the logits' dtype: under CPU bf16 autocast
-    log_softmax stays in bf16 (3 significant digits)."""
+def focal_loss(logits: torch.Tensor, target: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Multi-class focal loss; logits (B, C, H, W), target (B, H, W) class ids.  Computed in fp32 whatever the
+    logits' dtype: under CPU bf16 autocast log_softmax stays in bf16 (3 significant digits)."""
     logp = F.log_softmax(logits.float(), dim=1)
     logp_t = logp.gather(1, target.long()[:, None]).squeeze(1)  # (B, H, W)
-    loss = -((1.0 - logp_t.exp()) ** gamma) * logp_t
-    if class_weight is not None:
-        loss = loss * class_weight.to(loss.device)[target.long()]
-    return loss.mean()
-
-
-def map_class_weight(cfg) -> Optional[torch.Tensor]:
-    """(C,) weights of the map losses' pixels by target class: ``map_obstacle_weight`` for the obstacle classes,
-    1 for the rest; None when it is 1."""
-    if cfg.map_obstacle_weight == 1.0:
-        return None
-    weight = torch.ones(cfg.num_bev_classes)
-    weight[[cfg.bev_class_ids[name] for name in cfg.reward_obstacle_classes]] = cfg.map_obstacle_weight
-    return weight
+    return (-((1.0 - logp_t.exp()) ** gamma) * logp_t).mean()
 
 
 def soft_cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -147,7 +131,7 @@ def world_model_loss(model, encoded: Dict[str, torch.Tensor], plan: Dict, target
     rows = torch.arange(b, device=candidates.device)
     chosen = candidates[rows, model.rolled(plan)[rows, slot]].detach()  # (B, T, 3)
     wm_target = world_model_targets(targets["future_bev_semantic_maps"].to(candidates.device), chosen, cfg)
-    return focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma, map_class_weight(cfg))
+    return focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma)
 
 
 def il_losses(
@@ -190,12 +174,7 @@ def il_losses(
     l_wm = world_model_loss(model, encoded, plan, targets, cfg)
 
     # current-map auxiliary loss on the decoded B0
-    l_map = focal_loss(
-        encoded["bev_semantic_map"],
-        targets["bev_semantic_map"].to(candidates.device),
-        cfg.focal_gamma,
-        map_class_weight(cfg),
-    )
+    l_map = focal_loss(encoded["bev_semantic_map"], targets["bev_semantic_map"].to(candidates.device), cfg.focal_gamma)
 
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
     if "pre_logits" in plan:

@@ -283,28 +283,6 @@ def test_focal_loss_reduces_to_cross_entropy_at_gamma_zero():
     assert focal_loss(logits, target, 2.0) < focal_loss(logits, target, 0.0)
 
 
-def test_map_obstacle_weight_weighs_the_obstacle_pixels_of_the_map_losses(cfg):
-    """With ``map_obstacle_weight`` w the focal loss counts a pixel whose target is an obstacle class w times, the
-    other pixels once; at 1 there is no weight; a weight <= 0 is refused."""
-    from cophy_agent.losses import map_class_weight
-
-    assert map_class_weight(cfg) is None
-    weighted = cfg.replace(map_obstacle_weight=5.0)
-    weight = map_class_weight(weighted)
-    obstacles = [cfg.bev_class_ids[n] for n in cfg.reward_obstacle_classes]
-    assert weight[obstacles].tolist() == [5.0] * 3 and weight.sum() == 5.0 * 3 + (cfg.num_bev_classes - 3)
-    logits = torch.randn(2, cfg.num_bev_classes, 4, 5)
-    target = torch.zeros(2, 4, 5, dtype=torch.long)
-    target[0, 1, 2] = cfg.bev_class_ids["vehicle"]
-    per_pixel = torch.nn.functional.cross_entropy(logits, target, reduction="none")  # gamma 0: cross-entropy
-    expected = per_pixel.clone()
-    expected[0, 1, 2] *= 5.0
-    torch.testing.assert_close(focal_loss(logits, target, 0.0, weight), expected.mean())
-    torch.testing.assert_close(focal_loss(logits, target, 0.0, None), per_pixel.mean())
-    with pytest.raises(ValueError, match="map_obstacle_weight"):
-        cfg.replace(map_obstacle_weight=0.0)
-
-
 def test_warmup_then_cosine_schedule():
     f = warmup_cosine(total=10, warmup=2)
     assert f(0) == pytest.approx(0.5) and f(1) == pytest.approx(1.0)

@@ -16,10 +16,6 @@ class LossFields:
     co_temperature: float = 0.1  # epsilon of the InfoNCE cognitive loss
     co_num_negatives: int = 5  # farthest candidates used as negatives
     focal_gamma: float = 2.0
-    # the focal loss of L_map and L_WM weighs pixels whose target is an obstacle class (reward_obstacle_classes)
-    # this many times a background pixel: a cone or barrier is a few dozen of the map's 32768 pixels, and the
-    # decoder leaves them at p ~ 0.05.  1: unweighted (the paper)
-    map_obstacle_weight: float = 1.0
     w_traj: float = 1.0
     w_kin: float = 1.0  # L_kin = L1(T_kin, T_expert), with refiner_kinematic_prior
     w_distill: float = 1.0
@@ -31,8 +27,6 @@ class LossFields:
     w_pre: float = 1.0  # L_pre: the pre-score's soft cross-entropy to the s_phy target (with wm_candidates)
 
     def _check_losses(self) -> None:
-        if self.map_obstacle_weight <= 0:
-            raise ValueError(f"map_obstacle_weight must be > 0 (1: unweighted), got {self.map_obstacle_weight}")
         if self.co_num_negatives >= self.num_prototypes:
             raise ValueError(f"co_num_negatives={self.co_num_negatives} must be < num_prototypes={self.num_prototypes}")
 
