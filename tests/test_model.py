@@ -21,7 +21,7 @@ from cophy_agent.model.selection import hierarchical_select
 from cophy_agent.model.trajectory import kinematic_rollout
 from cophy_agent.synthetic.world import record_to_scene
 
-from .conftest import N, small_config
+from .conftest import N, agent_sensors, small_config
 
 
 def test_every_output_has_the_documented_shape(batch):
@@ -447,8 +447,6 @@ def test_a_window_reaching_further_ahead_draws_and_decodes_what_lies_beyond_32_m
     m ahead, their first 128 rows are TransFuser's window's maps (up to a pixel), the decoder reads only the token
     rows ahead of the ego, and the IL loss runs; the config names the field to fix when the window, the maps or the
     map query disagree."""
-    from .conftest import agent_sensors
-
     near = small_config(vocab_path=batch["vocab"])
     far = near.replace(lidar_min_x=-16.0, lidar_max_x=48.0, bev_pixel_height=192, bev_map_query_radius=58.0)
     assert (near.bev_forward_token_rows, far.bev_forward_token_rows) == (2, 3)  # of bev_grid 4 (16 m a row)
