@@ -421,7 +421,11 @@ def _add_train_parser(sub) -> None:
     p.add_argument("--max-minutes", type=float, default=None, help="stop training after this wall time")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a CoPhyConfig field")
     p.add_argument("--seed", type=int, default=0, help="training seed (initialisation, batches)")
-    p.add_argument("--no-resume", action="store_true", help="start over even if checkpoints/last.ckpt exists")
+    p.add_argument(
+        "--no-resume",
+        action="store_true",
+        help="start over: delete RUN/checkpoints (the old run) instead of resuming its last.ckpt",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)
 

@@ -100,6 +100,7 @@ def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
     assert os.path.isfile(os.path.join(data, "priors", "minilm", "index.json"))
     assert os.path.isfile(os.path.join(data, "vocab_N8.npy"))
     assert os.listdir(os.path.join(run, "tensorboard"))
+    first_weights = torch.load(first["last_checkpoint"], map_location="cpu", weights_only=False)["state_dict"]
     # a second run with more epochs resumes from last.ckpt
     assert cli_main(args[:8] + ["2"] + args[9:]) == 0
     second = json.loads(capsys.readouterr().out)
@@ -137,6 +138,16 @@ def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
     assert set(results) == {"cophy", "constant_velocity", "expert"}
     assert results["expert"]["l2_3s"] == 0.0 and results["cophy"]["scenes"] == 3
     assert set(results["cophy"]["per_family"]) <= set(SCENARIO_FAMILIES)
+    # --no-resume starts over: last.ckpt is the new run's (not Lightning's last-v1.ckpt beside the old one), and
+    # the seed fixes the initial weights and the batches, so the first run's weights come back bit for bit
+    torch.rand(7)  # another random state than the first run's start
+    assert cli_main(args + ["--no-resume"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["resumed_from"] is None and again["global_step"] == first["global_step"]
+    assert sorted(os.listdir(os.path.join(run, "checkpoints"))) == ["epoch000.ckpt", "last.ckpt"]
+    weights = torch.load(again["last_checkpoint"], map_location="cpu", weights_only=False)["state_dict"]
+    assert weights.keys() == first_weights.keys()
+    assert all(torch.equal(weights[k], first_weights[k]) for k in weights)
 
 
 def test_a_resumed_run_reports_its_whole_training_time(tmp_path):

@@ -13,6 +13,7 @@ import time
 from typing import Dict, Optional, Sequence
 
 import numpy as np
+import torch
 
 from cophy_agent.baseline_agents import agent_class
 from cophy_agent.cognition.synthetic_priors import build_caption_priors
@@ -106,8 +107,18 @@ def prepare(data: SyntheticDataset, cfg: CoPhyConfig, splits: Sequence[str], pro
     return {"cache_dir": cache_dir, "prior_dir": priors, "vocab_path": vocab_path, "timings": timings}
 
 
-def build_agent(kind: str, cfg: CoPhyConfig, prior_store: str = "", checkpoint_path: Optional[str] = None):
+def build_agent(
+    kind: str,
+    cfg: CoPhyConfig,
+    prior_store: str = "",
+    checkpoint_path: Optional[str] = None,
+    seed: Optional[int] = None,
+):
+    """The agent of ``kind``; with ``seed``, torch's random stream is seeded first, so that its initial weights are
+    a function of the seed (torch seeds a fresh process from the OS, so unseeded builds differ run to run)."""
     cls = agent_class(kind)
+    if seed is not None:
+        torch.manual_seed(seed)
     if kind == "cophy":
         return cls(cfg, checkpoint_path=checkpoint_path, prior_store=prior_store)
     return cls(cfg, checkpoint_path=checkpoint_path)
@@ -127,7 +138,9 @@ def train_planner(
     calibrate: bool = True,
 ) -> Dict:
     """Train one planner on the train split (validated on val); writes ``out_dir/config.json``.  For CoPhy,
-    psi is then calibrated on val (``calibrate``) and stored in ``out_dir/selection.json``."""
+    psi is then calibrated on val (``calibrate``) and stored in ``out_dir/selection.json``.  ``seed`` gives the
+    initial weights and the training's random stream (the batch order, the random candidates), so that a rerun
+    of one config reproduces its run."""
     os.makedirs(out_dir, exist_ok=True)
     cfg = cfg.replace(vocab_path=prepared["vocab_path"])
     if cfg.stage == "rl":  # rollouts select like the IL agent: its calibrated psi
@@ -137,7 +150,7 @@ def train_planner(
     atomic_write_text(
         os.path.join(out_dir, "config.json"), json.dumps({"agent": kind, "config": dataclasses.asdict(cfg)}, indent=2)
     )
-    agent = build_agent(kind, cfg, prior_store=prepared["prior_dir"])
+    agent = build_agent(kind, cfg, prior_store=prepared["prior_dir"], seed=seed)
     if kind == "constant_velocity":
         return {"agent": agent, "trained": False}
     train_set = cached_dataset(agent, prepared["cache_dir"], data.tokens("train"), in_memory)

@@ -6,6 +6,7 @@ import dataclasses
 import glob
 import json
 import os
+import shutil
 from typing import Dict, Optional
 
 import pytorch_lightning as pl
@@ -75,6 +76,10 @@ def fit(
     train_loader = DataLoader(train_set, shuffle=True, drop_last=len(train_set) > batch_size, **loader_args)
     val_loader = DataLoader(val_set, shuffle=False, **loader_args) if val_set is not None and len(val_set) else None
     ckpt_dir = os.path.join(out_dir, "checkpoints")
+    if not resume and os.path.isdir(ckpt_dir):
+        # starting over replaces the run: Lightning would otherwise save beside the old files as last-v1.ckpt and
+        # leave checkpoints/last.ckpt (what every later command reads) holding the old run's weights
+        shutil.rmtree(ckpt_dir)
     callbacks = [
         pl.callbacks.ModelCheckpoint(
             dirpath=ckpt_dir, filename="epoch{epoch:03d}", save_last=True, auto_insert_metric_name=False
