@@ -52,6 +52,8 @@ RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "wm_loss_steps": ("all", "the rewards read every imagined step, so L_WM supervises every step"),
     "refiner_ego_status": (True, "the refiner without the raw ego status planned the first second worse"),
     "cognition_prior_prob": (0.5, "cognition_input 'mixed' lost to 'distilled' (docs/model.md)"),
+    "agent_detection_score": ("class", "'any' (one objectness peak) found more agents, drove worse (docs/results.md)"),
+    "agent_forecast_value": ("score", "measured with agent_detection_score 'any', which lost (docs/results.md)"),
 }
 
 

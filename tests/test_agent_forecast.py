@@ -182,37 +182,36 @@ def test_standing_still_shows_the_current_sweep_as_every_earlier_one(fcfg):
     assert float(match_velocity(lidar[:1, 0], lidar[:1, 1], boxes, fcfg)[0, 0, 0]) > 0.0
 
 
-def test_an_object_split_between_two_classes_is_found_with_agent_detection_score_any(fcfg):
-    """A cell whose heat is 0.26 for pedestrian and 0.25 for static object: CenterNet's per-class peaks score it
-    0.26 (under the 0.3 threshold, nothing is drawn), "any" scores it 1 - 0.74 x 0.75 = 0.445, labelled pedestrian
-    (its larger heat); "one" then draws it as 1 where "score" draws 0.445."""
-    h = w = 64
-    heat = torch.full((1, 3, h, w), 1e-4)
-    ped, static = fcfg.reward_obstacle_classes.index("pedestrian"), fcfg.reward_obstacle_classes.index("static_object")
-    heat[0, ped, 44, 32], heat[0, static, 44, 32] = 0.26, 0.25  # x = 12 m, y = 0
-    out = {"agent_heat": torch.logit(heat), "agent_reg": torch.zeros(1, REG_CHANNELS, h, w)}
-    per_class = decode_boxes(out, fcfg)
-    assert float(per_class["agent_scores"][0, 0]) == pytest.approx(0.26, abs=1e-4)
-    weak = (per_class["agent_boxes"], per_class["agent_scores"], per_class["agent_class_index"])
-    assert float(forecast_occupancy(*weak, torch.zeros(1, fcfg.max_agents, 2), fcfg).max()) == 0.0
-    anyone = fcfg.replace(agent_detection_score="any")
-    found = decode_boxes(out, anyone)
-    assert float(found["agent_scores"][0, 0]) == pytest.approx(1 - 0.74 * 0.75, abs=1e-3)
-    assert int(found["agent_class_index"][0, 0]) == ped
-    assert float(found["agent_scores"][0, 1]) < 0.01  # one peak, not one per class
-    args = (found["agent_boxes"][:, :1], found["agent_scores"][:, :1], found["agent_class_index"][:, :1])
-    zero = torch.zeros(1, 1, 2)
-    drawn = forecast_occupancy(*args, zero, anyone)[0, 0, ped]
-    assert float(drawn.max()) == pytest.approx(1 - 0.74 * 0.75, abs=1e-3)
-    assert float(forecast_occupancy(*args, zero, anyone.replace(agent_forecast_value="one"))[0, 0, ped].max()) == 1.0
-    assert float(forecast_occupancy(*args[:2], args[2], zero, fcfg)[0, 0].max()) == pytest.approx(
-        1 - 0.74 * 0.75, abs=1e-3
-    )
-
-
-def test_the_forecast_options_name_their_values():
-    for field, bad in (("agent_detection_score", "sum"), ("agent_forecast_value", "half")):
-        with pytest.raises(ValueError, match=field):
-            CoPhyConfig.tiny(**{field: bad})
+def test_the_still_share_must_be_a_probability():
     with pytest.raises(ValueError, match="agent_detector_still_prob"):
         CoPhyConfig.tiny(agent_detector_still_prob=1.5)
+
+
+def test_the_detector_loss_shows_the_still_share_standing_still(fcfg):
+    """agent_detector_still_prob = 1: in training every sample reaches the detector with its previous sweep replaced
+    by the current one; 0 and evaluation: as recorded."""
+    from torch import nn
+
+    from cophy_agent.losses import agent_detector_loss
+
+    seen = []
+
+    class Recorder(nn.Module):
+        def forward(self, lidar):
+            seen.append(lidar.clone())
+            b = lidar.shape[0]
+            return {"agent_heat": torch.zeros(b, 3, 64, 64), "agent_reg": torch.zeros(b, REG_CHANNELS, 64, 64)}
+
+    model = nn.Module()
+    model.agent_detector = Recorder()
+    lidar = torch.zeros(2, 2, 256, 256)
+    face(lidar, 0, 12.0, -1.0, 1.0, fcfg)
+    face(lidar, 1, 8.0, -1.0, 1.0, fcfg)
+    targets = one_agent_targets(fcfg, [14.25, 0.0, 0.0, 4.5, 2.0], batch=2)
+    for prob, still in ((1.0, True), (0.0, False)):
+        agent_detector_loss(
+            model.train(), {"lidar_feature": lidar}, targets, fcfg.replace(agent_detector_still_prob=prob)
+        )
+        assert torch.equal(seen[-1][:, 0], seen[-1][:, 1]) == still
+    agent_detector_loss(model.eval(), {"lidar_feature": lidar}, targets, fcfg.replace(agent_detector_still_prob=1.0))
+    assert torch.equal(seen[-1], lidar)

@@ -134,19 +134,12 @@ def detector_loss(out: Dict[str, torch.Tensor], targets: Dict[str, torch.Tensor]
 def decode_boxes(out: Dict[str, torch.Tensor], cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:
     """The ``max_agents`` strongest local peaks of the heat maps as ``agent_boxes`` (B, M, 5) x, y, theta, length,
     width (metres, ego frame), ``agent_scores`` (B, M) in [0, 1] and ``agent_class_index`` (B, M) into
-    ``reward_obstacle_classes``.  ``agent_detection_score``: "class" peaks each class's heat map alone (CenterNet);
-    "any" peaks 1 - prod_c (1 - p_c), the probability that some obstacle is centred in a cell, and labels each
-    peak with its likeliest class (an object the detector splits between two classes is still found)."""
+    ``reward_obstacle_classes``."""
     heat = torch.sigmoid(out["agent_heat"].float())  # (B, C_obs, h, w)
     b, c, h, w = heat.shape
-    if cfg.agent_detection_score == "any":  # one heat map: the probability that some obstacle is centred here
-        labels = heat.argmax(dim=1).flatten(1)  # (B, h * w): each cell's likeliest class
-        heat = 1.0 - (1.0 - heat).prod(dim=1, keepdim=True)  # (B, 1, h, w)
     peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat)  # non-maximum suppression over 3 x 3 cells
-    scores, flat = peaks.flatten(1).topk(min(cfg.max_agents, heat.shape[1] * h * w), dim=1)  # (B, M)
+    scores, flat = peaks.flatten(1).topk(min(cfg.max_agents, c * h * w), dim=1)  # (B, M)
     class_index, cell = flat // (h * w), flat % (h * w)
-    if cfg.agent_detection_score == "any":
-        class_index = labels.gather(1, cell)
     reg = out["agent_reg"].float().flatten(2).gather(2, cell[:, None].expand(b, REG_CHANNELS, -1))  # (B, 6, M)
     size = cell_size(cfg)
     x = cfg.lidar_min_x + ((cell // w).float() + reg[:, 0]) * size
@@ -228,22 +221,21 @@ def forecast_occupancy(
 ) -> torch.Tensor:
     """Boxes (B, M, 5), scores (B, M), class_index (B, M), velocity (B, M, 2) -> soft occupancy
     (B, K, C_obs, H, W) at the world model's times t_1..t_K: per obstacle class, the highest score of a box
-    (moved by velocity x t_k, heading kept) over each BEV pixel (1 with ``agent_forecast_value: one``); scores
-    under ``agent_score_threshold`` draw nothing.  Drawn by ``BEVRasterizer.boxes_mask``, as the ground-truth maps
-    are, so that a forecast box and the logged box at the same pose cover the same pixels."""
+    (moved by velocity x t_k, heading kept) over each BEV pixel; scores under ``agent_score_threshold`` draw
+    nothing.  Drawn by ``BEVRasterizer.boxes_mask``, as the ground-truth maps are, so that a forecast box and the
+    logged box at the same pose cover the same pixels."""
     raster = BEVRasterizer(cfg)
     b, k, c = boxes.shape[0], cfg.wm_steps, len(cfg.reward_obstacle_classes)
     out = np.zeros((b, k, c, cfg.bev_pixel_height, cfg.bev_pixel_width), dtype=np.float32)
     box, score = boxes.detach().float().cpu().numpy(), scores.detach().float().cpu().numpy()
     cls, vel = class_index.cpu().numpy(), velocity.detach().float().cpu().numpy()
-    value = score if cfg.agent_forecast_value == "score" else np.ones_like(score)  # (B, M): what each box draws
     for i in range(b):
         order = [j for j in np.argsort(score[i]) if score[i, j] >= cfg.agent_score_threshold]  # the strongest last
         for step, t in enumerate(cfg.wm_step_times):
             for j in order:
                 moved = box[i, j].copy()  # (5,) x, y, heading, length, width
                 moved[:2] += vel[i, j] * t
-                out[i, step, cls[i, j]][raster.boxes_mask(moved[None])] = value[i, j]
+                out[i, step, cls[i, j]][raster.boxes_mask(moved[None])] = score[i, j]
     return torch.from_numpy(out).to(boxes.device)
 
 

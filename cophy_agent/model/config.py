@@ -244,12 +244,6 @@ class ForesightFields:
     # moving ones (docs/results.md); 0: every sample as recorded
     agent_detector_still_prob: float = 0.0
     agent_score_threshold: float = 0.3  # detections below it draw nothing in the forecast
-    # a detection's score: "class" (the peak of its class's heat map, CenterNet) | "any" (the peak of the
-    # probability that some obstacle class is centred there, labelled with its likeliest class)
-    agent_detection_score: str = "class"
-    # what a detection at or above the threshold draws on its pixels: "score" (its detection score, so that a box
-    # of score 0.4 stays under the safety check's collision threshold of 0.5) | "one" (an obstacle for certain)
-    agent_forecast_value: str = "score"
     agent_match_margin: float = 0.5  # m around a box where its points are looked for
     agent_match_reach: float = 8.0  # m along a box's axis between sweeps (16 m/s)
     agent_match_lateral: float = 0.5  # m across it
@@ -281,15 +275,5 @@ class ForesightFields:
             )
         if not 0.0 <= self.agent_detector_still_prob <= 1.0:
             raise ValueError(f"agent_detector_still_prob must be in [0, 1], got {self.agent_detector_still_prob}")
-        if self.agent_detection_score not in ("class", "any"):
-            raise ValueError(
-                f"agent_detection_score must be 'class' (each class's heat map peaked alone) or 'any' (the "
-                f"probability of any obstacle class), got {self.agent_detection_score!r}"
-            )
-        if self.agent_forecast_value not in ("score", "one"):
-            raise ValueError(
-                f"agent_forecast_value must be 'score' (a box draws its detection score) or 'one' (a box draws 1), "
-                f"got {self.agent_forecast_value!r}"
-            )
         if not 0.0 <= self.agent_score_threshold < 1.0:
             raise ValueError(f"agent_score_threshold must be in [0, 1), got {self.agent_score_threshold}")
