@@ -54,6 +54,7 @@ RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "cognition_prior_prob": (0.5, "cognition_input 'mixed' lost to 'distilled' (docs/model.md)"),
     "agent_detection_score": ("class", "'any' (one objectness peak) found more agents, drove worse (docs/results.md)"),
     "agent_forecast_value": ("score", "measured with agent_detection_score 'any', which lost (docs/results.md)"),
+    "agent_detector_still_prob": (0.0, "the detector shown still agents drove worse on two seeds (docs/results.md)"),
 }
 
 

@@ -77,26 +77,15 @@ def mirrored(lidar: torch.Tensor, boxes: Dict[str, torch.Tensor], flip: torch.Te
     return lidar, {**boxes, "agent_states": states}
 
 
-def standing_still(lidar: torch.Tensor, still: torch.Tensor) -> torch.Tensor:
-    """The LiDAR sweeps (B, F, Hl, Wl) of the samples ``still`` (B,) with every earlier sweep replaced by the current
-    one: the scene as the detector would see it if every agent stood still (the boxes stay right)."""
-    frozen = lidar[:, :1].expand_as(lidar)
-    return torch.where(still[:, None, None, None], frozen, lidar)
-
-
 def agent_detector_loss(model, encoded: Dict[str, torch.Tensor], targets: Dict, cfg: CoPhyConfig) -> torch.Tensor:
     """L_det on the batch's LiDAR sweeps; in training half the samples, drawn at random, mirrored left-right
-    (the detector saw 400-800 scenes: its loss on validation stopped falling while the training loss still did),
-    and a share ``agent_detector_still_prob`` shown as if every agent stood still (``standing_still``)."""
+    (the detector saw 400-800 scenes: its loss on validation stopped falling while the training loss still did)."""
     lidar = encoded["lidar_feature"].float()
     boxes = {k: targets[k].to(lidar.device) for k in ("agent_states", "agent_labels", "agent_classes")}
     if "agent_heat" in encoded and not model.training:  # evaluation: the outputs encode() already made
         return detector_loss(encoded, boxes, cfg)
     if model.training:
         lidar, boxes = mirrored(lidar, boxes, torch.rand(lidar.shape[0], device=lidar.device) < 0.5)
-        if cfg.agent_detector_still_prob > 0:
-            still = torch.rand(lidar.shape[0], device=lidar.device) < cfg.agent_detector_still_prob
-            lidar = standing_still(lidar, still)
     return detector_loss(model.agent_detector(lidar), boxes, cfg)
 
 

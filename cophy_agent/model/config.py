@@ -239,10 +239,6 @@ class ForesightFields:
     agent_forecast: bool = False
     agent_detector_channels: int = 32
     agent_detector_stride: int = 4  # LiDAR pixels per detector cell (1 m on the 0.25 m grid)
-    # in training, this share of the samples shows the detector the current sweep in place of the earlier ones
-    # (every agent as if standing still): it found 17-38 % of the stopped vehicles in view against 82-85 % of the
-    # moving ones (docs/results.md); 0: every sample as recorded
-    agent_detector_still_prob: float = 0.0
     agent_score_threshold: float = 0.3  # detections below it draw nothing in the forecast
     agent_match_margin: float = 0.5  # m around a box where its points are looked for
     agent_match_reach: float = 8.0  # m along a box's axis between sweeps (16 m/s)
@@ -273,7 +269,5 @@ class ForesightFields:
                 "agent_forecast mirrors the LiDAR histogram left-right in training: it needs lidar_min_y = "
                 f"-lidar_max_y (got {self.lidar_min_y}, {self.lidar_max_y})"
             )
-        if not 0.0 <= self.agent_detector_still_prob <= 1.0:
-            raise ValueError(f"agent_detector_still_prob must be in [0, 1], got {self.agent_detector_still_prob}")
         if not 0.0 <= self.agent_score_threshold < 1.0:
             raise ValueError(f"agent_score_threshold must be in [0, 1), got {self.agent_score_threshold}")
