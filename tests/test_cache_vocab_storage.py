@@ -214,7 +214,8 @@ def test_cli_synth_cache_vocab_viz(tmp_path, capsys):
 
 def test_the_cache_folder_names_what_changes_the_cached_arrays():
     """Configs whose features or targets differ (the world model's steps, the LiDAR sweeps, the LiDAR window, the
-    BEV grid) get their own cache folders; the defaults keep ``<data>/cache``."""
+    BEV grid) get their own cache folders; the defaults keep ``<data>/cache``; any other builder field (a camera
+    size, the map query radius) adds a hash of its value, the same for the same value."""
     from cophy_agent.training.pipeline import cache_dir_for
 
     names = {
@@ -222,12 +223,24 @@ def test_the_cache_folder_names_what_changes_the_cached_arrays():
         "tiny": CoPhyConfig.tiny(),
         "far": CoPhyConfig.tiny(lidar_min_x=-8.0, lidar_max_x=56.0, bev_pixel_height=224, bev_map_query_radius=65.0),
         "K4": CoPhyConfig(wm_steps=4),
+        "paper": CoPhyConfig.paper(),
+        "not a builder field": CoPhyConfig.tiny(lr=1e-3, num_prototypes=16),
     }
     folders = {k: os.path.basename(cache_dir_for("data", c)) for k, c in names.items()}
     assert folders == {
         "default": "cache",
         "tiny": "cache_L2",
-        "far": "cache_L2_X-8to56_B224x256at0.25",
+        "far": "cache_L2_X-8to56_B224x256at0.25_cea74d121",
         "K4": "cache_K4",
+        "paper": "cache",
+        "not a builder field": "cache_L2",
     }
     assert os.path.dirname(cache_dir_for("data", CoPhyConfig())) == "data"
+    wide = os.path.basename(cache_dir_for("data", CoPhyConfig.tiny(camera_width=512)))
+    assert wide.startswith("cache_L2_c") and len(wide) == len("cache_L2_c") + 8
+    assert wide == os.path.basename(cache_dir_for("data", CoPhyConfig.tiny(camera_width=512)))
+    others = {
+        os.path.basename(cache_dir_for("data", CoPhyConfig.tiny(**kw)))
+        for kw in ({"camera_width": 768}, {"camera_crop_rows": 0.0}, {"bev_map_query_radius": 65.0}, {"max_agents": 8})
+    }
+    assert len(others | {wide}) == 5  # each another folder

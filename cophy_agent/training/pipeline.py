@@ -7,10 +7,11 @@ Derived artefacts live beside the dataset: ``<data>/cache`` (NAVSIM layout), ``<
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import time
-from typing import Dict, Optional, Sequence
+from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -20,6 +21,7 @@ from cophy_agent.cognition.synthetic_priors import build_caption_priors
 from cophy_agent.cognition.text_encoder import encoder_for_config
 from cophy_agent.config import CoPhyConfig, drop_retired
 from cophy_agent.data.cache import cache_scenes
+from cophy_agent.data.config import BEVFields, SensorFields
 from cophy_agent.data.dataset import cached_dataset
 from cophy_agent.data.features import CoPhyFeatureBuilder
 from cophy_agent.data.prior_target import CognitivePriorTargetBuilder
@@ -47,11 +49,36 @@ def prior_dir(data_dir: str, cfg: CoPhyConfig) -> str:
     return os.path.join(data_dir, "priors", cfg.text_encoder)
 
 
+# the fields cache_dir_for names one by one; any other sensor or BEV field that differs gets the folder a hash
+NAMED_CACHE_FIELDS = (
+    "wm_steps",
+    "lidar_history_frames",
+    "lidar_min_x",
+    "lidar_max_x",
+    "lidar_min_y",
+    "lidar_max_y",
+    "lidar_pixels_per_meter",
+    "bev_pixel_height",
+    "bev_pixel_width",
+    "bev_pixel_size",
+)
+
+
+def cache_fields() -> Tuple[str, ...]:
+    """Every config field the feature and target builders read: the sensor and BEV sections, and ``wm_steps``
+    (with ``interval_length`` and the horizon, the times of the targets' future maps)."""
+    sections = (SensorFields, BEVFields)
+    return ("wm_steps", "wm_horizon") + tuple(f.name for cls in sections for f in dataclasses.fields(cls))
+
+
 def cache_dir_for(data_dir: str, cfg: CoPhyConfig) -> str:
     """``<data>/cache``, with ``_K<K>`` when the world model has another number of steps than the default (the
     targets hold one future map per step), ``_L<F>`` with another ``lidar_history_frames`` (the LiDAR feature
     holds one histogram per sweep), and ``_X<min>to<max>`` / ``_Y<min>to<max>`` / ``_P<pixels per m>`` /
-    ``_B<H>x<W>at<size>`` with another LiDAR window or BEV grid (the features and maps cover another area)."""
+    ``_B<H>x<W>at<size>`` with another LiDAR window or BEV grid (the features and maps cover another area).  Any
+    other field of ``cache_fields`` off its default (a camera size, a crop, the agent classes) adds ``_c`` and
+    8 hex digits of a hash of those fields' values, so that no two configs whose cached arrays differ share a
+    folder (a cache is resumed scene by scene and would otherwise mix the two)."""
     default = {name: f.default for name, f in CoPhyConfig.__dataclass_fields__.items()}
     differs = lambda *names: any(getattr(cfg, n) != default[n] for n in names)  # noqa: E731
     name = "cache"
@@ -67,6 +94,10 @@ def cache_dir_for(data_dir: str, cfg: CoPhyConfig) -> str:
         name += f"_P{cfg.lidar_pixels_per_meter:g}"
     if differs("bev_pixel_height", "bev_pixel_width", "bev_pixel_size"):
         name += f"_B{cfg.bev_pixel_height}x{cfg.bev_pixel_width}at{cfg.bev_pixel_size:g}"
+    others = {n: getattr(cfg, n) for n in cache_fields() if n not in NAMED_CACHE_FIELDS and differs(n)}
+    if others:
+        digest = hashlib.sha1(json.dumps(others, sort_keys=True, default=str).encode()).hexdigest()
+        name += f"_c{digest[:8]}"
     return os.path.join(data_dir, name)
 
 
