@@ -49,18 +49,18 @@ def prior_dir(data_dir: str, cfg: CoPhyConfig) -> str:
     return os.path.join(data_dir, "priors", cfg.text_encoder)
 
 
-# the fields cache_dir_for names one by one; any other sensor or BEV field that differs gets the folder a hash
+# the fields cache_dir_for names one by one (together when any of a group differs), each group's folder suffix;
+# any other builder field that differs gets the folder a hash
 NAMED_CACHE_FIELDS = (
-    "wm_steps",
-    "lidar_history_frames",
-    "lidar_min_x",
-    "lidar_max_x",
-    "lidar_min_y",
-    "lidar_max_y",
-    "lidar_pixels_per_meter",
-    "bev_pixel_height",
-    "bev_pixel_width",
-    "bev_pixel_size",
+    (("wm_steps",), lambda c: f"_K{c.wm_steps}"),
+    (("lidar_history_frames",), lambda c: f"_L{c.lidar_history_frames}"),
+    (("lidar_min_x", "lidar_max_x"), lambda c: f"_X{c.lidar_min_x:g}to{c.lidar_max_x:g}"),
+    (("lidar_min_y", "lidar_max_y"), lambda c: f"_Y{c.lidar_min_y:g}to{c.lidar_max_y:g}"),
+    (("lidar_pixels_per_meter",), lambda c: f"_P{c.lidar_pixels_per_meter:g}"),
+    (
+        ("bev_pixel_height", "bev_pixel_width", "bev_pixel_size"),
+        lambda c: f"_B{c.bev_pixel_height}x{c.bev_pixel_width}at{c.bev_pixel_size:g}",
+    ),
 )
 
 
@@ -81,20 +81,9 @@ def cache_dir_for(data_dir: str, cfg: CoPhyConfig) -> str:
     folder (a cache is resumed scene by scene and would otherwise mix the two)."""
     default = {name: f.default for name, f in CoPhyConfig.__dataclass_fields__.items()}
     differs = lambda *names: any(getattr(cfg, n) != default[n] for n in names)  # noqa: E731
-    name = "cache"
-    if differs("wm_steps"):
-        name += f"_K{cfg.wm_steps}"
-    if differs("lidar_history_frames"):
-        name += f"_L{cfg.lidar_history_frames}"
-    if differs("lidar_min_x", "lidar_max_x"):
-        name += f"_X{cfg.lidar_min_x:g}to{cfg.lidar_max_x:g}"
-    if differs("lidar_min_y", "lidar_max_y"):
-        name += f"_Y{cfg.lidar_min_y:g}to{cfg.lidar_max_y:g}"
-    if differs("lidar_pixels_per_meter"):
-        name += f"_P{cfg.lidar_pixels_per_meter:g}"
-    if differs("bev_pixel_height", "bev_pixel_width", "bev_pixel_size"):
-        name += f"_B{cfg.bev_pixel_height}x{cfg.bev_pixel_width}at{cfg.bev_pixel_size:g}"
-    others = {n: getattr(cfg, n) for n in cache_fields() if n not in NAMED_CACHE_FIELDS and differs(n)}
+    name = "cache" + "".join(suffix(cfg) for names, suffix in NAMED_CACHE_FIELDS if differs(*names))
+    named = {n for names, _ in NAMED_CACHE_FIELDS for n in names}
+    others = {n: getattr(cfg, n) for n in cache_fields() if n not in named and differs(n)}
     if others:
         digest = hashlib.sha1(json.dumps(others, sort_keys=True, default=str).encode()).hexdigest()
         name += f"_c{digest[:8]}"
