@@ -154,7 +154,6 @@ def _train_planners(
     (frozen encoder, world model, decoder and scorers).  Returns kind -> train_planner's info."""
     from cophy_agent.training.pipeline import train_planner
 
-    torch.manual_seed(seed)
     runs = {}
     for kind, share in BUDGET_SHARES.items():
         runs[kind] = train_planner(
