@@ -55,6 +55,8 @@ RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "agent_detection_score": ("class", "'any' (one objectness peak) found more agents, drove worse (docs/results.md)"),
     "agent_forecast_value": ("score", "measured with agent_detection_score 'any', which lost (docs/results.md)"),
     "agent_detector_still_prob": (0.0, "the detector shown still agents drove worse on two seeds (docs/results.md)"),
+    "agent_brake_decel": (0.0, "drawing braking agents changed no choice on three seeds (docs/results.md)"),
+    "map_obstacle_weight": (1.0, "obstacle-weighted map losses drew obstacles where there are none (docs/results.md)"),
 }
 
 
