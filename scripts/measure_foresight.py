@@ -43,6 +43,9 @@ def main(argv=None) -> int:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="CoPhyConfig overrides of the tiny preset")
     p.add_argument("--epochs", type=int, default=8, help="IL epochs")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument(
+        "--seed", type=int, default=0, help="training seed (initial weights, batches); `cophy demo --seed S` uses S"
+    )
     p.add_argument("--eval-only", action="store_true", help="measure RUN's finished checkpoint, do not train")
     p.add_argument("--no-intent", action="store_true", help="skip the intent commands' report")
     p.add_argument("--out", default="result.json", help="the result file's name inside RUN")
@@ -58,7 +61,7 @@ def main(argv=None) -> int:
             agent.model.cfg = agent._config
         info = {"epochs": None, "train_seconds": None}
     else:
-        info = train_planner("cophy", data, cfg, args.run, prepared, progress=False)
+        info = train_planner("cophy", data, cfg, args.run, prepared, seed=args.seed, progress=False)
         agent = info["agent"]
     metrics = evaluate_agent(agent, data, "test", prepared["cache_dir"])
     test_set = cached_dataset(agent, prepared["cache_dir"], data.tokens("test"), in_memory=True)

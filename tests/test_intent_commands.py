@@ -101,13 +101,16 @@ def test_a_command_takes_one_of_its_best_matches_or_keeps_the_plain_choice(comma
     agent, features = commanded
     with torch.no_grad():
         out = agent(features, command="slow down")
-        reference, _ = agent.model.select(out, out, command=False)  # the same plan's choice without the command
+        plain = agent(features)  # the plan without the command, whose choice is the reference
     top = out["s_co"].topk(3, dim=1).indices  # (B, 3): the command's eligible candidates
+    rows = torch.arange(2)
     for b in range(2):
         if out["command_declined"][b]:
-            assert out["selected_index"][b] == reference[b]
+            assert out["selected_index"][b] == plain["selected_index"][b]
+            torch.testing.assert_close(out["trajectory"][b], plain["trajectory"][b])
         else:
             assert out["selected_index"][b] in top[b]
+            torch.testing.assert_close(out["trajectory"][b], out["candidates"][rows, out["selected_index"]][b])
 
 
 def test_a_command_is_declined_where_its_candidates_are_imagined_to_collide(commanded):
@@ -123,11 +126,45 @@ def test_a_command_is_declined_where_its_candidates_are_imagined_to_collide(comm
     try:
         with torch.no_grad():
             out = agent(features, command="speed up")
+            plain = agent(features)
     finally:
         model.imagined_scores = real
-    # none is imagined safe: the command is declined and the plain order's least hazardous (its first) is kept
+    # none is imagined safe: the command is declined and the plain plan's choice (its order's first) is kept
     assert out["command_declined"].all()
-    assert torch.equal(out["selected_index"], model.selection_order(out).argmax(dim=1))
+    assert torch.equal(plain["selected_index"], model.selection_order(plain).argmax(dim=1))
+    assert torch.equal(out["selected_index"], plain["selected_index"])
+    torch.testing.assert_close(out["trajectory"], plain["trajectory"])
+    torch.testing.assert_close(out["imagined_maps"], plain["imagined_maps"])
+
+
+def test_a_command_is_judged_against_the_plan_without_it_not_its_own_plans_order(commanded):
+    """The command's C also moves the candidates (the refiner reads it): here it takes every candidate 100 m
+    further ahead.  The reference is the plain plan's choice, in view, so every match leaves the window further
+    and the command is declined; judged against its own plan's order without the command (every candidate
+    moved alike) it would have passed (the seed-1 demo's 'speed up', docs/results.md)."""
+    agent, features = commanded
+    model = agent.model
+    real = model.plan
+
+    def plan(encoded, c, keep=None, command=False):
+        out = real(encoded, c, keep, command)
+        if command:
+            out = {**out, "candidates": out["candidates"] + torch.tensor([100.0, 0.0, 0.0])}
+        return out
+
+    model.cfg = agent.config.replace(command_in_view=True)
+    model.plan = plan
+    try:
+        with torch.no_grad():
+            out = agent(features, command="speed up")
+            plain = agent(features)
+    finally:
+        model.plan = real
+        model.cfg = agent.config
+    assert out["command_declined"].all()
+    torch.testing.assert_close(out["trajectory"], plain["trajectory"])
+    with pytest.raises(ValueError, match="reference"):
+        model.select(out, out, command=True)
 
 
 def test_command_fields_are_checked():
@@ -160,15 +197,15 @@ def test_a_command_may_not_leave_the_imagined_window_further_than_the_plain_choi
     assert out[0] == 0.0 and out[1].item() == pytest.approx(40.0 + front - 32.0, abs=cfg.bev_pixel_size)
     model = agent.model
     with torch.no_grad():
-        plain = agent(features, command="speed up")
+        plain = agent(features)
         model.cfg = cfg.replace(command_in_view=True)
         try:
-            reference, _ = model.select(plain, plain, command=False)
-            candidates = plain["candidates"].clone()
-            candidates[..., 0] += 100.0  # every candidate 100 m further ahead than planned ...
-            rows = torch.arange(candidates.shape[0])
-            candidates[rows, reference] = plain["candidates"][rows, reference]  # ... but the plain choice
-            chosen, extra = model.select(plain, {**plain, "candidates": candidates}, command=True)
+            reference, extra = model.select(plain, plain, command=False)
+            rows = torch.arange(reference.shape[0])
+            commanded = {**plain, "candidates": plain["candidates"].clone()}
+            commanded["candidates"][..., 0] += 100.0  # every candidate 100 m further ahead than planned
+            judged = (plain["candidates"][rows, reference], extra["selected_collision"])
+            chosen, out_far = model.select(plain, commanded, command=True, reference=judged)
         finally:
             model.cfg = cfg
-    assert extra["command_declined"].all() and torch.equal(chosen, reference)
+    assert out_far["command_declined"].all() and (chosen == -1).all()  # -1: the plain choice stands (forward)

@@ -46,4 +46,5 @@ class Selection(TypedDict, total=False):
     """``CoPhyModel.select``'s report beside the chosen index (B,): what the safety check saw."""
 
     safety_hazard: torch.Tensor  # (B, k): imagined hazard of the order's first k without a command
+    selected_collision: torch.Tensor  # (B,): the imagined collision score of the choice without a command
     command_declined: torch.Tensor  # (B,) bool: no candidate of the command passed, the plain choice kept

@@ -255,47 +255,64 @@ class CoPhyModel(nn.Module):
             eligible = threshold_eligible(s_co, self.cfg.selection_threshold)
         return preference(plan["s_phy"], eligible)
 
-    def select(self, encoded: EncodedState, plan: Plan, command: bool = False) -> Tuple[torch.Tensor, Selection]:
-        """The selected candidate (B,) of a plan and a dict of what the safety check saw (``safety_top_k`` > 0):
-        ``safety_hazard`` (B, k), the imagined hazard of the first k of the order without a command, whose first
-        imagined-safe one (else the least hazardous) is the choice without a command; with a command,
-        ``command_declined`` (B,): where none of the command's ``command_top_k`` candidates is imagined safe and
-        at most ``command_safety_margin`` more colliding than that choice (with ``command_in_view``, nor leaving the
-        BEV window further: ``in_view``), which is then kept.  Both walks decode a candidate's imagined maps only
-        while its scene has no choice yet (``walk``): ``safety_hazard`` is NaN past a scene's first safe one."""
+    def select(
+        self,
+        encoded: EncodedState,
+        plan: Plan,
+        command: bool = False,
+        reference: Optional[Tuple[torch.Tensor, torch.Tensor]] = None,
+    ) -> Tuple[torch.Tensor, Selection]:
+        """The selected candidate (B,) of a plan and a dict of what the safety check saw (``safety_top_k`` > 0).
+
+        Without a command: ``safety_hazard`` (B, k), the imagined hazard of the first k of the selection order,
+        whose first imagined-safe one (else the least hazardous) is the choice, and ``selected_collision`` (B,),
+        its imagined collision score.  With a command (``plan`` made under the command's C), ``reference`` is the
+        plain plan's choice (its trajectory (B, T, 3) and ``selected_collision`` (B,), from this method on the
+        plan without the command): the command takes the first of its ``command_top_k`` matches that is imagined
+        safe, collides at most ``command_safety_margin`` more than that choice and (``command_in_view``) leaves
+        the BEV window no further; ``command_declined`` (B,) where none does, whose index is then -1 (the plain
+        choice stands: ``forward``).  The reference is the plain plan's, not this plan's order without the
+        command: the command's C also moves every candidate (the refiner reads C), so that order's choice is
+        itself commanded (docs/results.md, "Commands judged against the plan without them").  Both walks decode a
+        candidate's imagined maps only while its scene has no choice yet (``walk``): ``safety_hazard`` is NaN
+        past a scene's first safe one."""
         if self.cfg.safety_top_k <= 0:
             return self.selection_order(plan, command).argmax(dim=1), {}
         n = plan["s_phy"].shape[1]
-        top = self.selection_order(plan).topk(min(self.cfg.safety_top_k, n), dim=1).indices  # (B, k)
-        collision, offroad = self.walk(encoded, plan, top, lambda rows, pos, c, o: self.hazard(c, o) < 1.0)
-        hazard = self.hazard(collision, offroad)  # (B, k), NaN where not scored
-        hazard_seen = hazard.nan_to_num(nan=float("inf"))
-        first = first_safe_position(hazard_seen, 1.0, self.cfg.safety_fallback_margin)[:, None]  # (B, 1): the choice
-        reference = top.gather(1, first)[:, 0]  # (B,)
-        extra: Selection = {"safety_hazard": hazard}
         if not command:
-            return reference, extra
+            top = self.selection_order(plan).topk(min(self.cfg.safety_top_k, n), dim=1).indices  # (B, k)
+            collision, offroad = self.walk(encoded, plan, top, lambda rows, pos, c, o: self.hazard(c, o) < 1.0)
+            hazard = self.hazard(collision, offroad)  # (B, k), NaN where not scored
+            first = first_safe_position(hazard.nan_to_num(nan=float("inf")), 1.0, self.cfg.safety_fallback_margin)
+            first = first[:, None]  # (B, 1): the choice's position in the order
+            extra: Selection = {"safety_hazard": hazard, "selected_collision": collision.gather(1, first)[:, 0]}
+            return top.gather(1, first)[:, 0], extra
+        if reference is None:
+            raise ValueError(
+                "select(command=True) judges the command's choice against the plain plan's: pass reference=("
+                "trajectory (B, T, 3), selected_collision (B,)) of select() on the plan without the command"
+            )
+        reference_traj, reference_collision = reference
         # the command's eligible candidates in its order (by s_phy)
         eligible = self.selection_order(plan, command=True).topk(min(self.cfg.command_top_k, n), dim=1).indices
-        reference_collision = collision.gather(1, first)[:, 0]  # (B,)
         margin = self.cfg.command_safety_margin
-        view = self.in_view(plan["candidates"], eligible, reference) if self.cfg.command_in_view else None
+        view = self.in_view(plan["candidates"], eligible, reference_traj) if self.cfg.command_in_view else None
 
         def passes(rows, pos, c, o):  # command_choice's test, for the candidates at ``pos`` of scenes ``rows``
             ok = (self.hazard(c, o) < 1.0) & (c <= reference_collision[rows] + margin)
             return ok if view is None else ok & view[rows, pos]
 
-        collision, offroad = self.walk(encoded, plan, eligible, passes, known=(top, collision, offroad))
-        chosen, extra["command_declined"] = command_choice(
+        collision, offroad = self.walk(encoded, plan, eligible, passes)
+        chosen, declined = command_choice(
             eligible,
             self.hazard(collision, offroad).nan_to_num(nan=float("inf")),  # not scored: past the first that passed
             collision.nan_to_num(nan=float("inf")),
-            reference,
+            torch.full_like(eligible[:, 0], -1),
             reference_collision,
             margin,
             view,
         )
-        return chosen, extra
+        return chosen, {"command_declined": declined}
 
     def walk(
         self, encoded: EncodedState, plan: Plan, order: torch.Tensor, passes, known: Optional[Tuple] = None
@@ -334,12 +351,11 @@ class CoPhyModel(nn.Module):
         return collision, offroad
 
     def in_view(self, candidates: torch.Tensor, eligible: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
-        """``command_in_view``: candidates (B, N, T, 3), a command's eligible ones (B, k') and the plain choice (B,)
-        -> (B, k') whether each leaves the BEV window (``rl.rewards.beyond_view``) no further than the plain choice
-        (the imagined maps, and so the collision check, end at its edges)."""
-        index = torch.cat([reference[:, None], eligible], dim=1)  # (B, 1 + k'): only these are judged
-        beyond = beyond_view(gather_candidates(candidates, index).detach().float(), self.cfg)  # metres out of view
-        return beyond[:, 1:] <= beyond[:, :1] + 1e-3
+        """``command_in_view``: candidates (B, N, T, 3), a command's eligible ones (B, k') and the plain choice's
+        trajectory (B, T, 3) -> (B, k') whether each leaves the BEV window (``rl.rewards.beyond_view``) no further
+        than the plain choice (the imagined maps, and so the collision check, end at its edges)."""
+        beyond = beyond_view(gather_candidates(candidates, eligible).detach().float(), self.cfg)  # (B, k') metres
+        return beyond <= beyond_view(reference.detach().float(), self.cfg)[:, None] + 1e-3
 
     def forward(
         self,
@@ -347,16 +363,36 @@ class CoPhyModel(nn.Module):
         c: Optional[torch.Tensor] = None,
         decode_imagined: Optional[bool] = None,
     ) -> Dict[str, torch.Tensor]:
-        """Inference: C = ``c`` (an encoded command) or BE(B0); returns the selected trajectory (B, T, 3)
-        plus candidates, scores and (optionally) the selected candidate's imagined maps."""
+        """Inference: returns the selected trajectory (B, T, 3) plus candidates, scores and (optionally) the
+        selected candidate's imagined maps.  C = BE(B0); with ``c`` (an encoded command) the plan is made twice,
+        without the command and under C = ``c``, and the command's choice must pass the safety check against the
+        plain choice (``select``).  The candidates and scores returned are the command's plan's; where the command
+        was declined (``command_declined``) ``selected_index``, ``trajectory`` and the imagined maps are the plain
+        plan's choice."""
         encoded = self.encode(features)
         distilled = encoded["cognitive_vector"]  # (B, cognitive_dim)
-        command = None if c is None else c.to(distilled.device).float().expand(distilled.shape[0], -1)
-        out = self.plan(encoded, distilled if command is None else command, command=command is not None)
-        index, extra = self.select(encoded, out, command=command is not None)
+        out = self.plan(encoded, distilled)
+        index, extra = self.select(encoded, out)
         rows = torch.arange(index.shape[0], device=index.device)
-        result = {**encoded, **out, **extra, "selected_index": index, "trajectory": out["candidates"][rows, index]}
+        trajectory = out["candidates"][rows, index]  # (B, T, 3)
+        slots = self.slots(out, index)  # (B,)
+        plain = out
+        if c is not None:  # the command's plan, its choice judged against the plain one (``select``)
+            command = c.to(distilled.device).float().expand(distilled.shape[0], -1)
+            out = self.plan(encoded, command, command=True)
+            reference = (trajectory, extra["selected_collision"]) if "selected_collision" in extra else None
+            chosen, command_extra = self.select(encoded, out, command=True, reference=reference)
+            taken = chosen >= 0  # (B,): not declined
+            extra = {**extra, **command_extra}
+            chosen = torch.where(taken, chosen, self.selection_order(out, command=True).argmax(dim=1))  # a rolled one
+            index = torch.where(taken, chosen, index)  # declined rows: the plain plan's index
+            trajectory = torch.where(taken[:, None, None], out["candidates"][rows, chosen], trajectory)
+        result = {**encoded, **out, **extra, "selected_index": index, "trajectory": trajectory}
         if self.cfg.decode_imagined if decode_imagined is None else decode_imagined:
-            slots = self.slots(out, index)  # (B,)
-            result["imagined_maps"] = self.decode_candidates(out["wm_states"], slots, encoded.get("bev_skip"))
+            maps = self.decode_candidates(plain["wm_states"], slots, encoded.get("bev_skip"))
+            if c is not None and bool(taken.any()):
+                picked = self.slots(out, chosen)  # (B,)
+                commanded = self.decode_candidates(out["wm_states"], picked, encoded.get("bev_skip"))
+                maps = torch.where(taken.view(-1, *([1] * (maps.dim() - 1))), commanded, maps)
+            result["imagined_maps"] = maps
         return result

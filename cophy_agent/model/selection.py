@@ -3,9 +3,9 @@ s_phy.  With a user command: the ``k`` candidates that best match the command (h
 the highest s_phy among them wins.  Both are an order over the candidates (``preference``: eligible first, by
 s_phy); the optional safety check walks the first ``safety_top_k`` of that order and takes the first whose
 imagined hazard is below a threshold, so that neither psi nor a command can pick an imagined collision.  With a
-command and the check on, the command's choice must also not be imagined to collide more than the choice without
-it, nor (``command_in_view``) leave the imagined window further than it (``command_choice``); where none of its
-candidates passes, the command is declined."""
+command and the check on, the command's choice must also not be imagined to collide more than the choice of the
+plan made without it, nor (``command_in_view``) leave the imagined window further than it (``command_choice``);
+where none of its candidates passes, the command is declined."""
 
 from __future__ import annotations
 
