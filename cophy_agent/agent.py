@@ -241,7 +241,17 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
             return self.model.encode(features)
         command = command if command is not None else self._config.command
         c = self.encode_command(command) if command else None
-        return self.model(features, c=c)
+        return self.model(features, c=c, command_check=self.command_check(command) if command else None)
+
+    def command_check(self, command: str):
+        """The compliance check of ``command`` for ``command_relative`` (``cognition.intent``): candidates
+        (B, k, T, 3) and a reference (B, 1, T, 3) -> bool (B, k); None for a command without one (free text)."""
+        from cophy_agent.cognition.intent import INTENT_COMMANDS, compliance
+
+        if command not in INTENT_COMMANDS:
+            return None
+        cfg = self._config
+        return lambda candidates, reference: compliance(command, candidates, reference, cfg)
 
     def compute_trajectory(self, agent_input, scene=None, command: Optional[str] = None):
         """Plan for one ``AgentInput``; ``command`` (e.g. "slow down") overrides the config's command."""

@@ -110,6 +110,9 @@ CPU_METHOD: Dict[str, object] = dict(
     # and a command may not take the plan further out of the imagined window (32 m ahead) than the plain choice
     # goes: beyond it the collision check is blind (docs/results.md, "Commands")
     command_in_view=True,
+    # and it must do what the command asks relative to the plain choice (cognition.intent's check): compliance at
+    # least the plain plan's on three seeds, where s_co's best matches alone fell below it (docs/results.md)
+    command_relative=True,
 )
 
 

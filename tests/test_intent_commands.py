@@ -209,3 +209,41 @@ def test_a_command_may_not_leave_the_imagined_window_further_than_the_plain_choi
         finally:
             model.cfg = cfg
     assert out_far["command_declined"].all() and (chosen == -1).all()  # -1: the plain choice stands (forward)
+
+
+def test_command_relative_takes_only_candidates_doing_what_the_command_asks_of_the_plain_choice(commanded):
+    """command_relative: a command's candidate must comply with the command relative to the no-command choice
+    (cognition.intent's check, which the evaluation applies against the expert).  Here the command's plan holds
+    the plain choice 30 % faster (even candidates) and 30 % slower (odd ones), an odd one first by s_co and
+    s_phy, everything imagined safe: without the check "speed up" takes a slower candidate, with it a faster one."""
+    agent, features = commanded
+    model = agent.model
+    cfg = agent.config.replace(safety_collision_threshold=1.0, safety_offroad_threshold=1.0)
+    real = model.plan
+    with torch.no_grad():
+        plain = agent(features)
+
+    def plan(encoded, c, keep=None, command=False):
+        out = real(encoded, c, keep, command)
+        if command:
+            n = out["candidates"].shape[1]
+            scale = torch.where(torch.arange(n) % 2 == 0, 1.3, 0.7)[None, :, None]  # (1, N, 1)
+            moved = plain["trajectory"][:, None].repeat(1, n, 1, 1)  # (B, N, T, 3)
+            moved[..., :2] = moved[..., :2] * scale[..., None]
+            rank = torch.linspace(1.0, 0.0, n)[None].repeat(moved.shape[0], 1)  # candidate 0 first ...
+            rank[:, 1] = 2.0  # ... but an odd (slower) one before it
+            out = {**out, "candidates": moved, "s_co": rank, "s_phy": rank.softmax(dim=1)}
+        return out
+
+    chosen = {}
+    model.plan = plan
+    try:
+        for relative in (False, True):
+            model.cfg = cfg.replace(command_relative=relative)
+            with torch.no_grad():
+                chosen[relative] = agent(features, command="speed up")
+    finally:
+        model.plan, model.cfg = real, agent.config
+    assert agent.command_check("speed up") is not None and agent.command_check("drive like my grandmother") is None
+    assert not chosen[False]["command_declined"].any() and (chosen[False]["selected_index"] == 1).all()
+    assert not chosen[True]["command_declined"].any() and (chosen[True]["selected_index"] % 2 == 0).all()

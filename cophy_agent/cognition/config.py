@@ -24,6 +24,11 @@ class CognitionFields:
     # no further than the no-command choice does: beyond it nothing is imagined and the collision check passes
     # blind ("speed up" rammed vehicles 35-50 m ahead, docs/results.md)
     command_in_view: bool = False
+    # with a command and the safety check on, an eligible candidate must also do what the command asks relative to
+    # the no-command choice (the check of cognition.intent that the evaluation applies against the expert, here
+    # against the plan the agent would drive otherwise; commands without a check are not gated); off: the paper,
+    # where only s_co says which candidates match
+    command_relative: bool = False
     # L_cmd (0: off, the paper): s_co under each intent command's text ranks the candidates that comply with it
     # (relative to the expert, the checks of cognition.intent) first; the synthetic teacher never speaks in commands
     w_cmd: float = 0.0

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -261,6 +261,7 @@ class CoPhyModel(nn.Module):
         plan: Plan,
         command: bool = False,
         reference: Optional[Tuple[torch.Tensor, torch.Tensor]] = None,
+        command_check: Optional[Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = None,
     ) -> Tuple[torch.Tensor, Selection]:
         """The selected candidate (B,) of a plan and a dict of what the safety check saw (``safety_top_k`` > 0).
 
@@ -269,8 +270,10 @@ class CoPhyModel(nn.Module):
         its imagined collision score.  With a command (``plan`` made under the command's C), ``reference`` is the
         plain plan's choice (its trajectory (B, T, 3) and ``selected_collision`` (B,), from this method on the
         plan without the command): the command takes the first of its ``command_top_k`` matches that is imagined
-        safe, collides at most ``command_safety_margin`` more than that choice and (``command_in_view``) leaves
-        the BEV window no further; ``command_declined`` (B,) where none does, whose index is then -1 (the plain
+        safe, collides at most ``command_safety_margin`` more than that choice, (``command_in_view``) leaves
+        the BEV window no further and (``command_check``, with ``command_relative``: candidates (B, k, T, 3) and
+        the reference (B, 1, T, 3) -> bool (B, k)) does what the command asks relative to that choice;
+        ``command_declined`` (B,) where none does, whose index is then -1 (the plain
         choice stands: ``forward``).  The reference is the plain plan's, not this plan's order without the
         command: the command's C also moves every candidate (the refiner reads C), so that order's choice is
         itself commanded (docs/results.md, "Commands judged against the plan without them").  Both walks decode a
@@ -296,11 +299,17 @@ class CoPhyModel(nn.Module):
         # the command's eligible candidates in its order (by s_phy)
         eligible = self.selection_order(plan, command=True).topk(min(self.cfg.command_top_k, n), dim=1).indices
         margin = self.cfg.command_safety_margin
-        view = self.in_view(plan["candidates"], eligible, reference_traj) if self.cfg.command_in_view else None
+        allowed = self.in_view(plan["candidates"], eligible, reference_traj) if self.cfg.command_in_view else None
+        if command_check is not None and self.cfg.command_relative:
+            does = command_check(
+                gather_candidates(plan["candidates"], eligible).detach().float(),
+                reference_traj.detach().float()[:, None],
+            )  # (B, k)
+            allowed = does if allowed is None else allowed & does
 
         def passes(rows, pos, c, o):  # command_choice's test, for the candidates at ``pos`` of scenes ``rows``
             ok = (self.hazard(c, o) < 1.0) & (c <= reference_collision[rows] + margin)
-            return ok if view is None else ok & view[rows, pos]
+            return ok if allowed is None else ok & allowed[rows, pos]
 
         collision, offroad = self.walk(encoded, plan, eligible, passes)
         chosen, declined = command_choice(
@@ -310,7 +319,7 @@ class CoPhyModel(nn.Module):
             torch.full_like(eligible[:, 0], -1),
             reference_collision,
             margin,
-            view,
+            allowed,
         )
         return chosen, {"command_declined": declined}
 
@@ -362,6 +371,7 @@ class CoPhyModel(nn.Module):
         features: Dict[str, torch.Tensor],
         c: Optional[torch.Tensor] = None,
         decode_imagined: Optional[bool] = None,
+        command_check: Optional[Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = None,
     ) -> Dict[str, torch.Tensor]:
         """Inference: returns the selected trajectory (B, T, 3) plus candidates, scores and (optionally) the
         selected candidate's imagined maps.  C = BE(B0); with ``c`` (an encoded command) the plan is made twice,
@@ -381,7 +391,7 @@ class CoPhyModel(nn.Module):
             command = c.to(distilled.device).float().expand(distilled.shape[0], -1)
             out = self.plan(encoded, command, command=True)
             reference = (trajectory, extra["selected_collision"]) if "selected_collision" in extra else None
-            chosen, command_extra = self.select(encoded, out, command=True, reference=reference)
+            chosen, command_extra = self.select(encoded, out, True, reference, command_check)
             taken = chosen >= 0  # (B,): not declined
             extra = {**extra, **command_extra}
             chosen = torch.where(taken, chosen, self.selection_order(out, command=True).argmax(dim=1))  # a rolled one

@@ -63,16 +63,16 @@ def command_choice(
     reference: torch.Tensor,
     reference_collision: torch.Tensor,
     margin: float,
-    in_view: Optional[torch.Tensor] = None,
+    allowed: Optional[torch.Tensor] = None,
 ):
     """order (B, k) the command's eligible candidates in preference order, their imagined hazard and collision
     scores (B, k); the choice without the command (B,) and its collision score (B,) -> the first eligible
     candidate (B,) that is imagined safe (hazard < 1), collides at most ``margin`` more than the reference and,
-    with ``in_view`` (B, k), is in view (``command_in_view``), and whether the command was declined (B,) (none
-    passed: the reference is kept)."""
+    with ``allowed`` (B, k), is allowed (``command_in_view``, ``command_relative``), and whether the command was
+    declined (B,) (none passed: the reference is kept)."""
     ok = (hazard < 1.0) & (collision <= reference_collision[:, None] + margin)  # (B, k)
-    if in_view is not None:
-        ok = ok & in_view
+    if allowed is not None:
+        ok = ok & allowed
     declined = ~ok.any(dim=1)
     first = order.gather(1, ok.float().argmax(dim=1, keepdim=True))[:, 0]
     return torch.where(declined, reference, first), declined
