@@ -57,6 +57,7 @@ RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "agent_detector_still_prob": (0.0, "the detector shown still agents drove worse on two seeds (docs/results.md)"),
     "agent_brake_decel": (0.0, "drawing braking agents changed no choice on three seeds (docs/results.md)"),
     "map_obstacle_weight": (1.0, "obstacle-weighted map losses drew obstacles where there are none (docs/results.md)"),
+    "rl_soft_hazards": (False, "soft R_NC / R_DAC in the RL group won on one seed of three (docs/results.md)"),
 }
 
 

@@ -320,35 +320,3 @@ def test_group_stats_say_whether_the_imagined_advantages_point_up_in_ground_trut
     assert reversed_["gt_gain_imagined"] == pytest.approx(-same["gt_gain_imagined"], rel=1e-3)
     flat = _group_stats(np.ones_like(truth), truth)  # an imagined reward that does not vary says nothing
     assert flat["groups_varying"] == 0 and flat["gt_gain_imagined"] == 0.0
-
-
-def test_soft_hazards_replace_the_indicators_of_nc_and_dac_by_the_safety_checks_scores(batch, tmp_path):
-    """rl_soft_hazards: the group's R_NC / R_DAC are 1 - the soft collision / off-road scores (on the side of the
-    indicator's threshold that the indicator says), the other terms and the samples unchanged, R_phy re-weighted."""
-    from cophy_agent.data.features import status_velocity
-
-    il_cfg = small_config(vocab_path=batch["vocab"])
-    ckpt = str(tmp_path / "il.ckpt")
-    torch.save({"state_dict": {f"agent.{k}": v for k, v in CoPhyAgent(il_cfg).state_dict().items()}}, ckpt)
-    cfg = il_cfg.replace(stage="rl", rl_init_checkpoint=ckpt, vocab_path="", rl_group_size=4)
-    agent = CoPhyAgent(cfg)
-    with torch.no_grad():
-        predictions = agent.forward(batch["features"])
-        prior = batch["targets"]["cognitive_prior"].float()
-        encoded = {**predictions, "velocity": status_velocity(batch["features"]["status_feature"])}
-        plan = agent.model.plan(predictions, prior)
-        hard = GRPOTrainer(cfg, seed=0).rollout(agent.model, encoded, plan, prior, prior)
-        soft = GRPOTrainer(cfg.replace(rl_soft_hazards=True), seed=0).rollout(agent.model, encoded, plan, prior, prior)
-    torch.testing.assert_close(soft["samples"], hard["samples"])
-    h, s = hard["rewards"], soft["rewards"]
-    for key in ("ep", "ttc", "comf", "co"):
-        torch.testing.assert_close(s[key], h[key])
-    tau = cfg.reward_prob_threshold
-    assert bool(((s["nc"] > 1 - tau) == (h["nc"] == 1)).all())  # no footprint pixel at tau or above
-    assert bool(((s["dac"] >= tau) == (h["dac"] == 1)).all())  # every footprint pixel drivable at tau or above
-    for key in ("nc", "dac"):
-        assert 0.0 <= float(s[key].min()) and float(s[key].max()) <= 1.0
-    torch.testing.assert_close(
-        s["phy"] - h["phy"], cfg.r_w_nc * (s["nc"] - h["nc"]) + cfg.r_w_dac * (s["dac"] - h["dac"]), atol=1e-5, rtol=0
-    )
-    assert float(s["nc"].std(dim=1).sum()) > float(h["nc"].std(dim=1).sum())  # graded where the indicator is flat

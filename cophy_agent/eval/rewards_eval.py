@@ -149,10 +149,9 @@ def group_agreement(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, se
     ``rl_init_std``), each scored on its imagined maps and on the ground-truth maps; per reward term (and R_phy)
     ``_group_stats`` of imagined vs ground truth, plus the term's mean within-group std on both; ``reward`` is
     GRPO's R = R_phy + R_co (R_co, the same function of the trajectory on both sides).  A fresh policy of
-    ``rl_cfg`` samples; the agent's own is not touched.  The imagined rewards are the RL stage's
-    (``rl_soft_hazards`` of ``rl_cfg``)."""
+    ``rl_cfg`` samples; the agent's own is not touched."""
     agent.eval()
-    cfg, model = scoring_config(agent.config).replace(rl_soft_hazards=rl_cfg.rl_soft_hazards), agent.model
+    cfg, model = scoring_config(agent.config), agent.model
     device = next(agent.parameters()).device
     policy = GaussianWaypointPolicy(rl_cfg).to(device)
     gen = torch.Generator().manual_seed(seed)

@@ -71,10 +71,6 @@ class GRPOFields:
     # "log" is the control that tells the world model's part from the RL stage's: it did not raise the
     # ground-truth reward either (docs/results.md, "GRPO from a finished IL run")
     rl_reward_maps: str = "imagined"
-    # the group's R_NC and R_DAC on the imagined maps: False (the paper) the indicators at reward_prob_threshold;
-    # True 1 - the soft collision / off-road scores of the safety check (rl.rewards.collision_scores,
-    # offroad_scores), which vary within a group of nearby samples where the indicators do not
-    rl_soft_hazards: bool = False
     rl_lr: float = 1e-5  # paper
     rl_max_epochs: int = 10  # paper
 

@@ -30,9 +30,7 @@ from cophy_agent.config import CoPhyConfig
 from cophy_agent.rl.rewards import (
     COMPONENTS,
     cognitive_reward,
-    collision_scores,
     ground_truth_rewards,
-    offroad_scores,
     physical_rewards,
     total_reward,
 )
@@ -85,11 +83,6 @@ def rewards_from_states(model, encoded: Dict, wm_states, traj: torch.Tensor, co_
     future = model.with_forecast(encoded, imagined_probabilities(model, wm_states, encoded.get("bev_skip")))
     current = F.softmax(encoded["bev_semantic_map"].float(), dim=1)
     out = physical_rewards(traj, current, future, encoded["velocity"].float(), cfg)
-    if cfg.rl_soft_hazards:  # R_NC, R_DAC from the soft scores (rl_soft_hazards), R_phy re-weighted
-        soft_nc = 1.0 - collision_scores(traj, current, future, cfg).clamp(max=1.0)  # (B, S)
-        soft_dac = 1.0 - offroad_scores(traj, current, cfg)
-        out["phy"] = out["phy"] + cfg.r_w_nc * (soft_nc - out["nc"]) + cfg.r_w_dac * (soft_dac - out["dac"])
-        out["nc"], out["dac"] = soft_nc, soft_dac
     out["co"] = cognitive_reward(model.cognitive_scorer, traj, co_cond)
     out["reward"] = total_reward(out, out["co"], cfg)
     return out
