@@ -113,22 +113,22 @@ def test_a_command_takes_one_of_its_best_matches_or_keeps_the_plain_choice(comma
             torch.testing.assert_close(out["trajectory"][b], out["candidates"][rows, out["selected_index"]][b])
 
 
-def test_a_command_is_declined_where_its_candidates_are_imagined_to_collide(commanded):
+def command_and_plain(agent, features, command: str):
+    """The agent's plans with ``command`` and without one (no gradients)."""
+    with torch.no_grad():
+        return agent(features, command=command), agent(features)
+
+
+def test_a_command_is_declined_where_its_candidates_are_imagined_to_collide(commanded, monkeypatch):
     agent, features = commanded
     model = agent.model
-    real = model.imagined_scores
 
     def scores(encoded, plan, index):  # every candidate imagined on a vehicle (hazard 1.8)
         collision = torch.full(index.shape, 0.9)
         return collision, torch.zeros_like(collision)
 
-    model.imagined_scores = scores
-    try:
-        with torch.no_grad():
-            out = agent(features, command="speed up")
-            plain = agent(features)
-    finally:
-        model.imagined_scores = real
+    monkeypatch.setattr(model, "imagined_scores", scores)
+    out, plain = command_and_plain(agent, features, "speed up")
     # none is imagined safe: the command is declined and the plain plan's choice (its order's first) is kept
     assert out["command_declined"].all()
     assert torch.equal(plain["selected_index"], model.selection_order(plain).argmax(dim=1))
@@ -137,7 +137,7 @@ def test_a_command_is_declined_where_its_candidates_are_imagined_to_collide(comm
     torch.testing.assert_close(out["imagined_maps"], plain["imagined_maps"])
 
 
-def test_a_command_is_judged_against_the_plan_without_it_not_its_own_plans_order(commanded):
+def test_a_command_is_judged_against_the_plan_without_it_not_its_own_plans_order(commanded, monkeypatch):
     """The command's C also moves the candidates (the refiner reads it): here it takes every candidate 100 m
     further ahead.  The reference is the plain plan's choice, in view, so every match leaves the window further
     and the command is declined; judged against its own plan's order without the command (every candidate
@@ -152,15 +152,9 @@ def test_a_command_is_judged_against_the_plan_without_it_not_its_own_plans_order
             out = {**out, "candidates": out["candidates"] + torch.tensor([100.0, 0.0, 0.0])}
         return out
 
-    model.cfg = agent.config.replace(command_in_view=True)
-    model.plan = plan
-    try:
-        with torch.no_grad():
-            out = agent(features, command="speed up")
-            plain = agent(features)
-    finally:
-        model.plan = real
-        model.cfg = agent.config
+    monkeypatch.setattr(model, "cfg", agent.config.replace(command_in_view=True))
+    monkeypatch.setattr(model, "plan", plan)
+    out, plain = command_and_plain(agent, features, "speed up")
     assert out["command_declined"].all()
     torch.testing.assert_close(out["trajectory"], plain["trajectory"])
     with pytest.raises(ValueError, match="reference"):
