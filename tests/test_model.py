@@ -576,19 +576,6 @@ def test_the_safety_walk_scores_only_undecided_scenes_and_matches_the_full_score
     assert torch.isnan(c[~scored]).all() and torch.isnan(o[~scored]).all()
     torch.testing.assert_close(c[scored], full_c[scored].float())
     torch.testing.assert_close(o[scored], full_o[scored].float())
-    # a later walk (a command's) reuses the scores of the candidates the first one decoded: only the rest are decoded
-    decoded = []
-    real = model.imagined_scores
-
-    def counted(encoded, plan, index):
-        decoded.append(index.numel())
-        return real(encoded, plan, index)
-
-    model.imagined_scores = counted
-    with torch.no_grad():
-        again_c, _ = model.walk(encoded, plan, order, lambda rows, pos, c, o: rows < 0, known=(order, c, o))
-    assert sum(decoded) == int((~scored).sum())  # every scene walks all 4 places; 11 of the 16 were known
-    torch.testing.assert_close(again_c[scored], c[scored])
 
 
 def test_the_hazard_is_each_score_over_its_threshold(batch):

@@ -323,15 +323,12 @@ class CoPhyModel(nn.Module):
         )
         return chosen, {"command_declined": declined}
 
-    def walk(
-        self, encoded: EncodedState, plan: Plan, order: torch.Tensor, passes, known: Optional[Tuple] = None
-    ) -> Tuple[torch.Tensor, torch.Tensor]:
+    def walk(self, encoded: EncodedState, plan: Plan, order: torch.Tensor, passes) -> Tuple[torch.Tensor, torch.Tensor]:
         """The imagined collision and off-road scores (B, k) of candidates ``order`` (B, k), scored position by
         position and only in the scenes where no earlier candidate ``passes(rows, pos, collision, offroad)`` (a
-        bool (b',) for scenes ``rows`` (b',)); NaN where not scored.  ``known``: an earlier walk's (order, collision,
-        offroad), whose scored candidates are reused, not decoded again (the same candidate gets the same score).
-        The same scores as ``imagined_scores`` of the whole order where they are scored (rows do not interact in
-        eval mode), at a fraction of its decoding: the first candidate is imagined safe in most scenes."""
+        bool (b',) for scenes ``rows`` (b',)); NaN where not scored.  The same scores as ``imagined_scores`` of the
+        whole order where they are scored (rows do not interact in eval mode), at a fraction of its decoding: the
+        first candidate is imagined safe in most scenes."""
         self.forecast(encoded)  # made once for every scene, before the scenes are split
         b, k = order.shape
         collision = torch.full((b, k), float("nan"), device=order.device)
@@ -341,20 +338,8 @@ class CoPhyModel(nn.Module):
             rows = pending.nonzero()[:, 0]  # (b',)
             if rows.numel() == 0:
                 break
-            c, o = collision[rows, pos], offroad[rows, pos]  # (b',) NaN
-            if known is not None:  # candidates the earlier walk scored
-                known_order, known_c, known_o = known
-                match = (known_order[rows] == order[rows, pos : pos + 1]) & ~torch.isnan(known_c[rows])  # (b', k0)
-                at = match.float().argmax(dim=1)
-                c = torch.where(match.any(dim=1), known_c[rows, at], c)
-                o = torch.where(match.any(dim=1), known_o[rows, at], o)
-            new = torch.isnan(c)
-            if new.any():
-                fresh = rows[new]
-                scores = self.imagined_scores(
-                    rows_of(encoded, fresh, b), rows_of(plan, fresh, b), order[fresh, pos : pos + 1]
-                )
-                c[new], o[new] = scores[0][:, 0].float(), scores[1][:, 0].float()
+            scores = self.imagined_scores(rows_of(encoded, rows, b), rows_of(plan, rows, b), order[rows, pos : pos + 1])
+            c, o = scores[0][:, 0].float(), scores[1][:, 0].float()  # (b',)
             collision[rows, pos], offroad[rows, pos] = c, o
             pending[rows] = ~passes(rows, pos, c, o)
         return collision, offroad
