@@ -85,7 +85,7 @@ class TrainableAgentMixin:
             optimizer = torch.optim.AdamW(params, lr=cfg.rl_lr, weight_decay=0.0)
             scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, warmup_cosine(cfg.rl_max_epochs, 0.0))
             return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
-        optimizer = torch.optim.AdamW(self.il_param_groups(params), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if cfg.schedule_total_steps > 0:
             steps_per_epoch = cfg.schedule_total_steps / max(1, cfg.max_epochs)
             factor = warmup_cosine(cfg.schedule_total_steps, cfg.warmup_epochs * steps_per_epoch)
@@ -94,20 +94,6 @@ class TrainableAgentMixin:
             factor, interval = warmup_cosine(cfg.max_epochs, cfg.warmup_epochs), "epoch"
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": interval}}
-
-    def il_param_groups(self, params: list) -> list:
-        """The IL stage's parameter groups: the agent detector's (``agent_forecast``) at ``lr`` x
-        ``agent_detector_lr_scale``, the rest at ``lr``."""
-        detector = getattr(getattr(self, "model", None), "agent_detector", None)
-        scale = self._config.agent_detector_lr_scale
-        if detector is None or scale == 1.0:
-            return [{"params": params}]
-        own = {id(p) for p in detector.parameters()}
-        groups = [
-            {"params": [p for p in params if id(p) not in own]},
-            {"params": [p for p in params if id(p) in own], "lr": self._config.lr * scale},
-        ]
-        return [g for g in groups if g["params"]]
 
     def get_training_callbacks(self) -> list:
         from cophy_agent.training.callbacks import DistinctRankSeeds, LossTermsLogger

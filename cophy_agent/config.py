@@ -58,6 +58,8 @@ RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "agent_brake_decel": (0.0, "drawing braking agents changed no choice on three seeds (docs/results.md)"),
     "map_obstacle_weight": (1.0, "obstacle-weighted map losses drew obstacles where there are none (docs/results.md)"),
     "rl_soft_hazards": (False, "soft R_NC / R_DAC in the RL group won on one seed of three (docs/results.md)"),
+    "agent_lidar_extra_x": (0.0, "the detector's window to 64 m changed no choice on three seeds (docs/results.md)"),
+    "agent_detector_lr_scale": (1.0, "the detector's own lr changed no choice, AUROC -0.007 (docs/results.md)"),
 }
 
 

@@ -80,7 +80,7 @@ def mirrored(lidar: torch.Tensor, boxes: Dict[str, torch.Tensor], flip: torch.Te
 def agent_detector_loss(model, encoded: Dict[str, torch.Tensor], targets: Dict, cfg: CoPhyConfig) -> torch.Tensor:
     """L_det on the batch's LiDAR sweeps; in training half the samples, drawn at random, mirrored left-right
     (the detector saw 400-800 scenes: its loss on validation stopped falling while the training loss still did)."""
-    lidar = encoded["detector_lidar"].float()
+    lidar = encoded["lidar_feature"].float()
     boxes = {k: targets[k].to(lidar.device) for k in ("agent_states", "agent_labels", "agent_classes")}
     if "agent_heat" in encoded and not model.training:  # evaluation: the outputs encode() already made
         return detector_loss(encoded, boxes, cfg)

@@ -11,7 +11,6 @@ from cophy_agent.model.agent_forecast import (
     REG_CHANNELS,
     AgentDetector,
     decode_boxes,
-    detector_lidar,
     detector_loss,
     detector_targets,
     forecast_occupancy,
@@ -167,17 +166,3 @@ def test_mirroring_moves_the_returns_and_the_box_together(fcfg):
     assert torch.equal(flipped[1], lidar[1]) and moved["agent_states"][1, 0].tolist() == pytest.approx(
         [10.0, 5.0, 0.3, 4.5, 2.0]
     )
-
-
-def test_the_detector_reads_the_wider_window_and_moves_boxes_beyond_32_m(fcfg):
-    wide = fcfg.replace(agent_lidar_extra_x=32.0)
-    lidar = torch.zeros(1, 2, 384, 256)
-    face(lidar, 0, 45.0, -1.0, 1.0, wide)  # the rear face of a car 47 m ahead, 1 m further than half a second ago
-    face(lidar, 1, 44.0, -1.0, 1.0, wide)
-    v = match_velocity(lidar[:, 0], lidar[:, 1], torch.tensor([[[47.25, 0.0, 0.0, 4.5, 2.0]]]), wide)
-    assert torch.allclose(v[0, 0], torch.tensor([2.0, 0.0]), atol=1e-4)
-    assert AgentDetector(wide)(lidar)["agent_heat"].shape[-2:] == (96, 64)
-    features = {"lidar_feature": lidar[:, :, :256], "agent_lidar_feature": lidar}
-    assert detector_lidar(features, wide) is lidar and detector_lidar(features, fcfg) is features["lidar_feature"]
-    with pytest.raises(ValueError, match="agent_lidar_feature"):
-        detector_lidar({"lidar_feature": lidar[:, :, :256]}, wide)

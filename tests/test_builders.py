@@ -240,30 +240,3 @@ def test_feature_name_carries_the_lidar_sweeps():
     one = CoPhyFeatureBuilder(CoPhyConfig()).get_unique_name()
     two = CoPhyFeatureBuilder(CoPhyConfig(lidar_history_frames=2)).get_unique_name()
     assert one == "cophy_feature" and two == "cophy_feature_L2"
-
-
-def test_agent_lidar_extra_x_widens_the_detectors_window_ahead_and_its_targets(cfg):
-    """Points and boxes 32-64 m ahead reach the agent detector's sweeps and targets; lidar_feature keeps +-32 m."""
-    wide = cfg.replace(use_camera=False, lidar_history_frames=2, agent_forecast=True, agent_lidar_extra_x=32.0)
-    pc = np.zeros((6, 2), np.float32)
-    pc[:3, 0] = [10.1, -5.1, 1.0]
-    pc[:3, 1] = [45.1, 2.1, 1.0]  # beyond lidar_max_x
-    builder = CoPhyFeatureBuilder(wide)
-    f = builder.compute_features(_agent_input(lidar=nav.Lidar(pc)))
-    near, far = f["lidar_feature"].numpy(), f["agent_lidar_feature"].numpy()
-    assert near.shape == (2, 256, 256) and far.shape == (2, 384, 256)
-    np.testing.assert_array_equal(far[:, :256], near)  # the same bins where both windows reach
-    assert far[0, int((45.1 + 32) * 4), int((2.1 + 32) * 4)] > 0 and near.sum() == pytest.approx(2 * 1 / 5)
-    assert builder.get_unique_name() == "cophy_feature_L2_A64"
-    assert "agent_lidar_feature" not in CoPhyFeatureBuilder(wide.replace(agent_lidar_extra_x=0.0)).compute_features(
-        _agent_input(lidar=nav.Lidar(pc))
-    )
-    boxes = [np.array([[45.0, 2.0, 0.8, 4.5, 2.0, 1.6, 0.0]])] * 14
-    names = [["vehicle"]] * 14
-    scene = make_scene(_poses(), boxes, names)
-    assert CoPhyTargetBuilder(wide).compute_targets(scene)["agent_labels"][0]
-    assert not CoPhyTargetBuilder(cfg).compute_targets(scene)["agent_labels"].any()
-    with pytest.raises(ValueError, match="agent_lidar_extra_x must be >= 0"):
-        wide.replace(agent_lidar_extra_x=-1.0)
-    with pytest.raises(ValueError, match="needs agent_forecast"):
-        cfg.replace(agent_lidar_extra_x=32.0)

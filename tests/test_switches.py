@@ -51,18 +51,3 @@ def test_backbone_pretrained_reads_weights_dir_and_names_a_missing_file(tmp_path
         make_backbone("tiny_resnet", 3, pretrained=True)
     with pytest.raises((ValueError, FileNotFoundError), match="resnet18"):
         make_backbone("resnet18", 3, pretrained=True, weights_dir=str(tmp_path))  # an empty folder
-
-
-def test_agent_detector_lr_scale_gives_the_detector_its_own_learning_rate(batch):
-    cfg = small_config(vocab_path=batch["vocab"], agent_forecast=True, lidar_history_frames=2)
-    one = CoPhyAgent(cfg).get_optimizers()["optimizer"]
-    assert len(one.param_groups) == 1 and one.param_groups[0]["lr"] == cfg.lr
-    agent = CoPhyAgent(cfg.replace(agent_detector_lr_scale=4.0))
-    optimizer = agent.get_optimizers()["optimizer"]
-    rest, detector = optimizer.param_groups
-    assert detector["lr"] == pytest.approx(4.0 * cfg.lr) and rest["lr"] == cfg.lr
-    assert {id(p) for p in detector["params"]} == {id(p) for p in agent.model.agent_detector.parameters()}
-    trainable = [p for p in agent.parameters() if p.requires_grad]
-    assert len(rest["params"]) + len(detector["params"]) == len(trainable)
-    with pytest.raises(ValueError, match="agent_detector_lr_scale"):
-        cfg.replace(agent_detector_lr_scale=0.0)

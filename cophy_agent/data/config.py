@@ -63,12 +63,6 @@ class SensorFields:
     # i frames (0.5 s each) back, moved into the current ego frame by AgentInput's ego poses.  One sweep cannot
     # tell a parked car from a moving one; two let the world model see motion.  Paper / TransFuser: 1
     lidar_history_frames: int = 1
-    # metres the agent detector's LiDAR window reaches beyond lidar_max_x (agent_forecast): above 0 the features
-    # add ``agent_lidar_feature``, the same sweeps from lidar_min_x to lidar_max_x + this, and the targets' agent
-    # boxes reach as far; at 0 (the default) the detector reads lidar_feature.  A vehicle that meets a candidate
-    # in the BEV window within the 4 s horizon may be beyond 32 m now (docs/results.md, "Foresight beyond the
-    # LiDAR window")
-    agent_lidar_extra_x: float = 0.0
 
     # ---- ego status feature --------------------------------------------------
     status_dim: int = 8  # driving command (4) + velocity (2) + acceleration (2)
@@ -76,22 +70,6 @@ class SensorFields:
     @property
     def trajectory_horizon(self) -> float:
         return self.num_poses * self.interval_length
-
-    @property
-    def agent_lidar_extended(self) -> bool:
-        """Whether the agent detector reads its own, longer LiDAR window (``agent_lidar_feature``)."""
-        return self.agent_lidar_extra_x > 0.0
-
-    @property
-    def agent_lidar_max_x(self) -> float:
-        """Where the agent detector's LiDAR window ends ahead (m)."""
-        return self.lidar_max_x + self.agent_lidar_extra_x
-
-    @property
-    def agent_lidar_hw(self) -> Tuple[int, int]:
-        """Rows x columns of the agent detector's LiDAR histogram (``lidar_hw`` unless extended ahead)."""
-        rows = int(round((self.agent_lidar_max_x - self.lidar_min_x) * self.lidar_pixels_per_meter))
-        return rows, self.lidar_hw[1]
 
     @property
     def lidar_hw(self) -> Tuple[int, int]:
@@ -108,11 +86,6 @@ class SensorFields:
             raise ValueError(
                 f"lidar_history_frames must be 1..num_history_frames ({self.num_history_frames}), "
                 f"got {self.lidar_history_frames}"
-            )
-        if self.agent_lidar_extra_x < 0.0:
-            raise ValueError(
-                f"agent_lidar_extra_x must be >= 0 (metres the agent detector's window reaches beyond lidar_max_x), "
-                f"got {self.agent_lidar_extra_x}"
             )
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, Optional
+from typing import Dict
 
 import cv2
 import numpy as np
@@ -40,14 +40,8 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
     def get_unique_name(self) -> str:
         """``cophy_feature``, with ``_L<F>`` for F > 1 LiDAR sweeps: a NAVSIM cache of one-sweep features is not
         read as the F-sweep ones (NAVSIM keys its feature cache by this name alone)."""
-        cfg = self._config
-        sweeps = cfg.lidar_history_frames
-        name = "cophy_feature" if sweeps == 1 else f"cophy_feature_L{sweeps}"
-        return name + (f"_A{cfg.agent_lidar_max_x:g}" if self.builds_agent_lidar() else "")
-
-    def builds_agent_lidar(self) -> bool:
-        """Whether the features hold ``agent_lidar_feature`` (the agent detector's longer LiDAR window)."""
-        return self._config.use_lidar and self._config.agent_lidar_extended
+        sweeps = self._config.lidar_history_frames
+        return "cophy_feature" if sweeps == 1 else f"cophy_feature_L{sweeps}"
 
     def sensor_config(self):
         """The sensors these features read: the stitched cameras (current frame) and/or LiDAR (the last
@@ -69,8 +63,6 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
             features["camera_feature"] = self.camera_feature(agent_input.cameras[-1])
         if self._config.use_lidar:
             features["lidar_feature"] = self.lidar_sweeps(agent_input)
-        if self.builds_agent_lidar():
-            features["agent_lidar_feature"] = self.lidar_sweeps(agent_input, self._config.agent_lidar_max_x)
         return features
 
     # ------------------------------------------------------------------ status
@@ -119,11 +111,10 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
         return torch.from_numpy(np.ascontiguousarray(stitched.transpose(2, 0, 1))).float().div_(255.0)
 
     # ------------------------------------------------------------------ lidar
-    def lidar_sweeps(self, agent_input, max_x: Optional[float] = None) -> torch.Tensor:
+    def lidar_sweeps(self, agent_input) -> torch.Tensor:
         """The last ``lidar_history_frames`` sweeps as histograms in the current ego frame -> (F, 256, 256),
-        channel 0 the current sweep (rows up to ``max_x`` instead of ``lidar_max_x`` when given: (F, H', 256)).
-        An older sweep is moved by its frame's ego pose relative to the current one (NAVSIM's AgentInput poses
-        are already local; the relative pose is taken either way)."""
+        channel 0 the current sweep.  An older sweep is moved by its frame's ego pose relative to the current one
+        (NAVSIM's AgentInput poses are already local; the relative pose is taken either way)."""
         frames = self._config.lidar_history_frames
         if len(agent_input.lidars) < frames or len(agent_input.ego_statuses) < frames:
             raise ValueError(
@@ -131,18 +122,15 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
                 f"AgentInput has {len(agent_input.lidars)} and {len(agent_input.ego_statuses)}"
             )
         current = np.asarray(agent_input.ego_statuses[-1].ego_pose, dtype=np.float64)
-        channels = [self.lidar_feature(agent_input.lidars[-1], max_x=max_x)]
+        channels = [self.lidar_feature(agent_input.lidars[-1])]
         for back in range(1, frames):
             pose = np.asarray(agent_input.ego_statuses[-1 - back].ego_pose, dtype=np.float64)
-            channels.append(
-                self.lidar_feature(agent_input.lidars[-1 - back], global_to_local(pose, current), back, max_x)
-            )
+            channels.append(self.lidar_feature(agent_input.lidars[-1 - back], global_to_local(pose, current), back))
         return torch.cat(channels, dim=0)
 
-    def lidar_feature(self, lidar, pose=None, back: int = 0, max_x: Optional[float] = None) -> torch.Tensor:
+    def lidar_feature(self, lidar, pose=None, back: int = 0) -> torch.Tensor:
         """Histogram of points above the split height over x, y in +-32 m -> (1, 256, 256), rows = x, cols = y.
-        ``pose`` (x, y, heading): the sweep's ego frame in the current one (None: it is the current sweep);
-        ``max_x``: rows from ``lidar_min_x`` up to it instead of ``lidar_max_x`` (same pixel size)."""
+        ``pose`` (x, y, heading): the sweep's ego frame in the current one (None: it is the current sweep)."""
         cfg = self._config
         pc = None if lidar is None else lidar.lidar_pc
         frame = "the current frame" if back == 0 else f"the frame {back} back (lidar_history_frames)"
@@ -163,10 +151,8 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
             xyz = np.concatenate([points_local_to_global(xyz[:, :2], pose), xyz[:, 2:]], axis=1)
         xyz = xyz[xyz[:, 2] < cfg.lidar_max_height]
         above = xyz[xyz[:, 2] > cfg.lidar_split_height]
-        max_x = cfg.lidar_max_x if max_x is None else max_x
-        cols = cfg.lidar_hw[1]
-        rows = int(round((max_x - cfg.lidar_min_x) * cfg.lidar_pixels_per_meter))
-        xbins = np.linspace(cfg.lidar_min_x, max_x, rows + 1)
+        rows, cols = cfg.lidar_hw
+        xbins = np.linspace(cfg.lidar_min_x, cfg.lidar_max_x, rows + 1)
         ybins = np.linspace(cfg.lidar_min_y, cfg.lidar_max_y, cols + 1)
         hist = np.histogram2d(above[:, 0], above[:, 1], bins=(xbins, ybins))[0]
         hist = np.minimum(hist, cfg.lidar_hist_max_per_pixel) / cfg.lidar_hist_max_per_pixel

@@ -108,8 +108,7 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
         return out
 
     def _agent_states(self, boxes: np.ndarray, names: list) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest ``max_agents`` boxes inside the LiDAR range (ahead up to ``agent_lidar_max_x``, the agent
-        detector's window) as (A, 5), labels (A,), classes (A,)."""
+        """Nearest ``max_agents`` boxes inside the LiDAR range as (A, 5), labels (A,), classes (A,)."""
         cfg = self._config
         ids = cfg.bev_class_ids
         kind_of = {n: ids["static_object"] for n in cfg.static_object_names}
@@ -122,7 +121,7 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
             i
             for i, n in enumerate(names)
             if n in kind_of
-            and cfg.lidar_min_x <= boxes[i, 0] <= cfg.agent_lidar_max_x
+            and cfg.lidar_min_x <= boxes[i, 0] <= cfg.lidar_max_x
             and cfg.lidar_min_y <= boxes[i, 1] <= cfg.lidar_max_y
         ]
         keep.sort(key=lambda i: float(np.hypot(boxes[i, 0], boxes[i, 1])))

@@ -5,8 +5,7 @@ world model's imagined maps lack is where each agent will be (docs/results.md, "
 measured": with the agents' current boxes and constant velocities the collision AUROC over candidates is 0.98;
 frozen where they are now, 0.83).  This module gives that per scene, once for all N candidates:
 
-1. ``AgentDetector``: a CenterNet-style head on the LiDAR histogram (every sweep of ``lidar_feature``, or of
-   ``agent_lidar_feature``, the same sweeps further ahead, with ``agent_lidar_extra_x``):
+1. ``AgentDetector``: a CenterNet-style head on the LiDAR histogram (every sweep of ``lidar_feature``):
    per 1 m cell a centre heat map per obstacle class and the box (sub-cell offset, log length / width, the
    box axis as sin 2 theta / cos 2 theta, since a box's front and back look alike);
 2. ``match_velocity``: each detected box's motion over the last ``interval_length`` from the previous sweep
@@ -17,8 +16,7 @@ frozen where they are now, 0.83).  This module gives that per scene, once for al
    per obstacle class on the BEV map's grid, (B, K, C_obs, H, W).
 
 Grids: the LiDAR histogram has rows along x from ``lidar_min_x`` and columns along y from ``lidar_min_y``
-(``lidar_pixels_per_meter``), as many rows as its window ahead has; the detector's cells are
-``agent_detector_stride`` pixels of it.
+(``lidar_pixels_per_meter``); the detector's cells are ``agent_detector_stride`` pixels of it.
 """
 
 from __future__ import annotations
@@ -67,19 +65,6 @@ class AgentDetector(nn.Module):
     def forward(self, lidar: torch.Tensor) -> Dict[str, torch.Tensor]:
         x = self.body(lidar)
         return {"agent_heat": self.heat(x), "agent_reg": self.reg(x)}
-
-
-def detector_lidar(features: Dict[str, torch.Tensor], cfg: CoPhyConfig) -> torch.Tensor:
-    """The sweeps the detector reads (B, F, Hl, Wl): ``agent_lidar_feature`` when ``agent_lidar_extra_x`` widens
-    its window ahead, else ``lidar_feature``."""
-    if not cfg.agent_lidar_extended:
-        return features["lidar_feature"]
-    if "agent_lidar_feature" not in features:
-        raise ValueError(
-            f"agent_lidar_extra_x = {cfg.agent_lidar_extra_x} needs the features' agent_lidar_feature, which these "
-            "features lack: they were built (or cached) with another config; rebuild them with this one"
-        )
-    return features["agent_lidar_feature"]
 
 
 # ----------------------------------------------------------------------------- targets and loss
@@ -176,13 +161,10 @@ def box_frame_points(boxes: torch.Tensor, along: torch.Tensor, across: torch.Ten
 
 
 def sample_lidar(grid: torch.Tensor, points: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
-    """Bilinear values of a LiDAR-grid map (B, Hl, Wl) at ego-frame points (B, ..., 2) -> (B, ...); 0 outside.
-    The grid starts at (``lidar_min_x``, ``lidar_min_y``); its extent is its size in pixels."""
+    """Bilinear values of a LiDAR-grid map (B, Hl, Wl) at ego-frame points (B, ..., 2) -> (B, ...); 0 outside."""
     b, lead = grid.shape[0], points.shape[1:-1]
-    rows, cols = grid.shape[-2:]
-    ppm = cfg.lidar_pixels_per_meter
-    gx = (points[..., 1] - cfg.lidar_min_y) / (cols / ppm) * 2 - 1  # columns
-    gy = (points[..., 0] - cfg.lidar_min_x) / (rows / ppm) * 2 - 1  # rows
+    gx = (points[..., 1] - cfg.lidar_min_y) / (cfg.lidar_max_y - cfg.lidar_min_y) * 2 - 1  # columns
+    gy = (points[..., 0] - cfg.lidar_min_x) / (cfg.lidar_max_x - cfg.lidar_min_x) * 2 - 1  # rows
     sampled = F.grid_sample(grid[:, None], torch.stack([gx, gy], -1).reshape(b, 1, -1, 2), align_corners=False)
     return sampled.reshape(b, *lead)
 

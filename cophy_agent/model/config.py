@@ -240,9 +240,6 @@ class ForesightFields:
     agent_detector_channels: int = 32
     agent_detector_stride: int = 4  # LiDAR pixels per detector cell (1 m on the 0.25 m grid)
     agent_score_threshold: float = 0.3  # detections below it draw nothing in the forecast
-    # the detector's learning rate as a multiple of ``lr`` (its own parameter group, same schedule): a small CNN
-    # trained from scratch in the IL stage's few hundred steps, which at ``lr`` finds two thirds of the agents
-    agent_detector_lr_scale: float = 1.0
     agent_match_margin: float = 0.5  # m around a box where its points are looked for
     agent_match_reach: float = 8.0  # m along a box's axis between sweeps (16 m/s)
     agent_match_lateral: float = 0.5  # m across it
@@ -253,11 +250,6 @@ class ForesightFields:
     agent_match_gain: float = 0.05  # share of points a shift must explain beyond no shift
 
     def _check_foresight(self) -> None:
-        if self.agent_lidar_extended and not self.agent_forecast:
-            raise ValueError(
-                f"agent_lidar_extra_x ({self.agent_lidar_extra_x}) widens the agent detector's LiDAR window: it "
-                "needs agent_forecast: true (or agent_lidar_extra_x: 0)"
-            )
         if not self.agent_forecast:
             return
         if not self.use_lidar or self.lidar_history_frames < 2:
@@ -267,10 +259,10 @@ class ForesightFields:
                 f"lidar_history_frames={self.lidar_history_frames})"
             )
         stride = self.agent_detector_stride
-        if stride < 2 or stride & (stride - 1) or any(n % stride for n in self.agent_lidar_hw):
+        if stride < 2 or stride & (stride - 1) or any(n % stride for n in self.lidar_hw):
             raise ValueError(
-                f"agent_detector_stride must be a power of two >= 2 dividing the detector's LiDAR grid "
-                f"{self.agent_lidar_hw} (agent_lidar_extra_x), got {stride}"
+                f"agent_detector_stride must be a power of two >= 2 dividing the LiDAR grid {self.lidar_hw}, "
+                f"got {stride}"
             )
         if self.lidar_min_y != -self.lidar_max_y:
             raise ValueError(
@@ -279,7 +271,3 @@ class ForesightFields:
             )
         if not 0.0 <= self.agent_score_threshold < 1.0:
             raise ValueError(f"agent_score_threshold must be in [0, 1), got {self.agent_score_threshold}")
-        if not self.agent_detector_lr_scale > 0.0:
-            raise ValueError(
-                f"agent_detector_lr_scale must be > 0 (1: the lr of the rest), got {self.agent_detector_lr_scale}"
-            )

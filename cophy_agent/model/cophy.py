@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.model.agent_forecast import AgentDetector, agent_forecast, detector_lidar
+from cophy_agent.model.agent_forecast import AgentDetector, agent_forecast
 from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
 from cophy_agent.model.contracts import EncodedState, Plan, Selection
 from cophy_agent.model.decoder import SpatialDecoder
@@ -76,9 +76,9 @@ class CoPhyModel(nn.Module):
         skip = self.decoder.skip_features(features)  # None without decoder_lidar_skip
         out = {} if skip is None else {"bev_skip": skip}  # (B, c, H/4, W/4), the decoder's per-scene input
         if self.agent_detector is not None:  # the forecast is made on demand (``forecast``)
-            out["detector_lidar"] = detector_lidar(features, self.cfg)
+            out["lidar_feature"] = features["lidar_feature"]
             if not self.training:  # in training L_det runs the detector on augmented sweeps (losses.py)
-                out.update(self.agent_detector(out["detector_lidar"]))
+                out.update(self.agent_detector(features["lidar_feature"]))
         return {
             **out,
             "bev_tokens": bev,
@@ -203,7 +203,7 @@ class CoPhyModel(nn.Module):
         if self.agent_detector is None:
             return None
         if "agent_forecast" not in encoded:
-            lidar = encoded["detector_lidar"].float()
+            lidar = encoded["lidar_feature"].float()
             detected = {k: encoded[k] for k in ("agent_heat", "agent_reg") if k in encoded}
             detected = detected or self.agent_detector(lidar)
             encoded.update(agent_forecast(detected, lidar, self.cfg))
