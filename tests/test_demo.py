@@ -23,12 +23,14 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
     wm = results["cophy"]["world_model"]
     assert wm["scenes"] == 3 and set(wm["iou"]["selected"]) == {"vehicle", "pedestrian", "static_object", "road"}
     assert 0.0 <= wm["collision_boxes"]["gt_rate"] <= 1.0  # the collision score against the logged boxes too
+    assert wm["collision_logged_forecast"]["gt_rate"] == wm["collision"]["gt_rate"]  # the same labels, another score
     assert set(results["intent"]) == set(INTENT_COMMANDS)
     assert all(0.0 <= v["compliance_with"] <= 1.0 for v in results["intent"].values())
     report = open(os.path.join(out, "report.md")).read()
     assert "Raster driving score" in report and "Intent commands" in report and "rl_changed" in report
     assert "The world model's foresight" in report and "imagination.png" in report
     assert "imagined collision vs the logged boxes at every pose" in report
+    assert "the logged agents in place of the forecast" in report
     summary = read_json(os.path.join(out, "summary.json"))
     # the demo's shortlist of 16 is more than this small world's 8 prototypes: every candidate is rolled out
     assert summary["wm_candidates"] == 0 and "rolls out every candidate" in report

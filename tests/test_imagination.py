@@ -12,6 +12,7 @@ from cophy_agent.eval.imagination import (
     class_iou_counts,
     collision_scores,
     imagination_markdown,
+    logged_forecast,
     offroad_scores,
     within_scene_auroc,
     within_scene_spearman,
@@ -19,6 +20,7 @@ from cophy_agent.eval.imagination import (
 from cophy_agent.losses import world_model_targets
 from cophy_agent.rl.rewards import one_hot_maps
 
+from .conftest import make_scene
 from .test_rl import CFG, IDS, _road_map, _straight
 
 
@@ -122,3 +124,32 @@ def test_imagination_metrics_end_to_end_and_markdown(batch):
     assert "collision_boxes" not in out and "logged boxes" not in text  # no scenes given
     with pytest.raises(ValueError, match="reads each scene's logged boxes by token"):
         imagination_metrics(agent, dataset, candidates_per_scene=4, scene_loader=object())  # a list has no tokens
+
+
+def test_logged_forecast_moves_the_agents_in_the_lidar_window_at_their_logged_velocity():
+    poses = np.array([[5.0 * f, 0.0, 0.0] for f in range(14)])
+    boxes = [
+        np.array(
+            [
+                [10.0, 3.0, 0.8, 4.5, 2.0, 1.6, 0.0],
+                [20.0, -5.0, 0.4, 0.5, 0.5, 0.8, 0.0],
+                [40.0, 0.0, 0.9, 0.6, 0.6, 1.8, 0.0],
+            ]
+        )
+    ] * 14
+    names = [["vehicle", "traffic_cone", "pedestrian"]] * 14  # the pedestrian is beyond the 32 m LiDAR window
+    scene = make_scene(poses, boxes, names)
+    scene.frames[3].annotations.velocity_3d = np.array([[5.0, 0.0, 0.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    occ = logged_forecast([scene], CFG)  # (1, K, C_obs, H, W) at 2 s and 4 s
+    vehicle, static, pedestrian = (
+        CFG.reward_obstacle_classes.index(c) for c in ("vehicle", "static_object", "pedestrian")
+    )
+
+    def at(x, y):  # BEV pixel of an ego-frame point
+        return int(x / CFG.bev_pixel_size), int(y / CFG.bev_pixel_size + CFG.bev_pixel_width / 2)
+
+    assert occ.shape == (1, CFG.wm_steps, 3, CFG.bev_pixel_height, CFG.bev_pixel_width)
+    assert occ[0, 0, vehicle][at(20.0, 3.0)] == 1.0 and occ[0, 0, vehicle][at(10.0, 3.0)] == 0.0  # 10 m on at 2 s
+    assert occ[0, 1, vehicle][at(30.0, 3.0)] == 1.0  # 20 m on at 4 s
+    assert occ[0, :, static][:, at(20.0, -5.0)[0], at(20.0, -5.0)[1]].tolist() == [1.0, 1.0]  # the cone stays
+    assert occ[0, :, pedestrian].sum() == 0  # not in the LiDAR window now: not drawn, though it walks into view

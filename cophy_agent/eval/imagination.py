@@ -12,6 +12,10 @@ world model (the plan's own rollout) and their K imagined maps decoded.  Against
   and the mean of the within-scene AUROCs where a scene has both colliding and free candidates;
 * **imagined drivable score vs ground-truth DAC** likewise (lowest drivable probability under the shrunk
   footprint on the decoded current map);
+* with the scenes (``scene_loader``) and ``agent_forecast``, the collision AUROC once more with the **logged
+  agents in place of the forecast** (``logged_forecast``: the boxes of the agents inside the LiDAR window now,
+  moved at their logged velocity, drawn as the forecast draws its boxes): what a perfect detector and motion
+  estimate would give the same decoded maps, the ceiling of the forecast's part (docs/results.md);
 * **within-scene Spearman** of imagined vs ground-truth R_phy (selection and GRPO rank candidates inside a
   scene), averaged over scenes whose rewards are not constant.
 """
@@ -31,6 +35,7 @@ from cophy_agent.data.features import status_velocity
 from cophy_agent.eval.metrics import SceneGeometry
 from cophy_agent.eval.rewards_eval import scoring_config, to_device
 from cophy_agent.losses import world_model_targets
+from cophy_agent.model.agent_forecast import forecast_occupancy, with_occupancy
 from cophy_agent.model.cophy import gather_candidates
 from cophy_agent.rl.rewards import (
     bev_pixel_index,
@@ -108,15 +113,53 @@ def forecast_counts(encoded: Dict, targets: Dict, cfg, radius: float = 1.5) -> n
 
 
 # ----------------------------------------------------------------------------- the evaluation
-def box_collisions(traj: torch.Tensor, tokens: Sequence[str], scene_loader, cfg) -> np.ndarray:
-    """Whether each trajectory (B, k, T, 3) of the scenes ``tokens`` (B,) meets a logged box at any pose (the
-    open-loop collision rate's test, ``eval.metrics.SceneGeometry``) -> bool (B, k)."""
+def box_collisions(traj: torch.Tensor, scenes: Sequence, cfg) -> np.ndarray:
+    """Whether each trajectory (B, k, T, 3) of the ``scenes`` (B,) meets a logged box at any pose (the open-loop
+    collision rate's test, ``eval.metrics.SceneGeometry``) -> bool (B, k)."""
     poses = traj.detach().double().cpu().numpy()
     out = np.zeros(poses.shape[:2], dtype=bool)
-    for i, token in enumerate(tokens):
-        geo = SceneGeometry(scene_loader.get_scene_from_token(token), cfg)
+    for i, scene in enumerate(scenes):
+        geo = SceneGeometry(scene, cfg)
         out[i] = [geo.collides(p, cfg) for p in poses[i]]
     return out
+
+
+def logged_forecast(scenes: Sequence, cfg) -> torch.Tensor:
+    """The forecast occupancy (B, K, C_obs, H, W) that exact detections and motion would give: each scene's
+    logged agents of the obstacle classes whose centre lies inside the LiDAR window now (what the detector can
+    see), moved at their logged velocity (``Annotations.velocity_3d``, current ego frame) and drawn at score 1
+    by ``forecast_occupancy``."""
+    kind = {name: c for c, names in enumerate(_obstacle_names(cfg)) for name in names}
+    rows = []
+    for scene in scenes:
+        ann = scene.frames[scene.scene_metadata.num_history_frames - 1].annotations
+        boxes = np.asarray(ann.boxes, dtype=np.float64).reshape(-1, 7)
+        velocity = np.asarray(ann.velocity_3d, dtype=np.float64).reshape(-1, 3)[:, :2]
+        keep = [
+            i
+            for i, name in enumerate(ann.names)
+            if name in kind
+            and cfg.lidar_min_x <= boxes[i, 0] <= cfg.lidar_max_x
+            and cfg.lidar_min_y <= boxes[i, 1] <= cfg.lidar_max_y
+        ]
+        rows.append((boxes[keep][:, [0, 1, 6, 3, 4]], velocity[keep], [kind[ann.names[i]] for i in keep]))
+    m = max(1, max(len(r[2]) for r in rows))
+    boxes = torch.zeros(len(rows), m, 5)
+    velocity = torch.zeros(len(rows), m, 2)
+    classes = torch.zeros(len(rows), m, dtype=torch.long)
+    scores = torch.zeros(len(rows), m)
+    for b, (box, vel, cls) in enumerate(rows):
+        n = len(cls)
+        boxes[b, :n], velocity[b, :n] = torch.from_numpy(box).float(), torch.from_numpy(vel).float()
+        classes[b, :n], scores[b, :n] = torch.tensor(cls, dtype=torch.long), 1.0
+    return forecast_occupancy(boxes, scores, classes, velocity, cfg)
+
+
+def _obstacle_names(cfg) -> list:
+    """The annotation names of each obstacle class, in ``reward_obstacle_classes`` order."""
+    names = {"static_object": cfg.static_object_names, "vehicle": cfg.vehicle_names}
+    names["pedestrian"] = cfg.pedestrian_names
+    return [names[c] for c in cfg.reward_obstacle_classes]
 
 
 def scored_candidates(selected: torch.Tensor, n: int, k: int, gen: torch.Generator) -> torch.Tensor:
@@ -172,6 +215,8 @@ def summarize(arr: Dict[str, np.ndarray], counts: Dict[str, np.ndarray], hits: n
             "radius_m": 1.5,
         }
     boxes = {"collision_boxes": binary("coll_score", "coll_box")} if "coll_box" in arr else {}
+    if "coll_logged" in arr:
+        boxes["collision_logged_forecast"] = binary("coll_logged", "coll_gt")
     return {
         **({"forecast": forecast} if forecast else {}),
         **boxes,
@@ -216,6 +261,8 @@ def imagination_metrics(
                 "dataset with its tokens (data.dataset.cached_dataset), or no scene_loader"
             )
         rows["coll_box"] = []
+        if model.agent_detector is not None:
+            rows["coll_logged"] = []
         tokens = iter(dataset.tokens)  # the loader below keeps their order
     hits = np.zeros((cfg.wm_steps + 1, 4))  # agent_forecast: recall / precision counts now and at every t_k
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
@@ -228,8 +275,8 @@ def imagination_metrics(
         index = rolled.gather(1, slots)  # (B, k) candidates, at places ``slots`` of the rollout
         traj = gather_candidates(cands, index)  # (B, k, T, 3)
 
-        probs = model.decode_candidates(out["wm_states"], slots, out.get("bev_skip")).softmax(dim=3)
-        probs = model.with_forecast(out, probs)  # (B, k, K, C, H, W)
+        decoded = model.decode_candidates(out["wm_states"], slots, out.get("bev_skip")).softmax(dim=3)
+        probs = model.with_forecast(out, decoded)  # (B, k, K, C, H, W)
         if "agent_forecast" in out:
             hits += forecast_counts(out, targets, cfg)
         current = out["bev_semantic_map"].softmax(dim=1)  # (B, C, H, W)
@@ -245,7 +292,11 @@ def imagination_metrics(
         rows["phy_im"].append(imagined["phy"].cpu().numpy())
         rows["phy_gt"].append(gt["phy"].cpu().numpy())
         if scene_loader is not None:
-            rows["coll_box"].append(box_collisions(traj, [next(tokens) for _ in range(len(traj))], scene_loader, cfg))
+            scenes = [scene_loader.get_scene_from_token(next(tokens)) for _ in range(len(traj))]
+            rows["coll_box"].append(box_collisions(traj, scenes, cfg))
+            if "coll_logged" in rows:
+                logged = with_occupancy(decoded, logged_forecast(scenes, cfg).to(decoded.device), cfg)
+                rows["coll_logged"].append(collision_scores(traj, current, logged, cfg).cpu().numpy())
     return summarize({key: np.concatenate(v, axis=0) for key, v in rows.items()}, counts, hits, cfg)
 
 
@@ -264,6 +315,7 @@ def imagination_markdown(result: Dict) -> str:
     for key, label in (
         ("collision", "imagined collision vs GT NC = 0"),
         ("collision_boxes", "imagined collision vs the logged boxes at every pose"),
+        ("collision_logged_forecast", "the same with the logged agents in place of the forecast (its ceiling)"),
         ("offroad", "imagined off-road vs GT DAC = 0"),
     ):
         if key not in result:

@@ -239,6 +239,15 @@ def forecast_occupancy(
     return torch.from_numpy(out).to(boxes.device)
 
 
+def with_occupancy(probs: torch.Tensor, occupancy: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """Imagined probabilities (B, S, K, C, H, W) whose obstacle classes also hold ``occupancy`` (B, K, C_obs, H, W):
+    per class the larger of the two."""
+    ids = [cfg.bev_class_ids[name] for name in cfg.reward_obstacle_classes]
+    out = probs.clone()
+    out[:, :, :, ids] = torch.maximum(out[:, :, :, ids], occupancy[:, None].to(out.dtype))
+    return out
+
+
 def agent_forecast(out: Dict[str, torch.Tensor], lidar: torch.Tensor, cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:
     """Detector outputs and ``lidar_feature`` (B, F >= 2, Hl, Wl) -> the decoded boxes, their velocities and
     ``agent_forecast`` (B, K, C_obs, H, W)."""

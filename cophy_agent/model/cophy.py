@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.model.agent_forecast import AgentDetector, agent_forecast
+from cophy_agent.model.agent_forecast import AgentDetector, agent_forecast, with_occupancy
 from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
 from cophy_agent.model.contracts import EncodedState, Plan, Selection
 from cophy_agent.model.decoder import SpatialDecoder
@@ -215,12 +215,7 @@ class CoPhyModel(nn.Module):
         draws what the LiDAR shows now, the forecast where the detected agents go; docs/results.md measures
         each alone and both).  Unchanged without ``agent_forecast``."""
         forecast = self.forecast(encoded)
-        if forecast is None:
-            return probs
-        ids = [self.cfg.bev_class_ids[name] for name in self.cfg.reward_obstacle_classes]
-        probs = probs.clone()
-        probs[:, :, :, ids] = torch.maximum(probs[:, :, :, ids], forecast[:, None].to(probs.dtype))
-        return probs
+        return probs if forecast is None else with_occupancy(probs, forecast, self.cfg)
 
     def imagined_scores(self, encoded: Dict[str, torch.Tensor], plan: Dict, index: torch.Tensor):
         """The soft collision score on the imagined maps and the soft off-road score on the decoded current map
