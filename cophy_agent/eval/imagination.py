@@ -157,8 +157,11 @@ def logged_forecast(scenes: Sequence, cfg) -> torch.Tensor:
 
 def _obstacle_names(cfg) -> list:
     """The annotation names of each obstacle class, in ``reward_obstacle_classes`` order."""
-    names = {"static_object": cfg.static_object_names, "vehicle": cfg.vehicle_names}
-    names["pedestrian"] = cfg.pedestrian_names
+    names = {
+        "static_object": cfg.static_object_names,
+        "vehicle": cfg.vehicle_names,
+        "pedestrian": cfg.pedestrian_names,
+    }
     return [names[c] for c in cfg.reward_obstacle_classes]
 
 
