@@ -98,11 +98,7 @@ class BEVRasterizer:
         """Draw agent boxes (N, 7) NAVSIM layout (ego frame) into ``sem`` in place, by class; returns ``sem``."""
         cfg = self.config
         names = np.asarray(list(names))
-        for label, kinds in (
-            ("static_object", cfg.static_object_names),
-            ("vehicle", cfg.vehicle_names),
-            ("pedestrian", cfg.pedestrian_names),
-        ):
+        for label, kinds in cfg.agent_class_names.items():
             keep = np.isin(names, kinds) if len(names) else np.zeros(0, bool)
             if np.any(keep):
                 sel = boxes[keep]

@@ -119,6 +119,15 @@ class BEVFields:
     def bev_class_ids(self) -> Dict[str, int]:
         return {name: i for i, name in enumerate(self.bev_class_names)}
 
+    @property
+    def agent_class_names(self) -> Dict[str, Tuple[str, ...]]:
+        """The annotation names each agent class of the BEV maps draws (static object, vehicle, pedestrian)."""
+        return {
+            "static_object": self.static_object_names,
+            "vehicle": self.vehicle_names,
+            "pedestrian": self.pedestrian_names,
+        }
+
 
 @dataclass
 class VocabularyFields:

@@ -111,9 +111,7 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
         """Nearest ``max_agents`` boxes inside the LiDAR range as (A, 5), labels (A,), classes (A,)."""
         cfg = self._config
         ids = cfg.bev_class_ids
-        kind_of = {n: ids["static_object"] for n in cfg.static_object_names}
-        kind_of.update({n: ids["vehicle"] for n in cfg.vehicle_names})
-        kind_of.update({n: ids["pedestrian"] for n in cfg.pedestrian_names})
+        kind_of = {n: ids[label] for label, kinds in cfg.agent_class_names.items() for n in kinds}
         states = np.zeros((cfg.max_agents, 5), dtype=np.float32)
         labels = np.zeros(cfg.max_agents, dtype=bool)
         classes = np.zeros(cfg.max_agents, dtype=np.int64)

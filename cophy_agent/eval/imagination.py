@@ -129,7 +129,8 @@ def logged_forecast(scenes: Sequence, cfg) -> torch.Tensor:
     logged agents of the obstacle classes whose centre lies inside the LiDAR window now (what the detector can
     see), moved at their logged velocity (``Annotations.velocity_3d``, current ego frame) and drawn at score 1
     by ``forecast_occupancy``."""
-    kind = {name: c for c, names in enumerate(_obstacle_names(cfg)) for name in names}
+    names_of = cfg.agent_class_names
+    kind = {name: c for c, label in enumerate(cfg.reward_obstacle_classes) for name in names_of[label]}
     rows = []
     for scene in scenes:
         ann = scene.frames[scene.scene_metadata.num_history_frames - 1].annotations
@@ -153,16 +154,6 @@ def logged_forecast(scenes: Sequence, cfg) -> torch.Tensor:
         boxes[b, :n], velocity[b, :n] = torch.from_numpy(box).float(), torch.from_numpy(vel).float()
         classes[b, :n], scores[b, :n] = torch.tensor(cls, dtype=torch.long), 1.0
     return forecast_occupancy(boxes, scores, classes, velocity, cfg)
-
-
-def _obstacle_names(cfg) -> list:
-    """The annotation names of each obstacle class, in ``reward_obstacle_classes`` order."""
-    names = {
-        "static_object": cfg.static_object_names,
-        "vehicle": cfg.vehicle_names,
-        "pedestrian": cfg.pedestrian_names,
-    }
-    return [names[c] for c in cfg.reward_obstacle_classes]
 
 
 def scored_candidates(selected: torch.Tensor, n: int, k: int, gen: torch.Generator) -> torch.Tensor:
