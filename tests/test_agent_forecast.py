@@ -88,6 +88,22 @@ def test_motion_is_the_shift_that_explains_the_previous_sweep(fcfg):
     assert torch.allclose(v[0, 2], torch.zeros(2))  # no points: stands still
 
 
+def test_a_trucks_rear_face_beyond_a_cars_half_length_is_matched(fcfg):
+    """A 9 m truck's rear face lies 4.5 m behind its centre: the match window grows with the largest box (a fixed
+    7 m window held none of its points and called it standing)."""
+    lidar = torch.zeros(1, 2, 256, 256)
+    face(lidar, 0, 25.5, -1.0, 1.0, fcfg)  # the rear face now, 4.5 m behind the centre at 30 m
+    face(lidar, 1, 19.5, -1.0, 1.0, fcfg)  # half a second ago, 6 m behind: 12 m/s forward
+    v = match_velocity(lidar[:, 0], lidar[:, 1], torch.tensor([[[30.0, 0.0, 0.0, 9.0, 2.4]]]), fcfg)
+    assert torch.allclose(v[0, 0], torch.tensor([12.0, 0.0]), atol=1e-4)
+    # a car in the same batch is matched as before, its points masked to its own box
+    face(lidar, 0, 7.75, -1.0, 1.0, fcfg)
+    face(lidar, 1, 6.75, -1.0, 1.0, fcfg)
+    both = torch.tensor([[[30.0, 0.0, 0.0, 9.0, 2.4], [10.0, 0.0, 0.0, 4.5, 2.0]]])
+    v = match_velocity(lidar[:, 0], lidar[:, 1], both, fcfg)
+    assert torch.allclose(v[0], torch.tensor([[12.0, 0.0], [2.0, 0.0]]), atol=1e-4)
+
+
 def test_a_small_box_moves_across_its_axis_too(fcfg):
     """A pedestrian crossing: its box's axis says little, so a box under 2 m is searched both ways."""
     lidar = torch.zeros(1, 2, 256, 256)

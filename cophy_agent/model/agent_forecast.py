@@ -174,17 +174,21 @@ def match_velocity(current: torch.Tensor, previous: torch.Tensor, boxes: torch.T
     (B, Hl, Wl), the previous one already in the current ego frame, ``interval_length`` apart.
 
     In each box's frame, on a grid of ``agent_match_step``: the box's current points (the box grown by
-    ``agent_match_margin``; a fixed 7 x 3.5 m window, masked to the box) and the previous sweep (dilated by a
-    pixel) around it.  Their cross-correlation (one grouped convolution) gives, for every shift d up to
-    ``agent_match_reach`` along the axis and ``agent_match_lateral`` across it (boxes under 2 m long:
-    ``agent_match_small`` both ways), the share of the current points that the previous sweep has at p - d.  The
-    best shift wins if its share beats no shift's by ``agent_match_gain`` and the box has
+    ``agent_match_margin``; a window as large as the batch's largest grown box, masked to each box) and the
+    previous sweep (dilated by a pixel) around it.  Their cross-correlation (one grouped convolution) gives, for
+    every shift d up to ``agent_match_reach`` along the axis and ``agent_match_lateral`` across it (boxes under
+    2 m long: ``agent_match_small`` both ways), the share of the current points that the previous sweep has at
+    p - d.  The best shift wins if its share beats no shift's by ``agent_match_gain`` and the box has
     ``agent_match_min_points`` of points, else the box stands still."""
     b, m = boxes.shape[:2]
     step = cfg.agent_match_step
     ra = int(round(cfg.agent_match_reach / step))  # shifts along: -ra .. ra steps
     rl = int(round(max(cfg.agent_match_lateral, cfg.agent_match_small) / step))  # across: -rl .. rl
-    hu, hv = int(round(3.5 / step)), int(round(1.75 / step))  # the window: 7 x 3.5 m
+    # the window: the batch's largest box grown by the margin (at least 7 x 3.5 m, at most 20 x 5 m), so that a
+    # truck's faces 4-5 m from its centre are in it
+    half_u = float((boxes[..., 3].amax() / 2 + cfg.agent_match_margin).clamp(3.5, 10.0)) if m else 3.5
+    half_v = float((boxes[..., 4].amax() / 2 + cfg.agent_match_margin).clamp(1.75, 2.5)) if m else 1.75
+    hu, hv = int(math.ceil(half_u / step - 1e-6)), int(math.ceil(half_v / step - 1e-6))
     cells = lambda n: torch.arange(-n, n + 1, device=boxes.device, dtype=boxes.dtype) * step  # noqa: E731
     u, v = cells(hu), cells(hv)  # (U,), (V,)
     now = sample_lidar(current, box_frame_points(boxes, u, v), cfg)  # (B, M, U, V)
