@@ -102,6 +102,10 @@ def test_a_trucks_rear_face_beyond_a_cars_half_length_is_matched(fcfg):
     both = torch.tensor([[[30.0, 0.0, 0.0, 9.0, 2.4], [10.0, 0.0, 0.0, 4.5, 2.0]]])
     v = match_velocity(lidar[:, 0], lidar[:, 1], both, fcfg)
     assert torch.allclose(v[0], torch.tensor([[12.0, 0.0], [2.0, 0.0]]), atol=1e-4)
+    # only the kept boxes are matched (the forecast draws no other), each as it is matched among all
+    two = torch.cat([lidar, lidar.flip(-1)])  # a second scene: the same returns mirrored, the car at y = 0 too
+    v = match_velocity(two[:, 0], two[:, 1], both.expand(2, -1, -1), fcfg, torch.tensor([[True, False], [False, True]]))
+    assert torch.allclose(v, torch.tensor([[[12.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [2.0, 0.0]]]), atol=1e-4)
 
 
 def test_a_small_box_moves_across_its_axis_too(fcfg):

@@ -22,7 +22,7 @@ Grids: the LiDAR histogram has rows along x from ``lidar_min_x`` and columns alo
 from __future__ import annotations
 
 import math
-from typing import Dict
+from typing import Dict, Optional
 
 import numpy as np
 import torch
@@ -169,9 +169,17 @@ def sample_lidar(grid: torch.Tensor, points: torch.Tensor, cfg: CoPhyConfig) -> 
     return sampled.reshape(b, *lead)
 
 
-def match_velocity(current: torch.Tensor, previous: torch.Tensor, boxes: torch.Tensor, cfg: CoPhyConfig):
+def match_velocity(
+    current: torch.Tensor,
+    previous: torch.Tensor,
+    boxes: torch.Tensor,
+    cfg: CoPhyConfig,
+    keep: Optional[torch.Tensor] = None,
+):
     """Each box's velocity (B, M, 2) (m/s, current ego frame) from the current and previous LiDAR histograms
-    (B, Hl, Wl), the previous one already in the current ego frame, ``interval_length`` apart.
+    (B, Hl, Wl), the previous one already in the current ego frame, ``interval_length`` apart.  With ``keep``
+    (B, M) bool only those boxes are matched (the rest get 0: the forecast draws none of them), each with its
+    scene's sweeps, and the window is sized by them alone.
 
     In each box's frame, on a grid of ``agent_match_step``: the box's current points (the box grown by
     ``agent_match_margin``; a window as large as the batch's largest grown box, masked to each box) and the
@@ -180,6 +188,12 @@ def match_velocity(current: torch.Tensor, previous: torch.Tensor, boxes: torch.T
     2 m long: ``agent_match_small`` both ways), the share of the current points that the previous sweep has at
     p - d.  The best shift wins if its share beats no shift's by ``agent_match_gain`` and the box has
     ``agent_match_min_points`` of points, else the box stands still."""
+    if keep is not None:
+        out = torch.zeros(*boxes.shape[:2], 2, dtype=boxes.dtype, device=boxes.device)
+        scene, slot = keep.nonzero(as_tuple=True)  # (n,) each
+        if len(scene):
+            out[scene, slot] = match_velocity(current[scene], previous[scene], boxes[scene, slot][:, None], cfg)[:, 0]
+        return out
     b, m = boxes.shape[:2]
     step = cfg.agent_match_step
     ra = int(round(cfg.agent_match_reach / step))  # shifts along: -ra .. ra steps
@@ -256,7 +270,8 @@ def agent_forecast(out: Dict[str, torch.Tensor], lidar: torch.Tensor, cfg: CoPhy
     """Detector outputs and ``lidar_feature`` (B, F >= 2, Hl, Wl) -> the decoded boxes, their velocities and
     ``agent_forecast`` (B, K, C_obs, H, W)."""
     boxes = decode_boxes(out, cfg)
-    velocity = match_velocity(lidar[:, 0], lidar[:, 1], boxes["agent_boxes"], cfg)
+    keep = boxes["agent_scores"] >= cfg.agent_score_threshold  # (B, M): the boxes the forecast draws
+    velocity = match_velocity(lidar[:, 0], lidar[:, 1], boxes["agent_boxes"], cfg, keep)
     occupancy = forecast_occupancy(
         boxes["agent_boxes"], boxes["agent_scores"], boxes["agent_class_index"], velocity, cfg
     )
