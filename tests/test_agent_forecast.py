@@ -108,6 +108,25 @@ def test_a_trucks_rear_face_beyond_a_cars_half_length_is_matched(fcfg):
     assert torch.allclose(v, torch.tensor([[[12.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [2.0, 0.0]]]), atol=1e-4)
 
 
+def test_matching_the_kept_boxes_alone_gives_each_the_velocity_of_matching_them_all(fcfg):
+    """``keep``: the kept boxes in two batches (cars, and boxes over 6 m), padded per scene; each gets the velocity
+    it gets among every box, the others 0."""
+    g = torch.Generator().manual_seed(3)
+    lidar = (torch.rand(3, 2, 256, 256, generator=g) > 0.9).float()
+    boxes = torch.zeros(3, 12, 5)
+    boxes[..., 0] = torch.rand(3, 12, generator=g) * 50 - 25
+    boxes[..., 1] = torch.rand(3, 12, generator=g) * 50 - 25
+    boxes[..., 2] = torch.rand(3, 12, generator=g) * 6.0
+    boxes[..., 3] = torch.tensor([4.5, 9.0, 0.7])[torch.randint(0, 3, (3, 12), generator=g)]
+    boxes[..., 4] = 2.0
+    keep = torch.rand(3, 12, generator=g) > 0.5
+    keep[2] = False  # a scene with no kept box
+    every = match_velocity(lidar[:, 0], lidar[:, 1], boxes, fcfg)
+    kept = match_velocity(lidar[:, 0], lidar[:, 1], boxes, fcfg, keep)
+    assert every[keep].abs().sum() > 0  # the random returns move some boxes
+    assert torch.allclose(kept[keep], every[keep], atol=1e-4) and not kept[~keep].any()
+
+
 def test_a_small_box_moves_across_its_axis_too(fcfg):
     """A pedestrian crossing: its box's axis says little, so a box under 2 m is searched both ways."""
     lidar = torch.zeros(1, 2, 256, 256)

@@ -179,7 +179,7 @@ def match_velocity(
     """Each box's velocity (B, M, 2) (m/s, current ego frame) from the current and previous LiDAR histograms
     (B, Hl, Wl), the previous one already in the current ego frame, ``interval_length`` apart.  With ``keep``
     (B, M) bool only those boxes are matched (the rest get 0: the forecast draws none of them), each with its
-    scene's sweeps, and the window is sized by them alone.
+    scene's sweeps, the boxes longer than 6 m in a batch of their own (the window is sized by the largest box).
 
     In each box's frame, on a grid of ``agent_match_step``: the box's current points (the box grown by
     ``agent_match_margin``; a window as large as the batch's largest grown box, masked to each box) and the
@@ -188,11 +188,21 @@ def match_velocity(
     2 m long: ``agent_match_small`` both ways), the share of the current points that the previous sweep has at
     p - d.  The best shift wins if its share beats no shift's by ``agent_match_gain`` and the box has
     ``agent_match_min_points`` of points, else the box stands still."""
-    if keep is not None:
+    if keep is not None:  # the kept boxes, those longer than a car's window apart (the window costs its area)
         out = torch.zeros(*boxes.shape[:2], 2, dtype=boxes.dtype, device=boxes.device)
-        scene, slot = keep.nonzero(as_tuple=True)  # (n,) each
-        if len(scene):
-            out[scene, slot] = match_velocity(current[scene], previous[scene], boxes[scene, slot][:, None], cfg)[:, 0]
+        long = boxes[..., 3] / 2 + cfg.agent_match_margin > 3.5
+        for group in (keep & ~long, keep & long):
+            count = int(group.sum(1).max()) if group.numel() else 0
+            if count == 0:
+                continue
+            # each scene's boxes of the group first (B, m'), the scenes with fewer padded by a 10 cm box
+            order = torch.sort(group.to(torch.int8), dim=1, descending=True, stable=True).indices[:, :count]
+            real = group.gather(1, order)[..., None]  # (B, m', 1)
+            picked = boxes.gather(1, order[..., None].expand(-1, -1, boxes.shape[-1]))  # (B, m', 5)
+            picked = torch.where(real, picked, picked.new_tensor([0.0, 0.0, 0.0, 0.1, 0.1]))
+            slots = order[..., None].expand(-1, -1, 2)
+            velocity = match_velocity(current, previous, picked, cfg)  # (B, m', 2)
+            out.scatter_(1, slots, torch.where(real, velocity, out.gather(1, slots)))
         return out
     b, m = boxes.shape[:2]
     step = cfg.agent_match_step
