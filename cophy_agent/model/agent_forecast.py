@@ -277,7 +277,8 @@ def with_occupancy(probs: torch.Tensor, occupancy: torch.Tensor, cfg: CoPhyConfi
 
 
 def agent_forecast(out: Dict[str, torch.Tensor], lidar: torch.Tensor, cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:
-    """Detector outputs and ``lidar_feature`` (B, F >= 2, Hl, Wl) -> the decoded boxes, their velocities and
+    """Detector outputs and ``lidar_feature`` (B, F >= 2, Hl, Wl) -> the decoded boxes, their velocities (B, M, 2;
+    matched for the boxes of score >= ``agent_score_threshold``, which the forecast draws, 0 for the rest) and
     ``agent_forecast`` (B, K, C_obs, H, W)."""
     boxes = decode_boxes(out, cfg)
     keep = boxes["agent_scores"] >= cfg.agent_score_threshold  # (B, M): the boxes the forecast draws
