@@ -33,6 +33,7 @@ from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
 
 REG_CHANNELS = 6  # offset row / col (cells), log length, log width, sin 2 theta, cos 2 theta
+MATCH_WINDOW_HALF = (3.5, 1.75)  # m: match_velocity's least window (a car's, 7 x 3.5 m), half along / across
 
 
 def _conv(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
@@ -190,7 +191,7 @@ def match_velocity(
     ``agent_match_min_points`` of points, else the box stands still."""
     if keep is not None:  # the kept boxes, those longer than a car's window apart (the window costs its area)
         out = torch.zeros(*boxes.shape[:2], 2, dtype=boxes.dtype, device=boxes.device)
-        long = boxes[..., 3] / 2 + cfg.agent_match_margin > 3.5
+        long = boxes[..., 3] / 2 + cfg.agent_match_margin > MATCH_WINDOW_HALF[0]
         for group in (keep & ~long, keep & long):
             count = int(group.sum(1).max()) if group.numel() else 0
             if count == 0:
@@ -200,9 +201,8 @@ def match_velocity(
             real = group.gather(1, order)[..., None]  # (B, m', 1)
             picked = boxes.gather(1, order[..., None].expand(-1, -1, boxes.shape[-1]))  # (B, m', 5)
             picked = torch.where(real, picked, picked.new_tensor([0.0, 0.0, 0.0, 0.1, 0.1]))
-            slots = order[..., None].expand(-1, -1, 2)
             velocity = match_velocity(current, previous, picked, cfg)  # (B, m', 2)
-            out.scatter_(1, slots, torch.where(real, velocity, out.gather(1, slots)))
+            out[group] = velocity[real[..., 0]]  # both in scene-then-slot order (the sort is stable)
         return out
     b, m = boxes.shape[:2]
     step = cfg.agent_match_step
@@ -210,8 +210,9 @@ def match_velocity(
     rl = int(round(max(cfg.agent_match_lateral, cfg.agent_match_small) / step))  # across: -rl .. rl
     # the window: the batch's largest box grown by the margin (at least 7 x 3.5 m, at most 20 x 5 m), so that a
     # truck's faces 4-5 m from its centre are in it
-    half_u = float((boxes[..., 3].amax() / 2 + cfg.agent_match_margin).clamp(3.5, 10.0)) if m else 3.5
-    half_v = float((boxes[..., 4].amax() / 2 + cfg.agent_match_margin).clamp(1.75, 2.5)) if m else 1.75
+    least_u, least_v = MATCH_WINDOW_HALF
+    half_u = float((boxes[..., 3].amax() / 2 + cfg.agent_match_margin).clamp(least_u, 10.0)) if m else least_u
+    half_v = float((boxes[..., 4].amax() / 2 + cfg.agent_match_margin).clamp(least_v, 2.5)) if m else least_v
     hu, hv = int(math.ceil(half_u / step - 1e-6)), int(math.ceil(half_v / step - 1e-6))
     cells = lambda n: torch.arange(-n, n + 1, device=boxes.device, dtype=boxes.dtype) * step  # noqa: E731
     u, v = cells(hu), cells(hv)  # (U,), (V,)
