@@ -60,6 +60,7 @@ RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "rl_soft_hazards": (False, "soft R_NC / R_DAC in the RL group won on one seed of three (docs/results.md)"),
     "agent_lidar_extra_x": (0.0, "the detector's window to 64 m changed no choice on three seeds (docs/results.md)"),
     "agent_detector_lr_scale": (1.0, "the detector's own lr changed no choice, AUROC -0.007 (docs/results.md)"),
+    "collision_pooling": ("max", "noisy-OR over the poses: better ranking, worse driving on 1 seed (docs/results.md)"),
 }
 
 
