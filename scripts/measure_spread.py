@@ -110,6 +110,12 @@ def seed_spread(rows: Dict[Tuple[str, str], Dict[str, float]], label: str = "bas
     }
 
 
+def _table(first: str, rows: List[str]) -> List[str]:
+    """A markdown table: ``first`` column's header, then one column a compared figure."""
+    head = f"| {first} | " + " | ".join(label for _, label in FIGURES) + " |"
+    return ["", head, "|---|" + "---|" * len(FIGURES), *rows]
+
+
 def markdown(rows: Dict[Tuple[str, str], Dict[str, float]], epochs: Dict[Tuple[str, str], str]) -> str:
     """Each run's figures, the paired differences to the base, and the base's spread over training seeds."""
     lines = [
@@ -120,22 +126,23 @@ def markdown(rows: Dict[Tuple[str, str], Dict[str, float]], epochs: Dict[Tuple[s
         fig = rows[(run, label)]
         cells = " | ".join(f"{fig[key]:.3f}" for key, _ in FIGURES)
         lines.append(f"| {run} | {label} | {cells} | {epochs.get((run, label), '')} |")
-    deltas = paired_deltas(rows)
+    deltas = [
+        f"| {label} | "
+        + " | ".join(
+            f"{d['mean']:+.3f} +- {d['std']:.3f} ({d['up']} up / {d['same']} same / {d['down']} down)"
+            for d in (per[key] for key, _ in FIGURES)
+        )
+        + " |"
+        for label, per in paired_deltas(rows).items()
+    ]
     if deltas:
-        lines += ["", "| settings - base (paired) | " + " | ".join(label for _, label in FIGURES) + " |"]
-        lines.append("|---|" + "---|" * len(FIGURES))
-        for label, per in deltas.items():
-            cells = " | ".join(
-                f"{d['mean']:+.3f} +- {d['std']:.3f} ({d['up']} up / {d['same']} same / {d['down']} down)"
-                for d in (per[key] for key, _ in FIGURES)
-            )
-            lines.append(f"| {label} | {cells} |")
-    spread = seed_spread(rows)
+        lines += _table("settings - base (paired)", deltas)
+    spread = [
+        f"| world {world[1:]} | " + " | ".join(f"{per[key]:.3f}" for key, _ in FIGURES) + " |"
+        for world, per in seed_spread(rows).items()
+    ]
     if spread:
-        lines += ["", "| base: range over training seeds | " + " | ".join(label for _, label in FIGURES) + " |"]
-        lines.append("|---|" + "---|" * len(FIGURES))
-        for world, per in spread.items():
-            lines.append(f"| world {world[1:]} | " + " | ".join(f"{per[key]:.3f}" for key, _ in FIGURES) + " |")
+        lines += _table("base: range over training seeds", spread)
     return "\n".join(lines)
 
 
