@@ -9,7 +9,7 @@ figures and the paired differences to the base (mean, std, and in how many runs 
 
     python scripts/measure_spread.py OUT --worlds 0 1 2 --train-seeds 0 1 2 \\
         --base wm_candidates=16 wm_explore=8 \\
-        --variant wide agent_score_threshold=0.2 \\
+        --variant low_threshold agent_score_threshold=0.2 \\
         --eval-variant strict safety_collision_threshold=0.3
 
 Layout: OUT/worlds/w{S} (``cophy synth``: 500 scenes, 0.8 / 0.1 / 0.1, 270 x 480 cameras unless told),
@@ -28,7 +28,10 @@ import subprocess
 import sys
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from cophy_agent.io_utils import atomic_write_text, read_json
+
 HERE = os.path.dirname(os.path.abspath(__file__))
+RERUN = "delete it to measure that run again"
 
 # (key, column label) of the compared figures
 FIGURES: Tuple[Tuple[str, str], ...] = (
@@ -206,18 +209,17 @@ def main(argv=None) -> int:
             _run(synth, world + ".log")
         for t in args.train_seeds:
             run_id = f"w{w}t{t}"
+            common = ["--seed", str(t), "--epochs", str(args.epochs), "--threads", str(args.threads)]
+            common += [] if args.intent else ["--no-intent"]
             for name, settings in variants.items():
                 run = os.path.join(args.out, "runs", name, run_id)
-                common = ["--seed", str(t), "--epochs", str(args.epochs), "--threads", str(args.threads)]
-                common += [] if args.intent else ["--no-intent"]
                 trained = os.path.join(run, "result.json")
                 if not args.report_only and not os.path.exists(trained):
                     os.makedirs(os.path.dirname(run), exist_ok=True)
                     _run(measure + [world, run] + common + ["--set", *args.base, *settings], run + ".log")
                 if not os.path.exists(trained):
                     continue
-                with open(trained) as handle:
-                    result = json.load(handle)
+                result = read_json(trained, RERUN)
                 rows[(run_id, name)] = figures(result)
                 epochs[(run_id, name)] = f"{result['epochs']} / {result['max_epochs']}"
                 for ev, extra in evals.items():
@@ -226,8 +228,7 @@ def main(argv=None) -> int:
                         cmd = measure + [world, run] + common + ["--eval-only", "--out", os.path.basename(path)]
                         _run(cmd + ["--set", *args.base, *settings, *extra], run + f".{ev}.log")
                     if os.path.exists(path):
-                        with open(path) as handle:
-                            rows[(run_id, f"{name}+{ev}")] = figures(json.load(handle))
+                        rows[(run_id, f"{name}+{ev}")] = figures(read_json(path, RERUN))
                         epochs[(run_id, f"{name}+{ev}")] = epochs[(run_id, name)]
     if not rows:
         print(f"no finished runs under {args.out}", file=sys.stderr)
@@ -241,8 +242,6 @@ def main(argv=None) -> int:
         "training_seed_range": seed_spread(rows),
     }
     if not args.report_only:
-        from cophy_agent.io_utils import atomic_write_text
-
         atomic_write_text(os.path.join(args.out, "spread.json"), json.dumps(summary, indent=2))
     print(markdown(rows, epochs))
     return 0
