@@ -7,6 +7,8 @@ worlds (``cophy synth --out W --scenes 500 --seed S --split-fractions 0.8,0.1,0.
     python scripts/measure_foresight.py W RUN                              # the tiny preset
     python scripts/measure_foresight.py W RUN --set agent_forecast=false   # its control
 
+``--agent transfuser_style`` (or ``ego_status_mlp``) trains and measures that baseline instead, as `cophy demo` does
+with the same config and seed (its open-loop metrics and proxy scores; it has no world model to measure).
 ``--set`` takes YAML values as ``cophy train --set`` does; ``--eval-only`` measures RUN's finished checkpoint
 again (e.g. after a change of the evaluation; ``--set`` then changes inference settings of the trained model, such
 as ``command_min_gap=5``, and ``--out`` names another result file).  Writes RUN/result.json and prints a summary.
@@ -40,6 +42,9 @@ def main(argv=None) -> int:
     )
     p.add_argument("world", help="a dataset folder written by `cophy synth --out`")
     p.add_argument("run", help="the run folder (checkpoints, result.json)")
+    p.add_argument(
+        "--agent", default="cophy", choices=["cophy", "transfuser_style", "ego_status_mlp"], help="planner to train"
+    )
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="CoPhyConfig overrides of the tiny preset")
     p.add_argument("--epochs", type=int, default=8, help="IL epochs")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -61,9 +66,11 @@ def main(argv=None) -> int:
             agent.model.cfg = agent._config
         info = {"epochs": None, "train_seconds": None}
     else:
-        info = train_planner("cophy", data, cfg, args.run, prepared, seed=args.seed, progress=False)
+        info = train_planner(args.agent, data, cfg, args.run, prepared, seed=args.seed, progress=False)
         agent = info["agent"]
     metrics = evaluate_agent(agent, data, "test", prepared["cache_dir"])
+    if args.agent != "cophy":
+        return _baseline_result(args, cfg, info, metrics)
     test_set = cached_dataset(agent, prepared["cache_dir"], data.tokens("test"), in_memory=True)
     result = {
         "epochs": info.get("epochs"),
@@ -92,6 +99,25 @@ def main(argv=None) -> int:
             f"{command}: collisions {row['collision_with']:.2f} (none {row['collision_without']:.2f}), "
             f"compliance {row['compliance_with']:.2f} (none {row['compliance_without']:.2f})"
         )
+    return 0
+
+
+def _baseline_result(args, cfg: CoPhyConfig, info, metrics) -> int:
+    """A baseline's result file (RUN/result.json: epochs, metrics, settings) and its summary line."""
+    result = {
+        "agent": args.agent,
+        "epochs": info.get("epochs"),
+        "max_epochs": cfg.max_epochs,
+        "train_seconds": info.get("train_seconds"),
+        "metrics": metrics,
+        "settings": parse_overrides(args.set),
+    }
+    atomic_write_text(os.path.join(args.run, args.out), json.dumps(result, indent=1, default=str))
+    print(f"{args.agent}: epochs {result['epochs']} of {cfg.max_epochs}, {result['train_seconds']} s of training")
+    print(
+        f"collision {metrics['collision']:.3f}, off-road {metrics['off_road']:.3f}, "
+        f"proxy PDMS / EPDMS {metrics['proxy']['pdms']:.3f} / {metrics['proxy']['epdms']:.3f}"
+    )
     return 0
 
 

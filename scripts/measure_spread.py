@@ -10,8 +10,12 @@ figures and the paired differences to the base (mean, std, and in how many runs 
     python scripts/measure_spread.py OUT --worlds 0 1 2 --train-seeds 0 1 2 \\
         --base wm_candidates=16 wm_explore=8 \\
         --variant low_threshold agent_score_threshold=0.2 \\
-        --eval-variant strict safety_collision_threshold=0.3
+        --eval-variant strict safety_collision_threshold=0.3 \\
+        --planners transfuser_style ego_status_mlp
 
+``--planners`` trains those baselines on every (world seed, training seed) as `cophy demo` does (the same config
+and seed; ``measure_foresight.py --agent``), so that a planner comparison is paired run by run too (their world-model
+figures are blank: they have none).
 Layout: OUT/worlds/w{S} (``cophy synth``: 500 scenes, 0.8 / 0.1 / 0.1, 270 x 480 cameras unless told),
 OUT/runs/{base|VARIANT}/w{S}t{T}/result.json and result_{EVAL}.json, OUT/spread.json (every figure).  The job
 resumes: a run whose result file exists is not run again, so a stopped sweep goes on where it stopped, and
@@ -22,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -32,6 +37,7 @@ from cophy_agent.io_utils import atomic_write_text, read_json
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RERUN = "delete it to measure that run again"
+BASELINES = ("transfuser_style", "ego_status_mlp")
 
 # (key, column label) of the compared figures
 FIGURES: Tuple[Tuple[str, str], ...] = (
@@ -46,17 +52,23 @@ FIGURES: Tuple[Tuple[str, str], ...] = (
 
 
 def figures(result: Dict) -> Dict[str, float]:
-    """The compared figures of one ``measure_foresight.py`` result file."""
-    wm, m = result["world_model"], result["metrics"]
+    """The compared figures of one ``measure_foresight.py`` result file (NaN for the world model's of a baseline,
+    which has none)."""
+    m, nan = result["metrics"], float("nan")
+    wm = result.get("world_model")
     return {
-        "auroc": wm["collision"]["auroc"],
-        "auroc_within": wm["collision"]["within_scene_auroc"]["mean"],
+        "auroc": wm["collision"]["auroc"] if wm else nan,
+        "auroc_within": wm["collision"]["within_scene_auroc"]["mean"] if wm else nan,
         "collision": m["collision"],
         "off_road": m["off_road"],
         "pdms": m["proxy"]["pdms"],
         "epdms": m["proxy"]["epdms"],
-        "spearman": wm["spearman_phy"]["mean"],
+        "spearman": wm["spearman_phy"]["mean"] if wm else nan,
     }
+
+
+def _cell(value: float, fmt: str = ".3f") -> str:
+    return "-" if math.isnan(value) else format(value, fmt)
 
 
 def parse_named(groups: Optional[List[List[str]]], flag: str) -> Dict[str, List[str]]:
@@ -88,6 +100,8 @@ def paired_deltas(rows: Dict[Tuple[str, str], Dict[str, float]], base: str = "ba
         out[label] = {}
         for key, _ in FIGURES:
             d = [rows[(run, label)][key] - rows[(run, base)][key] for run in ids]
+            if any(math.isnan(x) for x in d):  # a figure one side does not have (a baseline's world model)
+                continue
             out[label][key] = {
                 "mean": statistics.mean(d),
                 "std": statistics.stdev(d) if len(d) > 1 else 0.0,
@@ -127,13 +141,13 @@ def markdown(rows: Dict[Tuple[str, str], Dict[str, float]], epochs: Dict[Tuple[s
     ]
     for run, label in sorted(rows, key=lambda k: (k[0], k[1] != "base", k[1])):
         fig = rows[(run, label)]
-        cells = " | ".join(f"{fig[key]:.3f}" for key, _ in FIGURES)
+        cells = " | ".join(_cell(fig[key]) for key, _ in FIGURES)
         lines.append(f"| {run} | {label} | {cells} | {epochs.get((run, label), '')} |")
     deltas = [
         f"| {label} | "
         + " | ".join(
-            f"{d['mean']:+.3f} +- {d['std']:.3f} ({d['up']} up / {d['same']} same / {d['down']} down)"
-            for d in (per[key] for key, _ in FIGURES)
+            f"{d['mean']:+.3f} +- {d['std']:.3f} ({d['up']} up / {d['same']} same / {d['down']} down)" if d else "-"
+            for d in (per.get(key) for key, _ in FIGURES)
         )
         + " |"
         for label, per in paired_deltas(rows).items()
@@ -185,6 +199,13 @@ def main(argv=None) -> int:
         metavar="NAME KEY=VALUE",
         help="inference settings measured on every trained checkpoint (`measure_foresight.py --eval-only`)",
     )
+    p.add_argument(
+        "--planners",
+        nargs="+",
+        default=[],
+        choices=list(BASELINES),
+        help="baselines trained beside the base on every run (`measure_foresight.py --agent`)",
+    )
     p.add_argument("--scenes", type=int, default=500, help="scenes a world")
     p.add_argument("--epochs", type=int, default=8, help="IL epochs")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -193,9 +214,12 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     variants = {"base": [], **parse_named(args.variant, "--variant")}
     evals = parse_named(args.eval_variant, "--eval-variant")
-    overlap = set(evals) & set(variants)
+    overlap = set(evals) & set(variants) | (set(evals) | set(variants)) & set(BASELINES)
     if overlap:
-        raise SystemExit(f"--variant and --eval-variant share the names {sorted(overlap)}: name them apart")
+        raise SystemExit(
+            f"--variant / --eval-variant names {sorted(overlap)} are used twice or are a baseline's "
+            f"({', '.join(BASELINES)}): name them apart"
+        )
 
     measure = [sys.executable, os.path.join(HERE, "measure_foresight.py")]
     rows: Dict[Tuple[str, str], Dict[str, float]] = {}
@@ -230,6 +254,16 @@ def main(argv=None) -> int:
                     if os.path.exists(path):
                         rows[(run_id, f"{name}+{ev}")] = figures(read_json(path, RERUN))
                         epochs[(run_id, f"{name}+{ev}")] = epochs[(run_id, name)]
+            for kind in args.planners:
+                run = os.path.join(args.out, "runs", kind, run_id)
+                trained = os.path.join(run, "result.json")
+                if not args.report_only and not os.path.exists(trained):
+                    os.makedirs(os.path.dirname(run), exist_ok=True)
+                    _run(measure + [world, run, "--agent", kind] + common + ["--set", *args.base], run + ".log")
+                if os.path.exists(trained):
+                    result = read_json(trained, RERUN)
+                    rows[(run_id, kind)] = figures(result)
+                    epochs[(run_id, kind)] = f"{result['epochs']} / {result['max_epochs']}"
     if not rows:
         print(f"no finished runs under {args.out}", file=sys.stderr)
         return 1
@@ -237,6 +271,7 @@ def main(argv=None) -> int:
         "base": args.base,
         "variants": variants,
         "eval_variants": evals,
+        "planners": args.planners,
         "runs": {f"{run} {label}": fig for (run, label), fig in sorted(rows.items())},
         "paired_deltas": paired_deltas(rows),
         "training_seed_range": seed_spread(rows),

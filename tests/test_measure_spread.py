@@ -60,3 +60,15 @@ def test_variant_names_are_checked(spread):
     for bad in ([["a=1"]], [["wide"]], [["base", "a=1"]], [["x", "a=1"], ["x", "b=2"]]):
         with pytest.raises(SystemExit, match="--variant"):
             spread.parse_named(bad, "--variant")
+
+
+def test_a_baseline_pairs_on_the_driving_figures_only(spread):
+    baseline = spread.figures({"metrics": {"collision": 0.04, "off_road": 0.14, "proxy": {"pdms": 0.8, "epdms": 0.7}}})
+    assert baseline["collision"] == 0.04 and baseline["pdms"] == 0.8
+    rows = {("w0t0", "base"): _fig(spread, 0.5, 0.90), ("w0t0", "transfuser_style"): baseline}
+    deltas = spread.paired_deltas(rows)["transfuser_style"]
+    assert set(deltas) == {"collision", "off_road", "pdms", "epdms"}  # no world model: no AUROC / Spearman pair
+    assert deltas["pdms"]["mean"] == pytest.approx(-0.1) and deltas["off_road"]["mean"] == pytest.approx(-0.36)
+    table = spread.markdown(rows, {})
+    assert "| w0t0 | transfuser_style | - | - | 0.040 | 0.140 | 0.800 | 0.700 | - |" in table
+    assert "nan" not in table
