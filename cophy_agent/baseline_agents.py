@@ -115,6 +115,7 @@ AGENTS = {
     "ego_status_mlp": EgoStatusMLPAgent,
     "transfuser_style": TransFuserStyleAgent,
 }
+TRAINABLE_AGENTS = tuple(kind for kind in AGENTS if kind != "constant_velocity")  # the kinds train_planner trains
 
 
 def agent_class(kind: str):

@@ -25,6 +25,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import torch  # noqa: E402
 
+from cophy_agent.baseline_agents import TRAINABLE_AGENTS  # noqa: E402
 from cophy_agent.cli_common import parse_overrides  # noqa: E402
 from cophy_agent.config import CoPhyConfig  # noqa: E402
 from cophy_agent.data.dataset import cached_dataset  # noqa: E402
@@ -42,9 +43,7 @@ def main(argv=None) -> int:
     )
     p.add_argument("world", help="a dataset folder written by `cophy synth --out`")
     p.add_argument("run", help="the run folder (checkpoints, result.json)")
-    p.add_argument(
-        "--agent", default="cophy", choices=["cophy", "transfuser_style", "ego_status_mlp"], help="planner to train"
-    )
+    p.add_argument("--agent", default="cophy", choices=TRAINABLE_AGENTS, help="planner to train")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="CoPhyConfig overrides of the tiny preset")
     p.add_argument("--epochs", type=int, default=8, help="IL epochs")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -69,29 +68,30 @@ def main(argv=None) -> int:
         info = train_planner(args.agent, data, cfg, args.run, prepared, seed=args.seed, progress=False)
         agent = info["agent"]
     metrics = evaluate_agent(agent, data, "test", prepared["cache_dir"])
-    if args.agent != "cophy":
-        return _baseline_result(args, cfg, info, metrics)
-    test_set = cached_dataset(agent, prepared["cache_dir"], data.tokens("test"), in_memory=True)
     result = {
+        "agent": args.agent,
         "epochs": info.get("epochs"),
         "max_epochs": cfg.max_epochs,
         "train_seconds": info.get("train_seconds"),
         "metrics": metrics,
-        "world_model": imagination_metrics(agent, test_set, scene_loader=data.loader("test")),
     }
-    if agent.config.shortlist_size > 0:  # how often the full rollout's choice is on the shortlist (the run's config)
-        result["shortlist"] = shortlist_recall(agent, test_set)
-    if not args.no_intent:
-        result["intent"] = command_report(agent, test_set, data.loader("test"))
+    if args.agent == "cophy":  # a baseline has no world model, shortlist or commands to measure
+        test_set = cached_dataset(agent, prepared["cache_dir"], data.tokens("test"), in_memory=True)
+        result["world_model"] = imagination_metrics(agent, test_set, scene_loader=data.loader("test"))
+        if agent.config.shortlist_size > 0:  # how often the full rollout's choice is on the shortlist
+            result["shortlist"] = shortlist_recall(agent, test_set)
+        if not args.no_intent:
+            result["intent"] = command_report(agent, test_set, data.loader("test"))
     result["settings"] = parse_overrides(args.set)
     atomic_write_text(os.path.join(args.run, args.out), json.dumps(result, indent=1, default=str))
     proxy = metrics["proxy"]
-    print(f"epochs {result['epochs']} of {cfg.max_epochs}, {result['train_seconds']} s of training")
+    print(f"{args.agent}: epochs {result['epochs']} of {cfg.max_epochs}, {result['train_seconds']} s of training")
     print(
         f"collision {metrics['collision']:.3f}, off-road {metrics['off_road']:.3f}, "
         f"proxy PDMS / EPDMS {proxy['pdms']:.3f} / {proxy['epdms']:.3f}"
     )
-    print(imagination_markdown(result["world_model"]))
+    if "world_model" in result:
+        print(imagination_markdown(result["world_model"]))
     if "shortlist" in result:
         print("shortlist:", json.dumps(result["shortlist"]))
     for command, row in result.get("intent", {}).items():
@@ -99,25 +99,6 @@ def main(argv=None) -> int:
             f"{command}: collisions {row['collision_with']:.2f} (none {row['collision_without']:.2f}), "
             f"compliance {row['compliance_with']:.2f} (none {row['compliance_without']:.2f})"
         )
-    return 0
-
-
-def _baseline_result(args, cfg: CoPhyConfig, info, metrics) -> int:
-    """A baseline's result file (RUN/result.json: epochs, metrics, settings) and its summary line."""
-    result = {
-        "agent": args.agent,
-        "epochs": info.get("epochs"),
-        "max_epochs": cfg.max_epochs,
-        "train_seconds": info.get("train_seconds"),
-        "metrics": metrics,
-        "settings": parse_overrides(args.set),
-    }
-    atomic_write_text(os.path.join(args.run, args.out), json.dumps(result, indent=1, default=str))
-    print(f"{args.agent}: epochs {result['epochs']} of {cfg.max_epochs}, {result['train_seconds']} s of training")
-    print(
-        f"collision {metrics['collision']:.3f}, off-road {metrics['off_road']:.3f}, "
-        f"proxy PDMS / EPDMS {metrics['proxy']['pdms']:.3f} / {metrics['proxy']['epdms']:.3f}"
-    )
     return 0
 
 

@@ -33,11 +33,12 @@ import subprocess
 import sys
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from cophy_agent.baseline_agents import TRAINABLE_AGENTS
 from cophy_agent.io_utils import atomic_write_text, read_json
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RERUN = "delete it to measure that run again"
-BASELINES = ("transfuser_style", "ego_status_mlp")
+BASELINES = tuple(kind for kind in TRAINABLE_AGENTS if kind != "cophy")
 
 # (key, column label) of the compared figures
 FIGURES: Tuple[Tuple[str, str], ...] = (
@@ -171,6 +172,15 @@ def _run(cmd: Sequence[str], log: str) -> None:
         raise SystemExit(f"the command above failed (exit {done.returncode}); its output is in {log}")
 
 
+def _measured(path: str, cmd: Sequence[str], log: str, report_only: bool) -> Optional[Dict]:
+    """The result file ``path``, made first by ``cmd`` (logged to ``log``) where it is missing; None where it is
+    missing and ``report_only``."""
+    if not report_only and not os.path.exists(path):
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        _run(cmd, log)
+    return read_json(path, RERUN) if os.path.exists(path) else None
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
@@ -237,31 +247,25 @@ def main(argv=None) -> int:
             common += [] if args.intent else ["--no-intent"]
             for name, settings in variants.items():
                 run = os.path.join(args.out, "runs", name, run_id)
-                trained = os.path.join(run, "result.json")
-                if not args.report_only and not os.path.exists(trained):
-                    os.makedirs(os.path.dirname(run), exist_ok=True)
-                    _run(measure + [world, run] + common + ["--set", *args.base, *settings], run + ".log")
-                if not os.path.exists(trained):
+                cmd = measure + [world, run] + common + ["--set", *args.base, *settings]
+                result = _measured(os.path.join(run, "result.json"), cmd, run + ".log", args.report_only)
+                if result is None:
                     continue
-                result = read_json(trained, RERUN)
                 rows[(run_id, name)] = figures(result)
                 epochs[(run_id, name)] = f"{result['epochs']} / {result['max_epochs']}"
                 for ev, extra in evals.items():
+                    cmd = measure + [world, run] + common + ["--eval-only", "--out", f"result_{ev}.json"]
+                    cmd += ["--set", *args.base, *settings, *extra]
                     path = os.path.join(run, f"result_{ev}.json")
-                    if not args.report_only and not os.path.exists(path):
-                        cmd = measure + [world, run] + common + ["--eval-only", "--out", os.path.basename(path)]
-                        _run(cmd + ["--set", *args.base, *settings, *extra], run + f".{ev}.log")
-                    if os.path.exists(path):
-                        rows[(run_id, f"{name}+{ev}")] = figures(read_json(path, RERUN))
+                    measured = _measured(path, cmd, run + f".{ev}.log", args.report_only)
+                    if measured is not None:
+                        rows[(run_id, f"{name}+{ev}")] = figures(measured)
                         epochs[(run_id, f"{name}+{ev}")] = epochs[(run_id, name)]
             for kind in args.planners:
                 run = os.path.join(args.out, "runs", kind, run_id)
-                trained = os.path.join(run, "result.json")
-                if not args.report_only and not os.path.exists(trained):
-                    os.makedirs(os.path.dirname(run), exist_ok=True)
-                    _run(measure + [world, run, "--agent", kind] + common + ["--set", *args.base], run + ".log")
-                if os.path.exists(trained):
-                    result = read_json(trained, RERUN)
+                cmd = measure + [world, run, "--agent", kind] + common + ["--set", *args.base]
+                result = _measured(os.path.join(run, "result.json"), cmd, run + ".log", args.report_only)
+                if result is not None:
                     rows[(run_id, kind)] = figures(result)
                     epochs[(run_id, kind)] = f"{result['epochs']} / {result['max_epochs']}"
     if not rows:
