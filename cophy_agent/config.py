@@ -61,6 +61,7 @@ RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "agent_lidar_extra_x": (0.0, "the detector's window to 64 m changed no choice on three seeds (docs/results.md)"),
     "agent_detector_lr_scale": (1.0, "the detector's own lr changed no choice, AUROC -0.007 (docs/results.md)"),
     "collision_pooling": ("max", "noisy-OR over the poses: better ranking, worse driving on 1 seed (docs/results.md)"),
+    "lidar_high_height": (0.0, "a high-points channel for the detector changed no choice in 9 runs (docs/results.md)"),
 }
 
 

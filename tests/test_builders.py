@@ -240,30 +240,3 @@ def test_feature_name_carries_the_lidar_sweeps():
     one = CoPhyFeatureBuilder(CoPhyConfig()).get_unique_name()
     two = CoPhyFeatureBuilder(CoPhyConfig(lidar_history_frames=2)).get_unique_name()
     assert one == "cophy_feature" and two == "cophy_feature_L2"
-
-
-def test_lidar_high_height_adds_the_current_sweeps_high_points_for_the_detector(cfg):
-    """With lidar_high_height the sweeps are unchanged and one channel more holds the current sweep's points above
-    that height; the feature's name changes with it, and it is refused where no detector reads it."""
-    high = cfg.replace(use_camera=False, lidar_history_frames=2, agent_forecast=True, lidar_high_height=1.25)
-    pc = np.zeros((6, 3), np.float32)
-    pc[:3, 0] = [10.1, -5.1, 1.0]  # a barrier's height
-    pc[:3, 1] = [10.1, -5.1, 1.5]  # a car's roof line
-    pc[:3, 2] = [20.1, 3.1, 0.9]
-    lidars = [nav.Lidar(pc)] * 4
-    status = nav.EgoStatus(np.zeros(3), np.array([3.0, 0.0]), np.zeros(2), np.array([0, 1, 0, 0]))
-    f = CoPhyFeatureBuilder(high).compute_features(nav.AgentInput([status] * 4, [None] * 4, lidars))
-    hist = f["lidar_feature"].numpy()
-    assert hist.shape == (3, 256, 256) and high.lidar_channels == 3
-    row, col = int((10.1 + 32) * 4), int((-5.1 + 32) * 4)
-    assert hist[0, row, col] == pytest.approx(2 / 5) and hist[0].sum() == pytest.approx(3 / 5)
-    assert hist[2, row, col] == pytest.approx(1 / 5) and hist[2].sum() == pytest.approx(1 / 5)
-    plain = CoPhyFeatureBuilder(high.replace(lidar_high_height=0.0))
-    np.testing.assert_array_equal(
-        plain.compute_features(nav.AgentInput([status] * 4, [None] * 4, lidars))["lidar_feature"].numpy(), hist[:2]
-    )
-    assert CoPhyFeatureBuilder(high).get_unique_name() == "cophy_feature_L2_H1.25"
-    with pytest.raises(ValueError, match="lidar_high_height builds a LiDAR channel that only the agent detector"):
-        high.replace(agent_forecast=False)
-    with pytest.raises(ValueError, match="lidar_high_height must be 0 .off. or between lidar_split_height"):
-        high.replace(lidar_high_height=0.1)

@@ -63,10 +63,6 @@ class SensorFields:
     # i frames (0.5 s each) back, moved into the current ego frame by AgentInput's ego poses.  One sweep cannot
     # tell a parked car from a moving one; two let the world model see motion.  Paper / TransFuser: 1
     lidar_history_frames: int = 1
-    # > 0: lidar_feature gets one more channel after the sweeps, the current sweep's points above this height (m),
-    # which only the agent detector reads (agent_forecast): a stopped car's rear (1.4-1.9 m tall) and a barrier
-    # across the lane (1.0 m) are the same line in the sweeps' histograms.  Not in the paper or TransFuser: 0
-    lidar_high_height: float = 0.0
 
     # ---- ego status feature --------------------------------------------------
     status_dim: int = 8  # driving command (4) + velocity (2) + acceleration (2)
@@ -81,11 +77,6 @@ class SensorFields:
         cols = int(round((self.lidar_max_y - self.lidar_min_y) * self.lidar_pixels_per_meter))
         return rows, cols
 
-    @property
-    def lidar_channels(self) -> int:
-        """Channels of lidar_feature: one per sweep, and the high points' histogram with lidar_high_height."""
-        return self.lidar_history_frames + (1 if self.lidar_high_height > 0 else 0)
-
     def _check_sensors(self) -> None:
         if self.num_poses <= 0:
             raise ValueError(f"num_poses must be positive, got {self.num_poses}")
@@ -95,11 +86,6 @@ class SensorFields:
             raise ValueError(
                 f"lidar_history_frames must be 1..num_history_frames ({self.num_history_frames}), "
                 f"got {self.lidar_history_frames}"
-            )
-        if self.lidar_high_height and not self.lidar_split_height < self.lidar_high_height < self.lidar_max_height:
-            raise ValueError(
-                f"lidar_high_height must be 0 (off) or between lidar_split_height ({self.lidar_split_height}) and "
-                f"lidar_max_height ({self.lidar_max_height}), got {self.lidar_high_height}"
             )
 
 

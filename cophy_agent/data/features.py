@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Dict, Optional
+from typing import Dict
 
 import cv2
 import numpy as np
@@ -25,8 +25,7 @@ def status_velocity(status: torch.Tensor) -> torch.Tensor:
 
 class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
     """Builds ``camera_feature`` (3, 256, 1024), ``lidar_feature`` (F, 256, 256) (F = ``lidar_history_frames``,
-    channel 0 the current sweep; with ``lidar_high_height`` one more channel, the current sweep's high points) and
-    ``status_feature`` (8,).
+    channel 0 the current sweep) and ``status_feature`` (8,).
 
     Works on NAVSIM's ``AgentInput`` and on the stand-in (duck-typed: it reads
     ``ego_statuses``, ``cameras`` and ``lidars``: the last history frame, and the
@@ -41,9 +40,8 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
     def get_unique_name(self) -> str:
         """``cophy_feature``, with ``_L<F>`` for F > 1 LiDAR sweeps: a NAVSIM cache of one-sweep features is not
         read as the F-sweep ones (NAVSIM keys its feature cache by this name alone)."""
-        sweeps, high = self._config.lidar_history_frames, self._config.lidar_high_height
-        name = "cophy_feature" if sweeps == 1 else f"cophy_feature_L{sweeps}"
-        return name + (f"_H{high:g}" if high > 0 else "")
+        sweeps = self._config.lidar_history_frames
+        return "cophy_feature" if sweeps == 1 else f"cophy_feature_L{sweeps}"
 
     def sensor_config(self):
         """The sensors these features read: the stitched cameras (current frame) and/or LiDAR (the last
@@ -128,14 +126,11 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
         for back in range(1, frames):
             pose = np.asarray(agent_input.ego_statuses[-1 - back].ego_pose, dtype=np.float64)
             channels.append(self.lidar_feature(agent_input.lidars[-1 - back], global_to_local(pose, current), back))
-        if self._config.lidar_high_height > 0:  # the current sweep's high points, for the agent detector
-            channels.append(self.lidar_feature(agent_input.lidars[-1], min_height=self._config.lidar_high_height))
         return torch.cat(channels, dim=0)
 
-    def lidar_feature(self, lidar, pose=None, back: int = 0, min_height: Optional[float] = None) -> torch.Tensor:
-        """Histogram of points above the split height (or ``min_height``) over x, y in +-32 m -> (1, 256, 256),
-        rows = x, cols = y.  ``pose`` (x, y, heading): the sweep's ego frame in the current one (None: it is the
-        current sweep)."""
+    def lidar_feature(self, lidar, pose=None, back: int = 0) -> torch.Tensor:
+        """Histogram of points above the split height over x, y in +-32 m -> (1, 256, 256), rows = x, cols = y.
+        ``pose`` (x, y, heading): the sweep's ego frame in the current one (None: it is the current sweep)."""
         cfg = self._config
         pc = None if lidar is None else lidar.lidar_pc
         frame = "the current frame" if back == 0 else f"the frame {back} back (lidar_history_frames)"
@@ -155,7 +150,7 @@ class CoPhyFeatureBuilder(nav.AbstractFeatureBuilder):
         if pose is not None:
             xyz = np.concatenate([points_local_to_global(xyz[:, :2], pose), xyz[:, 2:]], axis=1)
         xyz = xyz[xyz[:, 2] < cfg.lidar_max_height]
-        above = xyz[xyz[:, 2] > (cfg.lidar_split_height if min_height is None else min_height)]
+        above = xyz[xyz[:, 2] > cfg.lidar_split_height]
         rows, cols = cfg.lidar_hw
         xbins = np.linspace(cfg.lidar_min_x, cfg.lidar_max_x, rows + 1)
         ybins = np.linspace(cfg.lidar_min_y, cfg.lidar_max_y, cols + 1)

@@ -45,16 +45,15 @@ def _conv(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Seque
 
 
 class AgentDetector(nn.Module):
-    """LiDAR histogram (B, F [+ 1 with lidar_high_height], Hl, Wl) -> centre logits (B, C_obs, h, w) and box
-    regression (B, 6, h, w), with h, w = Hl / stride, Wl / stride (``agent_detector_stride``, 4: 1 m cells on the
-    default 0.25 m grid)."""
+    """LiDAR histogram (B, F, Hl, Wl) -> centre logits (B, C_obs, h, w) and box regression (B, 6, h, w), with
+    h, w = Hl / stride, Wl / stride (``agent_detector_stride``, 4: 1 m cells on the default 0.25 m grid)."""
 
     def __init__(self, cfg: CoPhyConfig):
         super().__init__()
         self.cfg = cfg
         c = cfg.agent_detector_channels
         stages = int(round(math.log2(cfg.agent_detector_stride)))
-        layers, ch = [], cfg.lidar_channels  # the sweeps [and the high points]
+        layers, ch = [], cfg.lidar_history_frames
         for i in range(stages):
             layers.append(_conv(ch, c if i == stages - 1 else c // 2, stride=2))
             ch = c if i == stages - 1 else c // 2

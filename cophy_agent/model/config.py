@@ -251,11 +251,6 @@ class ForesightFields:
 
     def _check_foresight(self) -> None:
         if not self.agent_forecast:
-            if self.lidar_high_height > 0:
-                raise ValueError(
-                    "lidar_high_height builds a LiDAR channel that only the agent detector reads: set "
-                    "agent_forecast: true, or lidar_high_height: 0"
-                )
             return
         if not self.use_lidar or self.lidar_history_frames < 2:
             raise ValueError(

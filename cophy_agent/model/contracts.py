@@ -22,7 +22,7 @@ class EncodedState(TypedDict, total=False):
     cognitive_vector: torch.Tensor  # (B, cognitive_dim): c_hat = BE(B0)
     bev_semantic_map: torch.Tensor  # (B, C, H, W): decoded current map (logits)
     bev_skip: torch.Tensor  # (B, c, H/4, W/4): the decoder's LiDAR skip (decoder_lidar_skip)
-    lidar_feature: torch.Tensor  # (B, frames [+ 1], h, w): the sweeps [and the high points] (agent_forecast)
+    lidar_feature: torch.Tensor  # (B, frames, h, w): the sweeps (agent_forecast)
     agent_heat: torch.Tensor  # (B, C_obs, h', w'): the detector's centre logits (agent_forecast, eval)
     agent_reg: torch.Tensor  # (B, 6, h', w'): its box regression (agent_forecast, eval)
     agent_forecast: torch.Tensor  # (B, K, C_obs, H, W): forecast occupancy, made once on demand

@@ -53,7 +53,7 @@ class SpatialDecoder(nn.Module):
         x >= 0, are the BEV map's grid), or None without ``decoder_lidar_skip``."""
         if self.skip_stage is None:
             return None
-        lidar = features["lidar_feature"][:, : self.cfg.lidar_history_frames]  # the sweeps, not the high points
+        lidar = features["lidar_feature"]
         ahead = self.cfg.bev_pixel_height  # the config checks these rows are x in [0, lidar_max_x)
         return self.skip_stem(lidar[:, :, -ahead:])  # x >= 0: (B, F, H, W) -> (B, c, H/4, W/4)
 

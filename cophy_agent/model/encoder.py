@@ -77,8 +77,7 @@ class BEVEncoder(nn.Module):
         g = cfg.bev_grid
         tokens = []
         if cfg.use_lidar:
-            sweeps = features["lidar_feature"][:, : cfg.lidar_history_frames]  # (B, F, 256, 256): not the high points
-            lidar = self.lidar_backbone.forward_features(sweeps)  # (B, C, 8, 8)
+            lidar = self.lidar_backbone.forward_features(features["lidar_feature"])  # (B, C, 8, 8)
             lidar = F.adaptive_avg_pool2d(self.lidar_proj(lidar), (g, g))
             bev = lidar.flatten(2).transpose(1, 2)  # (B, G*G, d)
         else:
