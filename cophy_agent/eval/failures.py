@@ -96,7 +96,7 @@ def failure_census(agent, dataset, scene_loader, families: Optional[Mapping[str,
         out = agent.model({k: v.to(device) for k, v in features.items()})
         trajs, cands = out["trajectory"].cpu().numpy(), out["candidates"].cpu().numpy()  # (B, T, 3), (B, N, T, 3)
         hazard = out["safety_hazard"].float().cpu().numpy() if "safety_hazard" in out else None  # (B, k), NaN: unread
-        rolled = out["rolled"].cpu().numpy() if "rolled" in out else np.tile(np.arange(cands.shape[1]), (len(cands), 1))
+        rolled = agent.model.rolled(out).cpu().numpy()  # (B, R): the shortlist, or all N
         for i, token in enumerate(targets["token"]):
             count += 1
             scene = scene_loader.get_scene_from_token(token)
