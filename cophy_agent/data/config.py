@@ -112,6 +112,11 @@ class BEVFields:
     ego_rear_axle_to_center: float = EGO_REAR_AXLE_TO_CENTER
 
     @property
+    def ego_front(self) -> float:
+        """Metres from the ego's rear axle (the trajectory's reference point) to its front bumper."""
+        return self.ego_rear_axle_to_center + self.ego_length / 2.0
+
+    @property
     def num_bev_classes(self) -> int:
         return len(self.bev_class_names)
 

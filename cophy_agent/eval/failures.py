@@ -65,14 +65,13 @@ def classify_failure(
     off = [k for k, fp in enumerate(fps) if not geo.drivable.contains(fp)]
     if hit is None and not off:
         return None
-    front = cfg.ego_rear_axle_to_center + cfg.ego_length / 2  # metres from the rear axle to the front bumper
     safe = [not geo.collides(c, cfg) and not geo.off_road(c, cfg) for c in candidates]
     return {
         "collision": hit is not None,
         "hit": hit,
         "off_road": bool(off),
         "off_pose": off[0] if off else None,
-        "off_beyond_window": bool(off) and float(traj[off[0], 0]) + front > cfg.lidar_max_x,
+        "off_beyond_window": bool(off) and float(traj[off[0], 0]) + cfg.ego_front > cfg.lidar_max_x,
         "safe_rolled": int(sum(safe[j] for j in rolled)),
         "safe_all": int(sum(safe)),
         "rolled": len(rolled),

@@ -305,9 +305,8 @@ def driving_direction(traj: np.ndarray, geo: ProxyGeometry) -> float:
 
 def traffic_light_compliance(traj: np.ndarray, geo: ProxyGeometry, cfg: CoPhyConfig) -> float:
     """0 when the front bumper crosses the entry of a connector whose light is red at that frame."""
-    front = cfg.ego_rear_axle_to_center + cfg.ego_length / 2.0
     poses = np.vstack([np.zeros((1, 3)), traj])
-    bumper = poses[:, :2] + front * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=-1)
+    bumper = poses[:, :2] + cfg.ego_front * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=-1)
     by_id = {c.id: c for c in geo.connectors}
     for k in range(len(traj)):
         for cid in geo.red[k]:
