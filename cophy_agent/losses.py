@@ -9,6 +9,7 @@ import torch.nn.functional as F
 
 from cophy_agent.cognition.intent import compliance
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.hazard import candidate_hazards
 from cophy_agent.model.agent_forecast import detector_loss
 
 
@@ -121,6 +122,22 @@ def cognitive_loss(scorer, scored, expert, prior, dist, cfg: CoPhyConfig) -> tor
     return F.cross_entropy(logits, torch.zeros(len(rows), dtype=torch.long, device=logits.device))
 
 
+def phy_target_logits(candidates: torch.Tensor, dist: torch.Tensor, targets: Dict, cfg: CoPhyConfig) -> torch.Tensor:
+    """The s_phy target's logits (B, N): -d / sigma (the paper's exp(-d), sharpened by ``phy_sigma``), and with
+    ``phy_hazard_weight`` > 0 minus the weight for each hazard (collision, off the road) the candidate (B, N, T, 3)
+    meets on the targets' hazard maps (``data.hazard``)."""
+    logits = -dist / cfg.phy_sigma
+    if cfg.phy_hazard_weight <= 0:
+        return logits
+    if "hazard_road" not in targets:
+        raise ValueError(
+            "phy_hazard_weight > 0 needs the hazard maps in the targets (the target builder cophy_target_H): "
+            "cache the scenes with this config"
+        )
+    collision, off_road = candidate_hazards(candidates, targets["hazard_road"], targets["hazard_agents"], cfg)
+    return logits - cfg.phy_hazard_weight * (collision + off_road)
+
+
 def world_model_loss(model, encoded: Dict[str, torch.Tensor], plan: Dict, targets: Dict, cfg) -> torch.Tensor:
     """L_WM: the focal loss of one random rolled-out candidate's imagined maps per sample against the future maps
     with its ego box drawn at its poses (``world_model_targets``), at every imagined step."""
@@ -161,11 +178,12 @@ def il_losses(
     # L_phy: soft cross-entropy to softmax(-d / sigma), over the world model's shortlist where there is one;
     # L_pre: the pre-score that makes the shortlist, to the same target over all N
     dist = trajectory_distance(candidates.detach(), expert)  # (B, N)
-    target_phy = F.softmax(-dist / cfg.phy_sigma, dim=-1)
+    target_logits = phy_target_logits(candidates.detach(), dist, targets, cfg)  # (B, N)
+    target_phy = F.softmax(target_logits, dim=-1)
     logits_phy, target_rolled = plan["s_phy_logits"].float(), target_phy
     if "rolled" in plan:  # the target renormalised over the shortlist
         logits_phy = logits_phy.gather(1, plan["rolled"])  # (B, R)
-        target_rolled = F.softmax(-dist.gather(1, plan["rolled"]) / cfg.phy_sigma, dim=-1)
+        target_rolled = F.softmax(target_logits.gather(1, plan["rolled"]), dim=-1)
     l_phy = soft_cross_entropy(logits_phy, target_rolled)
 
     scorer = model.cognitive_scorer

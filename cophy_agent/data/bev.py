@@ -9,7 +9,7 @@ Displayed with forward up and left on the left, use :func:`bev_to_display`.
 
 from __future__ import annotations
 
-from typing import Dict, Sequence
+from typing import Dict, Optional, Sequence, Tuple
 
 import cv2
 import numpy as np
@@ -26,17 +26,22 @@ CENTERLINE_LAYERS = ("LANE", "LANE_CONNECTOR")
 class BEVRasterizer:
     """Rasterises map objects and boxes into the agent's BEV grid."""
 
-    def __init__(self, config: CoPhyConfig):
+    def __init__(self, config: CoPhyConfig, grid: Optional[Tuple[int, int, float, float, float]] = None):
+        """``grid`` (rows, cols, metres per pixel, x of row 0's edge, y of column 0's edge) replaces the BEV
+        map's grid (``bev_pixel_height`` x ``bev_pixel_width`` at ``bev_pixel_size`` from x = 0, y = -width / 2)."""
         self.config = config
-        self.shape = (config.bev_pixel_height, config.bev_pixel_width)
+        if grid is None:
+            size = config.bev_pixel_size
+            grid = (config.bev_pixel_height, config.bev_pixel_width, size, 0.0, -config.bev_pixel_width * size / 2.0)
+        rows, cols, self.size, self.min_x, self.min_y = grid
+        self.shape = (int(rows), int(cols))
         self.ids = config.bev_class_ids
 
     # ------------------------------------------------------------------ geometry -> pixels
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:
         """Ego-frame points (..., 2) to opencv points (..., 2) = (col, row), int32."""
-        size = self.config.bev_pixel_size
-        col = xy[..., 1] / size + self.config.bev_pixel_width / 2.0
-        row = xy[..., 0] / size
+        col = xy[..., 1] / self.size - self.min_y / self.size
+        row = xy[..., 0] / self.size - self.min_x / self.size
         return np.stack([col, row], axis=-1).astype(np.int32)
 
     def polygons_mask(self, polygons: Sequence[np.ndarray]) -> np.ndarray:

@@ -105,6 +105,20 @@ class BEVFields:
     vehicle_names: Tuple[str, ...] = ("vehicle",)
     pedestrian_names: Tuple[str, ...] = ("pedestrian",)
     max_agents: int = 30  # agent boxes kept in the targets (nearest first)
+    # the hazard maps of the s_phy target (phy_hazard_weight > 0; data.hazard): the drivable area and every
+    # agent at each plan pose, on a coarse grid reaching past the BEV window to where a plan at speed goes
+    hazard_min_x: float = -8.0  # m, the grid's rear edge (x forward)
+    hazard_max_x: float = 88.0  # m, its front edge: 4 s at 22 m/s
+    hazard_half_width: float = 40.0  # m each side (y)
+    hazard_pixel_size: float = 0.5  # m per pixel
+
+    @property
+    def hazard_grid(self) -> Tuple[int, int, float, float, float]:
+        """The hazard maps' grid for ``BEVRasterizer(grid=...)``: rows, cols, pixel size, x of row 0, y of col 0."""
+        size = self.hazard_pixel_size
+        rows = int(round((self.hazard_max_x - self.hazard_min_x) / size))
+        cols = int(round(2 * self.hazard_half_width / size))
+        return rows, cols, size, self.hazard_min_x, -self.hazard_half_width
 
     # ---- ego vehicle (nuPlan Pacifica) ---------------------------------------
     ego_length: float = EGO_LENGTH

@@ -10,6 +10,7 @@ import torch
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
+from cophy_agent.data.hazard import hazard_maps
 from cophy_agent.geometry import global_to_local, local_to_global
 
 
@@ -24,8 +25,10 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
       ``future_bev_semantic_maps`` (K, 128, 256) uint8: static map of now + agents at the K
       world-model times moved into the current ego frame, no ego box (drawn per candidate);
       ``future_agent_states`` (K, A, 5), ``future_agent_labels`` (K, A), ``future_agent_classes`` (K, A);
-      ``ego_speed`` () float32; ``token`` str (the current frame token).
-    The map is queried once per scene.
+      ``ego_speed`` () float32; ``token`` str (the current frame token);
+      with ``phy_hazard_weight`` > 0 also ``hazard_road`` (Hh, Wh) and ``hazard_agents`` (T, Hh, Wh) uint8
+      (``data.hazard``).
+    The BEV map is queried once per scene (the hazard maps query their larger grid once more).
     """
 
     def __init__(self, config: CoPhyConfig):
@@ -33,7 +36,9 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
         self._raster = BEVRasterizer(config)
 
     def get_unique_name(self) -> str:
-        return "cophy_target"
+        """``cophy_target``, ``cophy_target_H`` with the hazard maps: a NAVSIM cache without them is not read as
+        one with them (NAVSIM keys its target cache by this name alone)."""
+        return "cophy_target_H" if self._config.phy_hazard_weight > 0 else "cophy_target"
 
     def compute_targets(self, scene) -> Dict[str, torch.Tensor]:
         cfg = self._config
@@ -72,7 +77,9 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
             future_classes.append(cls)
 
         speed = float(np.hypot(*np.asarray(frame_now.ego_status.ego_velocity, dtype=np.float64)[:2]))
+        hazards = hazard_maps(scene, cfg) if cfg.phy_hazard_weight > 0 else {}
         return {
+            **hazards,
             "trajectory": torch.from_numpy(trajectory.astype(np.float32)),
             "agent_states": torch.from_numpy(states),
             "agent_labels": torch.from_numpy(labels),

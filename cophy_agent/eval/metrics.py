@@ -21,10 +21,10 @@ from tqdm import tqdm
 from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import ego_boxes
+from cophy_agent.data.hazard import DRIVABLE_TOLERANCE
 from cophy_agent.geometry import box_corners, global_to_local, local_to_global, points_global_to_local
 
 L2_TIMES = (1.0, 2.0, 3.0)
-DRIVABLE_TOLERANCE = 0.3  # metres a footprint may stick out of the drivable polygons
 
 
 def footprints(poses: np.ndarray, cfg: CoPhyConfig) -> List[Polygon]:

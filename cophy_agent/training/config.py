@@ -13,6 +13,10 @@ class LossFields:
     # L_traj trains the candidate of the prototype nearest the expert; the world model and both scorers see the
     # candidates detached, so only L_traj (and, in the RL stage, the policy gradient) moves the refiner
     phy_sigma: float = 1.0  # s_phy target = softmax(-d / sigma), d = mean L2 to the expert (m)
+    # not in the paper (0: its target): the target's logits also lose phy_hazard_weight for each hazard a
+    # candidate meets in the logged future (a collision with any agent box, a pose off the drivable area; 0, 1 or
+    # 2), judged on the hazard maps of data.hazard, which reach past the BEV window
+    phy_hazard_weight: float = 0.0
     co_temperature: float = 0.1  # epsilon of the InfoNCE cognitive loss
     co_num_negatives: int = 5  # farthest candidates used as negatives
     focal_gamma: float = 2.0
@@ -27,6 +31,13 @@ class LossFields:
     w_pre: float = 1.0  # L_pre: the pre-score's soft cross-entropy to the s_phy target (with wm_candidates)
 
     def _check_losses(self) -> None:
+        if self.phy_hazard_weight < 0:
+            raise ValueError(f"phy_hazard_weight must be >= 0 (0: the paper's target), got {self.phy_hazard_weight}")
+        if not (self.hazard_pixel_size > 0 and self.hazard_half_width > 0 and self.hazard_max_x > self.hazard_min_x):
+            raise ValueError(
+                "the hazard grid needs hazard_pixel_size > 0, hazard_half_width > 0 and hazard_max_x > hazard_min_x, "
+                f"got {self.hazard_pixel_size}, {self.hazard_half_width}, {self.hazard_min_x}..{self.hazard_max_x}"
+            )
         if self.co_num_negatives >= self.num_prototypes:
             raise ValueError(f"co_num_negatives={self.co_num_negatives} must be < num_prototypes={self.num_prototypes}")
 
