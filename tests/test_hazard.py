@@ -112,3 +112,32 @@ def test_the_target_builder_names_and_checks_the_hazard_maps():
         phy_target_logits(torch.zeros(1, 2, 8, 3), torch.zeros(1, 2), {}, small_config(**HAZARD))
     with pytest.raises(ValueError, match="phy_hazard_weight"):
         small_config(phy_hazard_weight=-1.0)
+
+
+def test_il_losses_train_the_scores_to_the_hazard_target(batch, world_cfg):
+    """L_phy and L_pre with the hazard maps of the batch's scenes: finite, they reach the scores, and they differ
+    from the paper's target where a candidate meets a hazard."""
+    from cophy_agent.agent import CoPhyAgent
+    from cophy_agent.losses import il_losses
+    from cophy_agent.synthetic.world import record_to_scene
+
+    from .conftest import agent_sensors
+
+    cfg = small_config(vocab_path=batch["vocab"], wm_candidates=5, **HAZARD)
+    maps = [hazard_maps(record_to_scene(r, world_cfg, agent_sensors(cfg)), cfg) for r in batch["records"]]
+    targets = {**batch["targets"], **torch.utils.data.default_collate(maps)}
+    agent = CoPhyAgent(cfg).train()
+    encoded = agent.forward(batch["features"])
+    prior = targets["cognitive_prior"].float()
+    plan = agent.model.plan(encoded, agent.planner_condition(prior, encoded["cognitive_vector"]))
+    losses = il_losses(cfg, agent.model, encoded, plan, targets, prior)
+    assert torch.isfinite(losses["loss_phy"]) and torch.isfinite(losses["loss_pre"])
+    losses["loss"].backward()
+    assert agent.model.pre_score.head[0].weight.grad.abs().sum() > 0
+    candidates = plan["candidates"].detach()
+    collision, off_road = candidate_hazards(candidates, targets["hazard_road"], targets["hazard_agents"], cfg)
+    assert (collision + off_road).sum() > 0  # untrained candidates: some leave the road or meet an agent
+    dist = trajectory_distance(candidates.float(), targets["trajectory"].float())
+    paper = phy_target_logits(candidates, dist, targets, cfg.replace(phy_hazard_weight=0.0))
+    hazard = phy_target_logits(candidates, dist, targets, cfg)
+    torch.testing.assert_close(paper - hazard, cfg.phy_hazard_weight * (collision + off_road))
