@@ -385,7 +385,11 @@ def _add_vocab_parser(sub) -> None:
     p.add_argument("--split", default="train", help="the synthetic dataset's split (with --data)")
     add_scene_arguments(p, "the logged human's trajectories", logs_default="train")
     p.add_argument("--cache", help="NAVSIM-layout feature cache folder")
-    p.add_argument("--target-name", default="cophy_target", help="target builder file name in the cache")
+    p.add_argument(
+        "--target-name",
+        default=None,
+        help="target builder file name in the cache (default: ours, cophy_target or cophy_target_H)",
+    )
     p.add_argument("--num", type=int, default=None, help="number of prototypes N (default: config num_prototypes)")
     p.add_argument("--seed", type=int, default=0, help="k-means seed")
     p.add_argument("--out", required=True, help="output .npy (a .json with provenance is written beside it)")

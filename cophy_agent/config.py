@@ -97,6 +97,9 @@ CPU_METHOD: Dict[str, object] = dict(
     kinematic_gate_init=(5.0, -3.0),
     score_kinematic_offset=True,
     phy_sigma=0.5,
+    # and the target of s_phy and the pre-score counts the hazards each candidate meets in the logged future,
+    # on hazard maps reaching 88 m ahead (docs/results.md, "A physical score taught the hazards")
+    phy_hazard_weight=3.0,
     # foresight (docs/results.md, "The world model's foresight, measured"): the decoder reads the forward
     # LiDAR histogram beside the 8 m tokens, and selection passes over the first of its top 8 candidates
     # that are imagined to collide or leave the road

@@ -146,7 +146,7 @@ def test_the_path_builds_the_vocabulary_and_the_template_priors_before_caching(p
 def test_the_path_caches_every_training_token_and_rl_trains_the_refiner_only(path_run):
     exp, tokens = path_run["r"] / "exp", _splits(path_run)["tokens"]
     cache = exp / "training_cache_synthetic_trainval"
-    for name in ("cophy_feature_L2.gz", "cophy_target.gz", "cophy_prior.gz"):
+    for name in ("cophy_feature_L2.gz", "cophy_target_H.gz", "cophy_prior.gz"):  # the tiny preset's builders
         cached = {Path(p).parent.name for p in glob.glob(str(cache / "*" / "*" / name))}
         assert cached == set(tokens["train"] + tokens["val"]), name
     il, rl = (sorted(glob.glob(str(exp / e / "**" / "*.ckpt"), recursive=True)) for e in ("il", "rl"))

@@ -13,6 +13,9 @@ from cophy_agent.data.bev import BEVRasterizer
 from cophy_agent.data.hazard import hazard_maps
 from cophy_agent.geometry import global_to_local, local_to_global
 
+# the builder's names in a cache: without and with the hazard maps (phy_hazard_weight > 0)
+COPHY_TARGET_NAMES = ("cophy_target", "cophy_target_H")
+
 
 class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
     """Builds the training targets from a NAVSIM ``Scene`` (or the stand-in).
@@ -38,7 +41,7 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
     def get_unique_name(self) -> str:
         """``cophy_target``, ``cophy_target_H`` with the hazard maps: a NAVSIM cache without them is not read as
         one with them (NAVSIM keys its target cache by this name alone)."""
-        return "cophy_target_H" if self._config.phy_hazard_weight > 0 else "cophy_target"
+        return COPHY_TARGET_NAMES[1] if self._config.phy_hazard_weight > 0 else COPHY_TARGET_NAMES[0]
 
     def compute_targets(self, scene) -> Dict[str, torch.Tensor]:
         cfg = self._config

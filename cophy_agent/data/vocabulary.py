@@ -11,6 +11,7 @@ import numpy as np
 from sklearn.cluster import KMeans
 
 from cophy_agent.data.cache import load_entry
+from cophy_agent.data.targets import COPHY_TARGET_NAMES
 from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, load_npy, read_json
 
 
@@ -91,20 +92,23 @@ def load_vocabulary(path: str, num_prototypes: Optional[int] = None, num_poses: 
     return vocab.astype(np.float32)
 
 
-def trajectories_from_cache(cache_dir: str, target_name: str = "cophy_target") -> np.ndarray:
-    """Expert trajectories (M, T, 3) from a NAVSIM-layout cache of our (or TransFuser's) target builder."""
+def trajectories_from_cache(cache_dir: str, target_name: Optional[str] = None) -> np.ndarray:
+    """Expert trajectories (M, T, 3) from a NAVSIM-layout cache of our (or TransFuser's) target builder;
+    ``target_name`` None: ours, under either of its names (``cophy_target``, ``cophy_target_H``)."""
+    names = [target_name] if target_name else list(COPHY_TARGET_NAMES)
     out = []
     for log in sorted(os.listdir(cache_dir)):
         folder = os.path.join(cache_dir, log)
         if not os.path.isdir(folder):
             continue
         for token in sorted(os.listdir(folder)):
-            path = os.path.join(folder, token, target_name + ".gz")
-            if os.path.isfile(path):
+            paths = [os.path.join(folder, token, n + ".gz") for n in names]
+            path = next((p for p in paths if os.path.isfile(p)), None)
+            if path is not None:
                 entry = load_entry(path, cache_dir)
                 if "trajectory" not in entry:
                     raise ValueError(f"{path} has no 'trajectory' (keys {sorted(entry)}): is --target-name right?")
                 out.append(np.asarray(entry["trajectory"], dtype=np.float32))
     if not out:
-        raise ValueError(f"no {target_name}.gz files under {cache_dir}")
+        raise ValueError(f"no {' or '.join(n + '.gz' for n in names)} files under {cache_dir}")
     return np.stack(out)
