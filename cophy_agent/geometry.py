@@ -55,6 +55,16 @@ def points_local_to_global(points: np.ndarray, origin: np.ndarray) -> np.ndarray
     )
 
 
+def boxes_to_frame(boxes: np.ndarray, ego_then: np.ndarray, ego_now: np.ndarray) -> np.ndarray:
+    """NAVSIM boxes (N, 7) in the ego frame of pose ``ego_then`` (3,) global -> the ego frame of ``ego_now``."""
+    if len(boxes) == 0:
+        return boxes
+    poses = global_to_local(local_to_global(boxes[:, [0, 1, 6]], ego_then), ego_now)
+    out = boxes.copy()
+    out[:, 0], out[:, 1], out[:, 6] = poses[:, 0], poses[:, 1], poses[:, 2]
+    return out
+
+
 def box_corners(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
     """Corners (N, 4, 2) of oriented boxes, counter-clockwise from front-left."""
     x, y, heading, length, width = (

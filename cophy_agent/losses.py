@@ -9,8 +9,8 @@ import torch.nn.functional as F
 
 from cophy_agent.cognition.intent import compliance
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.data.hazard import candidate_hazards
 from cophy_agent.model.agent_forecast import detector_loss
+from cophy_agent.rl.rewards import candidate_hazards
 
 
 def focal_loss(logits: torch.Tensor, target: torch.Tensor, gamma: float) -> torch.Tensor:

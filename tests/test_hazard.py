@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from cophy_agent.data.hazard import candidate_hazards, hazard_maps
+from cophy_agent.data.hazard import hazard_maps
 from cophy_agent.data.targets import CoPhyTargetBuilder
 from cophy_agent.losses import phy_target_logits, trajectory_distance
+from cophy_agent.rl.rewards import candidate_hazards
 
 from .conftest import lane_element, make_scene, small_config
 

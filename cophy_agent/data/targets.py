@@ -11,7 +11,7 @@ from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import BEVRasterizer
 from cophy_agent.data.hazard import hazard_maps
-from cophy_agent.geometry import global_to_local, local_to_global
+from cophy_agent.geometry import boxes_to_frame
 
 # the builder's names in a cache: without and with the hazard maps (phy_hazard_weight > 0)
 COPHY_TARGET_NAMES = ("cophy_target", "cophy_target_H")
@@ -72,7 +72,7 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
         for offset in offsets:
             frame = scene.frames[current + offset]
             boxes, names = self._boxes(frame.annotations)
-            boxes = self._to_current_frame(boxes, np.asarray(frame.ego_status.ego_pose, dtype=np.float64), ego_now)
+            boxes = boxes_to_frame(boxes, np.asarray(frame.ego_status.ego_pose, dtype=np.float64), ego_now)
             future_maps.append(self._raster.draw_agents(static.copy(), boxes, names))
             s, lab, cls = self._agent_states(boxes, names)
             future_states.append(s)
@@ -106,16 +106,6 @@ class CoPhyTargetBuilder(nav.AbstractTargetBuilder):
         if not np.all(np.isfinite(boxes)):
             raise ValueError("annotation boxes contain NaN or inf")
         return boxes, names
-
-    @staticmethod
-    def _to_current_frame(boxes: np.ndarray, ego_then: np.ndarray, ego_now: np.ndarray) -> np.ndarray:
-        """Boxes (N, 7) in the ego frame of another frame -> the current ego frame."""
-        if len(boxes) == 0:
-            return boxes
-        poses = global_to_local(local_to_global(boxes[:, [0, 1, 6]], ego_then), ego_now)
-        out = boxes.copy()
-        out[:, 0], out[:, 1], out[:, 6] = poses[:, 0], poses[:, 1], poses[:, 2]
-        return out
 
     def _agent_states(self, boxes: np.ndarray, names: list) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest ``max_agents`` boxes inside the LiDAR range as (A, 5), labels (A,), classes (A,)."""

@@ -18,11 +18,10 @@ from shapely.ops import unary_union
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from cophy_agent import navsim_api as nav
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.data.bev import ego_boxes
-from cophy_agent.data.hazard import DRIVABLE_TOLERANCE
-from cophy_agent.geometry import box_corners, global_to_local, local_to_global, points_global_to_local
+from cophy_agent.data.hazard import DRIVABLE_TOLERANCE, drivable_polygons
+from cophy_agent.geometry import box_corners, global_to_local, local_to_global
 
 L2_TIMES = (1.0, 2.0, 3.0)
 
@@ -54,16 +53,7 @@ class SceneGeometry:
                 corners = box_corners(poses[:, 0], poses[:, 1], poses[:, 2], boxes[:, 3], boxes[:, 4])
                 polys = [Polygon(c4) for c4 in corners]
             self.boxes.append(polys)
-        L = nav.SemanticMapLayer
-        objects = scene.map_api.get_proximal_map_objects(
-            nav.Point2D(float(ego_now[0]), float(ego_now[1])), 80.0, [L.LANE, L.LANE_CONNECTOR, L.INTERSECTION]
-        )
-        polys = [
-            Polygon(points_global_to_local(np.asarray(o.polygon.exterior.coords), ego_now))
-            for objs in objects.values()
-            for o in objs
-            if not o.polygon.is_empty
-        ]
+        polys = [Polygon(p) for p in drivable_polygons(scene.map_api, ego_now, 80.0)]
         self.drivable = unary_union(polys).buffer(DRIVABLE_TOLERANCE) if polys else Polygon()
 
     def collides(self, traj: np.ndarray, cfg: CoPhyConfig) -> bool:

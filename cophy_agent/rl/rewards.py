@@ -21,12 +21,13 @@ Choices the paper leaves open (all in ``CoPhyConfig``, documented in docs/rl.md)
 from __future__ import annotations
 
 import math
-from typing import Dict, Sequence
+from typing import Dict, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
 
 from cophy_agent.config import CoPhyConfig
+from cophy_agent.data.hazard import DRIVABLE_TOLERANCE
 
 COMPONENTS = ("nc", "dac", "ep", "ttc", "comf")
 
@@ -59,9 +60,10 @@ def pose_map_index(cfg: CoPhyConfig, device=None) -> torch.Tensor:
 
 
 # ----------------------------------------------------------------------------- footprint
-def footprint_points(poses: torch.Tensor, cfg: CoPhyConfig, margin: float = 0.0) -> torch.Tensor:
-    """Points covering the ego box (shrunk by ``margin``) at rear-axle poses (..., 3) -> (..., P, 2)."""
-    step = cfg.bev_pixel_size
+def footprint_points(poses: torch.Tensor, cfg: CoPhyConfig, margin: float = 0.0, step: Optional[float] = None):
+    """Points covering the ego box (shrunk by ``margin``) at rear-axle poses (..., 3) -> (..., P, 2), ``step`` apart
+    (default: the BEV pixel)."""
+    step = cfg.bev_pixel_size if step is None else step
     half_l = max(cfg.ego_length / 2 - margin, step / 2)
     half_w = max(cfg.ego_width / 2 - margin, step / 2)
     n_l = int(math.ceil(2 * half_l / step)) + 1
@@ -76,25 +78,40 @@ def footprint_points(poses: torch.Tensor, cfg: CoPhyConfig, margin: float = 0.0)
     return torch.stack([x, y], dim=-1)  # (..., P, 2)
 
 
-def bev_pixel_index(points: torch.Tensor, cfg: CoPhyConfig):
-    """Ego-frame points (..., 2) -> flat pixel index (...) and a validity mask (inside the BEV window)."""
-    h, w, size = cfg.bev_pixel_height, cfg.bev_pixel_width, cfg.bev_pixel_size
-    row = torch.floor(points[..., 0] / size).long()
-    col = torch.floor(points[..., 1] / size + w / 2).long()
+def bev_pixel_index(
+    points: torch.Tensor, cfg: CoPhyConfig, grid: Optional[Tuple[int, int, float, float, float]] = None
+):
+    """Ego-frame points (..., 2) -> flat pixel index (...) and a validity mask (inside the BEV window, or inside
+    ``grid``: rows, cols, pixel size, x of row 0, y of column 0, as ``BEVFields.hazard_grid``)."""
+    if grid is None:
+        h, w, size = cfg.bev_pixel_height, cfg.bev_pixel_width, cfg.bev_pixel_size
+        row = torch.floor(points[..., 0] / size).long()
+        col = torch.floor(points[..., 1] / size + w / 2).long()
+    else:
+        h, w, size, min_x, min_y = grid
+        row = torch.floor(points[..., 0] / size - min_x / size).long()
+        col = torch.floor(points[..., 1] / size - min_y / size).long()
     valid = (row >= 0) & (row < h) & (col >= 0) & (col < w)
     flat = row.clamp(0, h - 1) * w + col.clamp(0, w - 1)
     return flat, valid
 
 
 def sample_at_poses(
-    maps: torch.Tensor, map_index: torch.Tensor, poses: torch.Tensor, cfg: CoPhyConfig, margin: float = 0.0
+    maps: torch.Tensor,
+    map_index: torch.Tensor,
+    poses: torch.Tensor,
+    cfg: CoPhyConfig,
+    margin: float = 0.0,
+    grid: Optional[Tuple[int, int, float, float, float]] = None,
 ):
     """Map values under the footprint of each pose.
 
     maps (B, S, M, H, W), map_index (T,) the map each pose reads, poses (B, S, T, 3)
-    -> values (B, S, T, P) and valid (B, S, T, P) (footprint point inside the BEV window).
+    -> values (B, S, T, P) and valid (B, S, T, P) (footprint point inside the BEV window).  With ``grid`` (see
+    ``bev_pixel_index``) the maps are on that grid and the footprint is sampled at its pixel size.
     """
-    flat, valid = bev_pixel_index(footprint_points(poses, cfg, margin), cfg)  # (B, S, T, P)
+    points = footprint_points(poses, cfg, margin, step=None if grid is None else grid[2])
+    flat, valid = bev_pixel_index(points, cfg, grid)  # (B, S, T, P)
     hw = maps.shape[-1] * maps.shape[-2]
     flat = flat + (map_index * hw)[:, None]  # offset into the matched map
     return _gather(maps.flatten(-3), flat), valid
@@ -188,6 +205,22 @@ def offroad_scores(traj: torch.Tensor, current_probs: torch.Tensor, cfg: CoPhyCo
     zeros = torch.zeros(traj.shape[2], dtype=torch.long, device=traj.device)
     values, valid = sample_at_poses(drivable, zeros, traj, cfg, cfg.reward_dac_margin)
     return 1.0 - torch.where(valid, values, torch.ones_like(values)).flatten(2).amin(-1)
+
+
+def candidate_hazards(candidates: torch.Tensor, road: torch.Tensor, agents: torch.Tensor, cfg: CoPhyConfig):
+    """The logged hazards of candidates (B, N, T, 3) (rear-axle poses, current ego frame) on the target builder's
+    hazard maps (``data.hazard``: ``hazard_road`` (B, Hh, Wh), ``hazard_agents`` (B, T, Hh, Wh)) -> ``collision`` and
+    ``off_road`` (B, N) float, 1 where it happens at some pose: a point of the ego box on an agent at its pose's time,
+    a point of the box shrunk by ``DRIVABLE_TOLERANCE`` off the drivable area.  Points off the grid are not judged."""
+    poses, grid = candidates.float(), cfg.hazard_grid
+    times = torch.arange(poses.shape[2], device=poses.device)
+    agents = agents.to(poses.device, torch.bool)[:, None]  # (B, 1, T, Hh, Wh): pose t reads map t
+    road = road.to(poses.device, torch.bool)[:, None, None]  # (B, 1, 1, Hh, Wh): every pose reads it
+    hit, inside = sample_at_poses(agents, times, poses, cfg, grid=grid)  # (B, N, T, P)
+    on_road, inside_core = sample_at_poses(road, torch.zeros_like(times), poses, cfg, DRIVABLE_TOLERANCE, grid)
+    collision = (hit & inside).flatten(2).any(-1)
+    off_road = (inside_core & ~on_road).flatten(2).any(-1)
+    return collision.float(), off_road.float()
 
 
 def beyond_view(traj: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
