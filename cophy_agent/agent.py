@@ -178,7 +178,8 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
             return []
         m = self.model
         frozen = [m.encoder, m.tokenizer, m.traj_encoder, m.world_model, m.decoder, m.physical_head, m.cognitive_scorer]
-        return frozen + ([m.agent_detector] if m.agent_detector is not None else [])
+        optional = [m.agent_detector, m.collision_probe]
+        return frozen + [module for module in optional if module is not None]
 
     def train(self, mode: bool = True):
         super().train(mode)

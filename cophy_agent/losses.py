@@ -10,7 +10,8 @@ import torch.nn.functional as F
 from cophy_agent.cognition.intent import compliance
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.agent_forecast import detector_loss
-from cophy_agent.rl.rewards import candidate_hazards
+from cophy_agent.model.cophy import gather_candidates
+from cophy_agent.rl.rewards import candidate_hazards, ground_truth_collisions
 
 
 def focal_loss(logits: torch.Tensor, target: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -151,6 +152,17 @@ def world_model_loss(model, encoded: Dict[str, torch.Tensor], plan: Dict, target
     return focal_loss(imagined.flatten(0, 1), wm_target.flatten(0, 1), cfg.focal_gamma)
 
 
+def collision_probe_loss(model, plan: Dict, targets: Dict, cfg: CoPhyConfig) -> torch.Tensor:
+    """L_coll: binary cross-entropy of the collision probe's logits against the collision on the ground-truth maps
+    (``rl.rewards.ground_truth_collisions``) of ``collision_probe_candidates`` rolled-out candidates a sample, drawn
+    by the probe's own generator (``CollisionProbe.draw``: the global RNG, and so the planner's training, untouched)."""
+    slots = model.collision_probe.draw(plan["collision_logits"].shape, cfg.collision_probe_candidates)  # (B, k)
+    slots = slots.to(plan["collision_logits"].device)
+    chosen = gather_candidates(plan["candidates"].detach().float(), model.rolled(plan).gather(1, slots))  # (B, k, T, 3)
+    labels = ground_truth_collisions(chosen, targets, cfg)  # (B, k)
+    return F.binary_cross_entropy_with_logits(plan["collision_logits"].float().gather(1, slots), labels)
+
+
 def il_losses(
     cfg: CoPhyConfig,
     model,
@@ -197,6 +209,8 @@ def il_losses(
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
     if "pre_logits" in plan:
         terms["pre"] = soft_cross_entropy(plan["pre_logits"].float(), target_phy)
+    if "collision_logits" in plan:  # L_coll (collision_probe): the probe of every rolled-out candidate
+        terms["coll"] = collision_probe_loss(model, plan, targets, cfg)
     if getattr(model, "agent_detector", None) is not None:  # L_det: the agent detector of agent_forecast
         terms["det"] = agent_detector_loss(model, encoded, targets, cfg)
     if cfg.w_cmd > 0:  # L_cmd: s_co under each intent command ranks the complying candidates first
@@ -216,6 +230,7 @@ def il_losses(
         "det": cfg.w_det,
         "cmd": cfg.w_cmd,
         "pre": cfg.w_pre,
+        "coll": 1.0,  # only the probe's own parameters receive it: no weight to trade against the others
     }
     out = {f"loss_{k}": v for k, v in terms.items()}
     out["loss"] = sum(weights[k] * v for k, v in terms.items())

@@ -7,9 +7,12 @@ world model (the plan's own rollout) and their K imagined maps decoded.  Against
   map vs the world-model target M_k^j (``losses.world_model_targets``: the future scene in the current ego
   frame with candidate j's ego box), separately for the selected and for the random candidates;
 * **imagined collision score vs ground-truth NC**: the score is the highest obstacle probability under the ego
-  footprint over the plan's poses (``collision_scores``, the soft form of R_NC); its AUROC against the
+  footprint over the plan's poses (``collision_scores``, the soft form of R_NC, what the safety check reads); its
+  AUROC against the
   ground-truth collision label (R_NC on the ground-truth maps = 0), pooled over every candidate of every scene,
-  and the mean of the within-scene AUROCs where a scene has both colliding and free candidates;
+  and the mean of the within-scene AUROCs where a scene has both colliding and free candidates; with
+  ``collision_probe`` the same for the probe's probability (what the imagined states know, read by a trained
+  probe, against what the decoder draws);
 * **imagined drivable score vs ground-truth DAC** likewise (lowest drivable probability under the shrunk
   footprint on the decoded current map);
 * with the scenes (``scene_loader``) and ``agent_forecast``, the collision AUROC once more with the **logged
@@ -211,6 +214,8 @@ def summarize(arr: Dict[str, np.ndarray], counts: Dict[str, np.ndarray], hits: n
     boxes = {"collision_boxes": binary("coll_score", "coll_box")} if "coll_box" in arr else {}
     if "coll_logged" in arr:
         boxes["collision_logged_forecast"] = binary("coll_logged", "coll_gt")
+    if "coll_probe" in arr:  # collision_probe: what the imagined states know of the same collisions
+        boxes["collision_probe"] = binary("coll_probe", "coll_gt")
     return {
         **({"forecast": forecast} if forecast else {}),
         **boxes,
@@ -280,6 +285,9 @@ def imagination_metrics(
         gt = ground_truth_rewards(traj, targets, velocity, cfg)
         imagined = physical_rewards(traj, current, probs, velocity, cfg)
         rows["coll_score"].append(collision_scores(traj, current, probs, cfg).cpu().numpy())
+        probe = model.probe_probability(out, index)  # (B, k) with collision_probe
+        if probe is not None:
+            rows.setdefault("coll_probe", []).append(probe.cpu().numpy())
         rows["coll_gt"].append((gt["nc"] < 0.5).cpu().numpy())
         rows["off_score"].append(offroad_scores(traj, current, cfg).cpu().numpy())
         rows["off_gt"].append((gt["dac"] < 0.5).cpu().numpy())
@@ -308,6 +316,7 @@ def imagination_markdown(result: Dict) -> str:
     ]
     for key, label in (
         ("collision", "imagined collision vs GT NC = 0"),
+        ("collision_probe", "the collision probe on the imagined states vs GT NC = 0 (a measurement)"),
         ("collision_boxes", "imagined collision vs the logged boxes at every pose"),
         ("collision_logged_forecast", "the same with the logged agents in place of the forecast (its ceiling)"),
         ("offroad", "imagined off-road vs GT DAC = 0"),

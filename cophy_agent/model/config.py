@@ -84,6 +84,15 @@ class PlannerFields:
     # small the difference (a constant score under every candidate then picks by float rounding)
     safety_fallback_margin: float = 0.0
     decode_imagined: bool = True  # decode the selected candidate's imagined maps at inference
+    # a measurement, not in the paper (off in its preset): a collision probe reads each rolled-out candidate's
+    # imagined states (the physical score's features, detached) and is trained by L_coll to its collision on the
+    # ground-truth maps; nothing of the planner reads it or receives its gradient, so the plans are the same as
+    # without it.  eval.imagination reports its AUROC beside the decoded maps' collision score: what the states
+    # know against what the decoder draws (docs/results.md, "A collision probe on the imagined states")
+    collision_probe: bool = False
+    # L_coll's labels for this many random rolled-out candidates a sample (each label is the footprint read on the
+    # ground-truth maps: for all 25 of the demo's training rollout they were a third of its training time)
+    collision_probe_candidates: int = 8
     # foresight on a shortlist: a light pre-score on e_0, the status token and B0 (trained by L_pre to the physical
     # score's target) keeps the best wm_candidates candidates, and only they are rolled out by the world model and
     # scored by s_phy (the others get s_phy = 0); the expert-nearest prototype in training and a command's
@@ -180,6 +189,11 @@ class PlannerFields:
             raise ValueError(
                 "score_kinematic_offset reads T_hat - T_kin, which needs refiner_kinematic_prior: true "
                 "(set both, or score_kinematic_offset: false)"
+            )
+        if self.collision_probe_candidates < 1:
+            raise ValueError(
+                f"collision_probe_candidates must be >= 1 (L_coll's candidates a sample), got "
+                f"{self.collision_probe_candidates}"
             )
         self._check_view()
         first = self.bev_forward_token_rows

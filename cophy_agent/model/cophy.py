@@ -14,7 +14,7 @@ from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
 from cophy_agent.model.contracts import EncodedState, Plan, Selection
 from cophy_agent.model.decoder import SpatialDecoder
 from cophy_agent.model.encoder import BEVEncoder
-from cophy_agent.model.scoring import PhysicalScoreHead, PreScoreHead
+from cophy_agent.model.scoring import CollisionProbe, PhysicalScoreHead, PreScoreHead
 from cophy_agent.model.selection import (
     command_choice,
     command_eligible,
@@ -67,6 +67,10 @@ class CoPhyModel(nn.Module):
         self.cognitive_scorer = CognitiveScorer(cfg)
         self.pre_score = PreScoreHead(cfg) if cfg.shortlist_size > 0 else None
         self.agent_detector = AgentDetector(cfg) if cfg.agent_forecast else None
+        self.collision_probe = None
+        if cfg.collision_probe:  # a measurement: drawn from a forked RNG, every other draw stays as without it
+            with torch.random.fork_rng():
+                self.collision_probe = CollisionProbe(cfg, self.physical_head.feature_dim)
         self.register_buffer("prototypes", prototypes.detach().float().clone())
 
     def encode(self, features: Dict[str, torch.Tensor]) -> EncodedState:
@@ -130,7 +134,10 @@ class CoPhyModel(nn.Module):
             out["pre_logits"], out["rolled"] = self.make_shortlist(encoded, e0, offset, s_co, keep, command)
             e0, offset = gather_candidates(e0, out["rolled"]), gather_candidates(offset, out["rolled"])
         maps, egos = self.world_model(bev, e0, c)  # (B, R, K, L, d), (B, R, K, d); R = N without a shortlist
-        s_phy_logits = self.physical_head(maps, egos, status, e0, offset)  # (B, R)
+        features = self.physical_head.features(maps, egos, status, e0, offset)  # (B, R, F)
+        s_phy_logits = self.physical_head.score(features)  # (B, R)
+        if self.collision_probe is not None:  # in the rollout's order, like wm_states; reads them detached
+            out["collision_logits"] = self.collision_probe(features.detach())  # (B, R)
         if "rolled" in out:  # outside the shortlist: logit -inf, s_phy = 0
             s_phy_logits = spread_over_candidates(s_phy_logits, out["rolled"], s_co.shape[1])  # (B, N)
         return {
@@ -228,6 +235,12 @@ class CoPhyModel(nn.Module):
         future = self.with_forecast(encoded, future)  # (B, k, K, C, H, W)
         current = encoded["bev_semantic_map"].float().softmax(dim=1)  # (B, C, H, W)
         return collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg)
+
+    def probe_probability(self, plan: Dict, index: torch.Tensor) -> Optional[torch.Tensor]:
+        """The collision probe's probability (B, k) of candidates ``index`` (B, k) (``collision_probe``), else None."""
+        if "collision_logits" not in plan:
+            return None
+        return plan["collision_logits"].float().gather(1, self.slots(plan, index)).sigmoid()
 
     def hazard(self, collision: torch.Tensor, offroad: torch.Tensor) -> torch.Tensor:
         """The imagined hazard of collision and off-road scores (``imagined_scores``): the larger of the two, each

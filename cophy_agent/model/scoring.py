@@ -32,10 +32,9 @@ class PhysicalScoreHead(nn.Module):
             nn.AdaptiveAvgPool2d(1),
         )
         self.offset_proj = mlp([3 * cfg.num_poses, cfg.d_model, cfg.d_model]) if cfg.score_kinematic_offset else None
-        extra = cfg.d_model if cfg.score_kinematic_offset else 0
-        self.head = mlp([c + (cfg.wm_steps + 2) * cfg.d_model + extra, cfg.d_model, 1])
+        self.head = mlp([self.feature_dim, cfg.d_model, 1])
 
-    def forward(
+    def features(
         self,
         maps: torch.Tensor,
         egos: torch.Tensor,
@@ -43,6 +42,7 @@ class PhysicalScoreHead(nn.Module):
         e0: torch.Tensor,
         kinematic_offset: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
+        """What the score's MLP reads, per candidate: (B, N, F), F = ``feature_dim``."""
         b, n, k, tokens, d = maps.shape
         g = self.cfg.bev_grid
         stacked = maps.transpose(2, 3).reshape(b * n, tokens, k * d)  # (B*N, L, K*d): temporal concatenation
@@ -56,7 +56,48 @@ class PhysicalScoreHead(nn.Module):
                 raise ValueError("score_kinematic_offset is on: pass kinematic_offset = T_hat - T_kin (B, N, T, 3)")
             scale = kinematic_offset.new_tensor(self.cfg.refiner_offset_norm)
             parts.append(self.offset_proj((kinematic_offset / scale).flatten(-2)).reshape(b * n, -1))  # (B*N, d)
-        return self.head(torch.cat(parts, dim=-1)).reshape(b, n)
+        return torch.cat(parts, dim=-1).reshape(b, n, -1)
+
+    @property
+    def feature_dim(self) -> int:
+        """F, the width of ``features``."""
+        extra = self.cfg.d_model if self.cfg.score_kinematic_offset else 0
+        return self.cfg.score_channels + (self.cfg.wm_steps + 2) * self.cfg.d_model + extra
+
+    def score(self, features: torch.Tensor) -> torch.Tensor:
+        """Features (B, N, F) -> logits (B, N)."""
+        return self.head(features).squeeze(-1)
+
+    def forward(
+        self,
+        maps: torch.Tensor,
+        egos: torch.Tensor,
+        status: torch.Tensor,
+        e0: torch.Tensor,
+        kinematic_offset: Optional[torch.Tensor] = None,
+    ) -> torch.Tensor:
+        return self.score(self.features(maps, egos, status, e0, kinematic_offset))
+
+
+class CollisionProbe(nn.Module):
+    """``collision_probe`` (not in the paper): a measurement of what the imagined states know.  The physical
+    score's features of each rolled-out candidate (B, R, F), which read its imagined states B_1..B_K and e_0..e_K,
+    detached, -> the logit (B, R) that its footprint meets an obstacle on the ground-truth maps (R_NC = 0),
+    trained by L_coll (binary cross-entropy).  No gradient reaches the planner and selection does not read it:
+    ``eval.imagination`` reports its AUROC beside the decoded maps' collision score (docs/results.md)."""
+
+    def __init__(self, cfg: CoPhyConfig, feature_dim: int):
+        super().__init__()
+        self.head = mlp([feature_dim, cfg.d_model, 1])
+        self.generator = torch.Generator().manual_seed(0)  # L_coll's candidates; not the global RNG
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.head(features).squeeze(-1)  # (B, R)
+
+    def draw(self, shape: torch.Size, k: int) -> torch.Tensor:
+        """``k`` distinct places (B, k) in a rollout of ``shape`` (B, R), uniform, from the probe's own generator."""
+        b, r = shape
+        return torch.rand(b, r, generator=self.generator).argsort(dim=1)[:, : min(k, r)]
 
 
 class PreScoreHead(nn.Module):

@@ -340,3 +340,14 @@ def ground_truth_rewards(traj: torch.Tensor, targets: Dict, velocity: torch.Tens
     out = physical_rewards(traj, current, future, velocity.to(device), cfg)
     out["pdms"] = raster_pdms(out)
     return out
+
+
+def ground_truth_collisions(traj: torch.Tensor, targets: Dict, cfg: CoPhyConfig) -> torch.Tensor:
+    """Whether trajectories (B, S, T, 3) collide on the ground-truth maps of ``targets`` (R_NC = 0 of
+    ``ground_truth_rewards``, the collision label of ``eval.imagination``; the collision probe's target) -> (B, S)
+    float, 1 for a collision."""
+    device = traj.device
+    current = one_hot_maps(targets["bev_semantic_map"].to(device), cfg)  # (B, C, H, W)
+    future = one_hot_maps(targets["future_bev_semantic_maps"].to(device), cfg)  # (B, K, C, H, W)
+    future = future[:, None].expand(-1, traj.shape[1], *future.shape[1:])  # (B, S, K, C, H, W), no copy
+    return (collision_scores(traj, current, future, cfg) >= cfg.reward_prob_threshold).float()
