@@ -90,15 +90,16 @@ def test_physical_score_reads_the_offset_from_the_kinematic_prior(batch):
     agent = CoPhyAgent(cfg.replace(refiner_kinematic_prior=True, score_kinematic_offset=True)).eval()
     head = agent.model.physical_head
     seen = {}
-    plain_forward = head.forward
+    plain_forward, plain_features = head.forward, head.features
 
-    def spy(maps, egos, status, e0, kinematic_offset=None):
+    def spy(maps, egos, status, e0, kinematic_offset=None):  # what the plan's scoring reads
         seen["offset"], seen["args"] = kinematic_offset, (maps, egos, status, e0)
-        return plain_forward(maps, egos, status, e0, kinematic_offset)
+        return plain_features(maps, egos, status, e0, kinematic_offset)
 
-    head.forward = spy
+    head.features = spy
     with torch.no_grad():
         out = agent(batch["features"])
+    head.features = plain_features
     b = out["candidates"].shape[0]
     assert seen["offset"].shape == (b, N, 8, 3)  # T_hat - T_kin per candidate
     torch.testing.assert_close(seen["offset"], out["candidates"] - out["kinematic_trajectory"][:, None])
