@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cophy_agent.rl.rewards import ground_truth_collisions
+from cophy_agent.rl.rewards import ground_truth_collisions, ground_truth_rewards
 
 from .conftest import small_config
 from .test_rl import CFG, IDS, _road_map, _straight
@@ -18,8 +18,12 @@ def test_the_probe_label_is_a_collision_on_the_ground_truth_maps():
     through = _straight(5.0)  # reaches x = 20 m through the vehicle
     beside = _straight(5.0)
     beside[..., 1] = 4.0  # one lane to the left all along
-    labels = ground_truth_collisions(torch.cat([through, beside], dim=1), targets, CFG)  # (1, 2)
+    both = torch.cat([through, beside], dim=1)  # (1, 2, T, 3)
+    labels = ground_truth_collisions(both, targets, CFG)  # (1, 2)
     assert labels.tolist() == [[1.0, 0.0]]
+    # the label eval.imagination measures the scores against: R_NC = 0 on the same maps
+    nc = ground_truth_rewards(both, targets, torch.tensor([[5.0, 0.0]]), CFG)["nc"]
+    assert torch.equal(labels, (nc < 0.5).float())
     assert IDS["vehicle"] in future.unique().tolist()
 
 

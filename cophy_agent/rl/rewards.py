@@ -349,5 +349,5 @@ def ground_truth_collisions(traj: torch.Tensor, targets: Dict, cfg: CoPhyConfig)
     device = traj.device
     current = one_hot_maps(targets["bev_semantic_map"].to(device), cfg)  # (B, C, H, W)
     future = one_hot_maps(targets["future_bev_semantic_maps"].to(device), cfg)  # (B, K, C, H, W)
-    future = future[:, None].expand(-1, traj.shape[1], *future.shape[1:])  # (B, S, K, C, H, W), no copy
+    future = future[:, None]  # (B, 1, K, C, H, W): shared by the S trajectories, read without copying
     return (collision_scores(traj, current, future, cfg) >= cfg.reward_prob_threshold).float()
