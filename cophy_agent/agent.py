@@ -64,10 +64,15 @@ def load_agent_state(agent: torch.nn.Module, checkpoint_path: str) -> None:
                 f"{len(wrong)} with other shapes (e.g. {wrong[0]}: {tuple(state[wrong[0]].shape)} in the "
                 f"checkpoint vs {tuple(own[wrong[0]].shape)} here)"
             )
+        hint = " Is the agent config the one it was trained with?"
+        probe = "model.collision_probe."
+        if missing and not unexpected and not wrong and all(k.startswith(probe) for k in missing):
+            hint = (
+                " It was trained without the collision probe (the tiny preset's since c80e846): "
+                "set collision_probe: false."
+            )
         raise ValueError(
-            f"checkpoint {checkpoint_path} does not match {type(agent).__name__}: "
-            + "; ".join(parts)
-            + ". Is the agent config the one it was trained with?"
+            f"checkpoint {checkpoint_path} does not match {type(agent).__name__}: " + "; ".join(parts) + "." + hint
         )
     agent.load_state_dict(state, strict=True)
 

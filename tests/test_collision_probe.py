@@ -98,3 +98,14 @@ def test_the_probe_changes_no_plan_and_eval_reports_its_auroc(batch):
     assert probe["gt_rate"] == out["collision"]["gt_rate"]  # the same candidates and labels as the maps' score
     assert 0.0 <= probe["imagined_rate"] <= 1.0
     assert "the collision probe on the imagined states" in imagination_markdown(out)
+
+
+def test_a_checkpoint_trained_without_the_probe_names_the_switch(batch, tmp_path):
+    from cophy_agent.agent import load_agent_state
+
+    cfg = small_config(vocab_path=batch["vocab"])
+    path = str(tmp_path / "plain.pt")
+    torch.save(_agent(cfg).state_dict(), path)
+    with pytest.raises(ValueError, match="collision_probe: false"):
+        load_agent_state(_agent(cfg.replace(collision_probe=True)), path)
+    load_agent_state(_agent(cfg), path)  # the config it was trained with loads it
