@@ -68,15 +68,9 @@ class PhysicalScoreHead(nn.Module):
         """Features (B, N, F) -> logits (B, N)."""
         return self.head(features).squeeze(-1)
 
-    def forward(
-        self,
-        maps: torch.Tensor,
-        egos: torch.Tensor,
-        status: torch.Tensor,
-        e0: torch.Tensor,
-        kinematic_offset: Optional[torch.Tensor] = None,
-    ) -> torch.Tensor:
-        return self.score(self.features(maps, egos, status, e0, kinematic_offset))
+    def forward(self, *inputs, **named) -> torch.Tensor:
+        """Logits (B, N) of ``features(maps, egos, status, e0, kinematic_offset=None)``."""
+        return self.score(self.features(*inputs, **named))
 
 
 class CollisionProbe(nn.Module):
