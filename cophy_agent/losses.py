@@ -209,7 +209,7 @@ def il_losses(
     terms = {"traj": l_traj, "distill": l_distill, "phy": l_phy, "co": l_co, "wm": l_wm, "map": l_map}
     if "pre_logits" in plan:
         terms["pre"] = soft_cross_entropy(plan["pre_logits"].float(), target_phy)
-    if "collision_logits" in plan:  # L_coll (collision_probe): the probe of every rolled-out candidate
+    if "collision_logits" in plan:  # L_coll (collision_probe): the probe on collision_probe_candidates a sample
         terms["coll"] = collision_probe_loss(model, plan, targets, cfg)
     if getattr(model, "agent_detector", None) is not None:  # L_det: the agent detector of agent_forecast
         terms["det"] = agent_detector_loss(model, encoded, targets, cfg)

@@ -9,9 +9,8 @@ world model (the plan's own rollout) and their K imagined maps decoded.  Against
 * **imagined collision score vs ground-truth NC**: the score is the highest obstacle probability under the ego
   footprint over the plan's poses (``collision_scores``, the soft form of R_NC, what the safety check reads); its
   AUROC against the ground-truth collision label (R_NC on the ground-truth maps = 0), pooled over every candidate
-  of every scene,
-  and the mean of the within-scene AUROCs where a scene has both colliding and free candidates; with
-  ``collision_probe`` the same for the probe's probability (what the imagined states know, read by a trained
+  of every scene, and the mean of the within-scene AUROCs where a scene has both colliding and free candidates;
+  with ``collision_probe`` the same for the probe's probability (what the imagined states know, read by a trained
   probe, against what the decoder draws);
 * **imagined drivable score vs ground-truth DAC** likewise (lowest drivable probability under the shrunk
   footprint on the decoded current map);

@@ -90,8 +90,9 @@ class PlannerFields:
     # without it.  eval.imagination reports its AUROC beside the decoded maps' collision score: what the states
     # know against what the decoder draws (docs/results.md, "A collision probe on the imagined states")
     collision_probe: bool = False
-    # L_coll's labels for this many random rolled-out candidates a sample (each label is the footprint read on the
-    # ground-truth maps: for all 25 of the demo's training rollout they were a third of its training time)
+    # L_coll's labels for this many random rolled-out candidates a sample (each label reads the footprint on the
+    # ground-truth maps; with all 25 of the demo's training rollout one run on world 0 trained in 226 s, with 8 in
+    # 182 s: one run each, not side by side)
     collision_probe_candidates: int = 8
     # foresight on a shortlist: a light pre-score on e_0, the status token and B0 (trained by L_pre to the physical
     # score's target) keeps the best wm_candidates candidates, and only they are rolled out by the world model and
