@@ -37,6 +37,37 @@ CHECKPOINT_FIX = (
 )
 
 
+# CoPhyModel's optional modules (the prefix of their weights) and the config switch that builds them, with the
+# switch's value that leaves them out: a checkpoint that differs from the agent by whole optional modules only was
+# trained with another value of these switches
+OPTIONAL_MODULES: Dict[str, tuple] = {
+    "model.pre_score.": ("wm_candidates", 0),
+    "model.agent_detector.": ("agent_forecast", False),
+    "model.collision_probe.": ("collision_probe", False),
+}
+
+
+def switch_hint(missing: List[str], unexpected: List[str]) -> str:
+    """The fix for a checkpoint whose keys differ from the agent's (``missing`` from it, ``unexpected`` in it) by
+    whole optional modules only (``OPTIONAL_MODULES``): the switches to set, else ""."""
+
+    def modules(keys: List[str]) -> Optional[set]:
+        found = {next((p for p in OPTIONAL_MODULES if k.startswith(p)), None) for k in keys}
+        return None if None in found else found
+
+    absent, extra = modules(missing), modules(unexpected)
+    if absent is None or extra is None:
+        return ""
+    fixes = [f"{OPTIONAL_MODULES[p][0]}: {str(OPTIONAL_MODULES[p][1]).lower()}" for p in sorted(absent)]
+    fixes += [
+        f"{OPTIONAL_MODULES[p][0]} as in its training (not {str(OPTIONAL_MODULES[p][1]).lower()})"
+        for p in sorted(extra)
+    ]
+    told = [f"it was trained without {p[len('model.') : -1]}" for p in sorted(absent)]
+    told += [f"it was trained with {p[len('model.') : -1]}" for p in sorted(extra)]
+    return f" {'; '.join(told).capitalize()}: set {', '.join(fixes)} (the run's config.json holds its values)."
+
+
 def load_agent_state(agent: torch.nn.Module, checkpoint_path: str) -> None:
     """Load a Lightning checkpoint (keys prefixed ``agent.``) or a plain state dict into ``agent``; strict.  A
     missing, truncated or foreign file raises an error naming it and the fix."""
@@ -64,13 +95,8 @@ def load_agent_state(agent: torch.nn.Module, checkpoint_path: str) -> None:
                 f"{len(wrong)} with other shapes (e.g. {wrong[0]}: {tuple(state[wrong[0]].shape)} in the "
                 f"checkpoint vs {tuple(own[wrong[0]].shape)} here)"
             )
-        hint = " Is the agent config the one it was trained with?"
-        probe = "model.collision_probe."
-        if missing and not unexpected and not wrong and all(k.startswith(probe) for k in missing):
-            hint = (
-                " It was trained without the collision probe (the tiny preset's since c80e846): "
-                "set collision_probe: false."
-            )
+        hint = "" if wrong else switch_hint(missing, unexpected)
+        hint = hint or " Is the agent config the one it was trained with?"
         raise ValueError(
             f"checkpoint {checkpoint_path} does not match {type(agent).__name__}: " + "; ".join(parts) + "." + hint
         )

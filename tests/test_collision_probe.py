@@ -106,6 +106,21 @@ def test_a_checkpoint_trained_without_the_probe_names_the_switch(batch, tmp_path
     cfg = small_config(vocab_path=batch["vocab"])
     path = str(tmp_path / "plain.pt")
     torch.save(_agent(cfg).state_dict(), path)
-    with pytest.raises(ValueError, match="collision_probe: false"):
+    with pytest.raises(ValueError, match="trained without collision_probe: set collision_probe: false"):
         load_agent_state(_agent(cfg.replace(collision_probe=True)), path)
     load_agent_state(_agent(cfg), path)  # the config it was trained with loads it
+    probed = str(tmp_path / "probed.pt")
+    torch.save(_agent(cfg.replace(collision_probe=True)).state_dict(), probed)
+    with pytest.raises(ValueError, match="trained with collision_probe: set collision_probe as in its training"):
+        load_agent_state(_agent(cfg), probed)
+
+
+def test_the_switch_hint_names_every_optional_module_and_nothing_for_other_keys():
+    from cophy_agent.agent import switch_hint
+
+    hint = switch_hint(["model.collision_probe.net.0.weight"], ["model.agent_detector.head.bias"])
+    assert "without collision_probe" in hint and "with agent_detector" in hint
+    assert "collision_probe: false" in hint and "agent_forecast as in its training (not false)" in hint
+    assert "wm_candidates: 0" in switch_hint(["model.pre_score.mlp.weight"], [])
+    assert switch_hint(["model.collision_probe.net.0.weight", "model.refiner.gate"], []) == ""
+    assert switch_hint([], ["model.decoder.extra"]) == ""
