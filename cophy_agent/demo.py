@@ -106,6 +106,10 @@ def run_demo(
         "peak_memory_mib": round(max_rss_mib()),  # VmHWM: this process, every phase
         "memory_after_phase": memory,  # resident now (VmRSS) and the peak so far, at the end of each phase
         "torch_threads": torch.get_num_threads(),
+        # what the figures' last digits depend on besides the seed: the same run on a machine with other CPU
+        # kernels (AVX2 / AVX512) or other library versions trains to other weights (docs/results.md)
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "versions": library_versions(),
         "world_workers": workers,
         "cpu_count": os.cpu_count(),
         "budget_minutes": {"il": minutes, "rl": rl_minutes},
@@ -118,6 +122,19 @@ def run_demo(
         "results": {k: {m: v for m, v in r.items() if m != "per_family"} for k, r in results.items()},
         "summary": summary,
     }
+
+
+def library_versions() -> Dict[str, str]:
+    """The versions of the libraries whose numerics the figures depend on (those installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("torch", "numpy", "pytorch-lightning", "scikit-learn", "shapely"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            continue
+    return out
 
 
 def _write_world(
@@ -305,8 +322,12 @@ def _cost_lines(s: Dict, planners: Dict) -> list:
         f"Wall time {wall.get('total', 0) / 60:.1f} min ("
         + ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in wall.items() if k != "total")
         + f"); peak resident memory {s.get('peak_memory_mib', 0) / 1024:.1f} GiB; {s.get('torch_threads')} torch "
-        f"threads on {s.get('cpu_count')} CPUs."
+        f"threads on {s.get('cpu_count')} CPUs"
+        + (f" ({s['cpu_capability']} kernels)" if s.get("cpu_capability") else "")
+        + "."
     )
+    if s.get("versions"):
+        cost += " Libraries: " + ", ".join(f"{k} {v}" for k, v in s["versions"].items()) + "."
     parts = s.get("evaluation_seconds", {})
     if parts:
         cost += " The evaluation by part: " + ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in parts.items())

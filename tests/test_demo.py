@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+import torch
+
 from cophy_agent.cognition.intent import INTENT_COMMANDS
 from cophy_agent.demo import budget_stops, run_demo
 from cophy_agent.io_utils import read_json
@@ -46,6 +48,11 @@ def test_demo_runs_every_stage_and_writes_results_report_and_pictures(tmp_path):
     peaks = [summary["memory_after_phase"][k]["peak_mib"] for k in wall if k != "total"]
     assert peaks == sorted(peaks) and peaks[-1] <= summary["peak_memory_mib"]  # the peak so far never falls
     assert "Peak resident memory by the end of each phase: world" in report
+    # what the last digits depend on besides the seed: the CPU kernels and the library versions
+    assert summary["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert f"({summary['cpu_capability']} kernels)" in report
+    assert torch.__version__.startswith(summary["versions"]["torch"].split("+")[0])
+    assert f"torch {summary['versions']['torch']}" in report
     # the budget warning is there exactly when a planner stopped before its epochs
     stops = budget_stops({k: v for k, v in results.items() if k != "intent"})
     assert ("The time budget cut training short" in report) == bool(stops)
