@@ -121,10 +121,6 @@ CPU_METHOD: Dict[str, object] = dict(
     # and it must do what the command asks relative to the plain choice (cognition.intent's check): compliance at
     # least the plain plan's on three seeds, where s_co's best matches alone fell below it (docs/results.md)
     command_relative=True,
-    # and a command never takes a plan that backs up (0.25 m between two poses): "slow down" and "stop" did, one
-    # of them into a truck's lane; no command then raised collisions on seven runs (docs/results.md, "Commands that
-    # do not reverse")
-    command_max_reverse=0.25,
     # a measurement: a probe trained on the imagined states (detached) to each candidate's ground-truth collision,
     # reported by eval.imagination beside the decoded maps' score; the plans are the same without it
     # (docs/results.md, "A collision probe on the imagined states")
