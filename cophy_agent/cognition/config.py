@@ -4,7 +4,6 @@ compliance checks.  Composed by ``cophy_agent.config.CoPhyConfig`` (flat field n
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
 
 
 @dataclass
@@ -30,11 +29,6 @@ class CognitionFields:
     # against the plan the agent would drive otherwise; commands without a check are not gated); off: the paper,
     # where only s_co says which candidates match
     command_relative: bool = False
-    # with a command, candidates that step backwards along their heading by more than this (m, between two poses)
-    # are never its matches and come after every forward one in its order: "slow down" and "stop" took reversing
-    # plans, one of which backed into the lane of a truck (docs/results.md, "Commands that do not reverse").  None:
-    # off (the paper).  The plan without a command is not affected
-    command_max_reverse: Optional[float] = None
     # L_cmd (0: off, the paper): s_co under each intent command's text ranks the candidates that comply with it
     # (relative to the expert, the checks of cognition.intent) first; the synthetic teacher never speaks in commands
     w_cmd: float = 0.0
@@ -58,9 +52,4 @@ class CognitionFields:
         if self.command_safety_margin < 0 or self.w_cmd < 0:
             raise ValueError(
                 f"command_safety_margin ({self.command_safety_margin}) and w_cmd ({self.w_cmd}) must be >= 0"
-            )
-        if self.command_max_reverse is not None and self.command_max_reverse < 0:
-            raise ValueError(
-                f"command_max_reverse must be >= 0 (metres backwards between two poses) or null (off), got "
-                f"{self.command_max_reverse}"
             )

@@ -21,7 +21,6 @@ from cophy_agent.model.selection import (
     command_matches,
     first_safe_position,
     preference,
-    reversing,
     shortlist,
     shortlisted_only,
     spread_over_candidates,
@@ -256,18 +255,13 @@ class CoPhyModel(nn.Module):
     def selection_order(self, plan: Dict, command: bool = False) -> torch.Tensor:
         """The selection's order over the candidates (B, N) (``selection.preference``): VLM-free, the candidates
         with s_co >= psi first; with a command (the plan's C), the ``command_top_k`` best-matching ones (highest
-        s_co; with ``command_max_reverse`` among the forward ones, every reversing one last); each group by s_phy."""
+        s_co); each group by s_phy."""
         s_co = shortlisted_only(plan["s_co"], plan.get("rolled"))  # (B, N): -inf outside the shortlist
-        forward = None
-        if command and self.cfg.command_max_reverse is not None:  # reversing candidates last, never a match
-            back = reversing(plan["candidates"].detach().float(), self.cfg.command_max_reverse)  # (B, N)
-            forward = ~back & (s_co > float("-inf"))  # inside the shortlist (the others have no rollout)
-            s_co = s_co.masked_fill(back, float("-inf"))
         if command:
             eligible = command_eligible(s_co, self.cfg.command_top_k)
         else:
             eligible = threshold_eligible(s_co, self.cfg.selection_threshold)
-        return preference(plan["s_phy"], eligible, forward)
+        return preference(plan["s_phy"], eligible)
 
     def select(
         self,

@@ -14,20 +14,9 @@ from typing import Optional
 import torch
 
 
-def preference(s_phy: torch.Tensor, eligible: torch.Tensor, forward: Optional[torch.Tensor] = None) -> torch.Tensor:
-    """A score (B, N) whose order is the selection's: eligible candidates first, each group by s_phy (in [0, 1]);
-    with ``forward`` (B, N) bool, every forward candidate before every other one (``reversing``)."""
-    order = s_phy + 2.0 * eligible.to(s_phy.dtype)
-    return order if forward is None else order + 4.0 * forward.to(s_phy.dtype)
-
-
-def reversing(traj: torch.Tensor, tolerance: float) -> torch.Tensor:
-    """Trajectories (..., T, 3) (rear-axle poses from the current one at the origin) -> (...) bool: some step moves
-    backwards along the previous pose's heading by more than ``tolerance`` metres."""
-    prev = torch.cat([torch.zeros_like(traj[..., :1, :]), traj[..., :-1, :]], dim=-2)  # (..., T, 3)
-    step = traj[..., :2] - prev[..., :2]  # (..., T, 2)
-    along = step[..., 0] * torch.cos(prev[..., 2]) + step[..., 1] * torch.sin(prev[..., 2])  # (..., T)
-    return along.amin(dim=-1) < -tolerance
+def preference(s_phy: torch.Tensor, eligible: torch.Tensor) -> torch.Tensor:
+    """A score (B, N) whose order is the selection's: eligible candidates first, each group by s_phy (in [0, 1])."""
+    return s_phy + 2.0 * eligible.to(s_phy.dtype)
 
 
 def threshold_eligible(s_co: torch.Tensor, psi: float) -> torch.Tensor:
@@ -41,9 +30,8 @@ def command_matches(s_co: torch.Tensor, k: int) -> torch.Tensor:
 
 
 def command_eligible(s_co: torch.Tensor, k: int) -> torch.Tensor:
-    """The top-k candidates (B, N) by s_co (bool), none at s_co = -inf (outside the shortlist, or reversing)."""
-    top = torch.zeros_like(s_co, dtype=torch.bool).scatter(1, command_matches(s_co, k), True)
-    return top & (s_co > float("-inf"))
+    """The top-k candidates (B, N) by s_co (bool)."""
+    return torch.zeros_like(s_co, dtype=torch.bool).scatter(1, command_matches(s_co, k), True)
 
 
 def hierarchical_select(s_phy: torch.Tensor, s_co: torch.Tensor, psi: float) -> torch.Tensor:
