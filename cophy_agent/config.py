@@ -47,6 +47,7 @@ def is_path_field(name: str) -> bool:
 # config that sets one to that value still loads; another value fails naming the change (``drop_retired``).
 RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "command_conditioning": ("all", "the score-only command variant gave the same figures (docs/results.md)"),
+    "command_max_reverse": (None, "commands without reversing plans collided more on the demo's run (docs/results.md)"),
     "score_gradient_to_refiner": (False, "the scores' gradients pushed the candidates to what is easy to score"),
     "traj_loss_candidates": ("nearest", "'all' and 'nearest+selected' lost on safety (docs/results.md)"),
     "wm_loss_steps": ("all", "the rewards read every imagined step, so L_WM supervises every step"),

@@ -319,7 +319,10 @@ def test_a_retired_field_loads_at_its_surviving_value_and_fails_naming_the_chang
 
     kept, _ = RETIRED_FIELDS[name]
     assert config_from_dict({name: kept, "lr": 0.01}) == CoPhyConfig(lr=0.01)
-    other = (not kept) if isinstance(kept, bool) else ("other" if isinstance(kept, str) else kept + 1.0)
+    if kept is None:  # an option that was off by default
+        other = 0.25
+    else:
+        other = (not kept) if isinstance(kept, bool) else ("other" if isinstance(kept, str) else kept + 1.0)
     with pytest.raises(ValueError, match=f"'{name}' was removed .* only {name}="):
         config_from_dict({name: other})
 
