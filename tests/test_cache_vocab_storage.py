@@ -102,6 +102,33 @@ def test_vocabulary_clusters_and_round_trips(tmp_path):
         load_vocabulary(str(tmp_path / "missing.npy"))
 
 
+def test_vocabulary_k_means_runs_on_vocab_threads_whatever_the_process_allows(monkeypatch):
+    """The prototypes depend on k-means' thread count (1 and 2 gave other ones on a 400-scene world, and
+    torch.set_num_threads caps OpenMP), so build_vocabulary pins it to ``vocab_threads``."""
+    from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import cophy_agent.data.vocabulary as vocabulary
+    from cophy_agent.config import CoPhyConfig
+
+    seen = []
+
+    class Spy(KMeans):
+        def fit(self, x, y=None, sample_weight=None):
+            seen.append(sorted({p["num_threads"] for p in threadpool_info()}))
+            return super().fit(x, y, sample_weight)
+
+    monkeypatch.setattr(vocabulary, "KMeans", Spy)
+    trajs = np.cumsum(np.random.default_rng(0).normal(size=(40, 8, 3)), axis=1)
+    with threadpool_limits(limits=1):
+        one = build_vocabulary(trajs, 4, seed=0)
+    three = build_vocabulary(trajs, 4, seed=0, threads=3)
+    assert seen[0] == [CoPhyConfig().vocab_threads] == [2] and seen[1] == [3]
+    np.testing.assert_array_equal(one, three)
+    with pytest.raises(ValueError, match="vocab_threads must be >= 1"):
+        build_vocabulary(trajs, 4, threads=0)
+
+
 def test_dataset_on_disk_matches_generation_and_resumes(tmp_path, world_cfg, cfg):
     root = str(tmp_path / "data")
     counts = {"train": 3, "test": 2}

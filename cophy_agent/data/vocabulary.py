@@ -9,16 +9,20 @@ from typing import Dict, Optional, Tuple
 
 import numpy as np
 from sklearn.cluster import KMeans
+from threadpoolctl import threadpool_limits
 
 from cophy_agent.data.cache import load_entry
+from cophy_agent.data.config import VocabularyFields
 from cophy_agent.data.targets import COPHY_TARGET_NAMES
 from cophy_agent.io_utils import atomic_write_bytes, atomic_write_text, load_npy, read_json
 
 
-def build_vocabulary(trajectories: np.ndarray, num_prototypes: int, seed: int = 0) -> np.ndarray:
+def build_vocabulary(
+    trajectories: np.ndarray, num_prototypes: int, seed: int = 0, threads: int = VocabularyFields.vocab_threads
+) -> np.ndarray:
     """Cluster expert trajectories (M, T, 3) into ``num_prototypes`` prototypes (N, T, 3) float32.
 
-    k-means (scikit-learn) on the flattened poses; prototypes are the cluster centres,
+    k-means (scikit-learn, on ``threads`` threads) on the flattened poses; prototypes are the cluster centres,
     sorted by final forward distance so the order is stable across runs.
     """
     trajectories = np.asarray(trajectories, dtype=np.float64)
@@ -33,7 +37,10 @@ def build_vocabulary(trajectories: np.ndarray, num_prototypes: int, seed: int = 
             f"num_prototypes={num_prototypes} needs at least that many distinct trajectories, got {distinct} "
             f"(of {m}); use more scenes (a larger split) or lower num_prototypes (cophy vocab --num)"
         )
-    km = KMeans(n_clusters=num_prototypes, n_init=4, random_state=seed).fit(trajectories.reshape(m, -1))
+    if threads < 1:
+        raise ValueError(f"vocab_threads must be >= 1 (k-means' OpenMP threads), got {threads}")
+    with threadpool_limits(limits=threads):  # the same prototypes whatever the process's threads
+        km = KMeans(n_clusters=num_prototypes, n_init=4, random_state=seed).fit(trajectories.reshape(m, -1))
     centres = km.cluster_centers_.reshape(num_prototypes, t, 3)
     order = np.lexsort((centres[:, -1, 1], centres[:, -1, 0]))
     return centres[order].astype(np.float32)

@@ -115,7 +115,7 @@ def prepare(data: SyntheticDataset, cfg: CoPhyConfig, splits: Sequence[str], pro
         trajs = data.expert_trajectories("train", cfg.num_poses)
         save_vocabulary(
             vocab_path,
-            build_vocabulary(trajs, cfg.num_prototypes, cfg.vocab_seed),
+            build_vocabulary(trajs, cfg.num_prototypes, cfg.vocab_seed, cfg.vocab_threads),
             {
                 "source": "synthetic",
                 "data": data.root,
