@@ -106,8 +106,8 @@ def run_demo(
         "peak_memory_mib": round(max_rss_mib()),  # VmHWM: this process, every phase
         "memory_after_phase": memory,  # resident now (VmRSS) and the peak so far, at the end of each phase
         "torch_threads": torch.get_num_threads(),
-        # what the figures' last digits depend on besides the seed: the same run on a machine with other CPU
-        # kernels (AVX2 / AVX512) or other library versions trains to other weights (docs/results.md)
+        # what a figure's last digits can depend on besides the seed and the thread count: the CPU kernels
+        # (AVX2 / AVX512) and the library versions take other floating-point paths
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "versions": library_versions(),
         "world_workers": workers,

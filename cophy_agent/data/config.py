@@ -154,8 +154,9 @@ class VocabularyFields:
 
     num_prototypes: int = 256  # N
     vocab_seed: int = 0
-    # k-means runs on this many OpenMP threads whatever the process's count (torch.set_num_threads caps OpenMP):
-    # with 1 and with 2 threads it gave other prototypes, and every figure trained on them differed (docs/results.md,
-    # "A vocabulary that depends on the thread count"); 2 is what the published vocabularies were built with
+    # k-means runs on this many OpenMP / BLAS threads whatever the process allows (torch.set_num_threads caps
+    # OpenMP): with 1 and with 2 threads it gave other prototypes, and every figure trained on them differed
+    # (docs/results.md, "A vocabulary that depends on the thread count"); 2 is what the published vocabularies
+    # were built with
     vocab_threads: int = 2
     vocab_path: str = ""  # .npy (N, num_poses, 3) from `cophy vocab`; empty: taken from the checkpoint

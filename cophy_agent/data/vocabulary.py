@@ -38,7 +38,7 @@ def build_vocabulary(
             f"(of {m}); use more scenes (a larger split) or lower num_prototypes (cophy vocab --num)"
         )
     if threads < 1:
-        raise ValueError(f"vocab_threads must be >= 1 (k-means' OpenMP threads), got {threads}")
+        raise ValueError(f"vocab_threads must be >= 1 (k-means' OpenMP / BLAS threads), got {threads}")
     with threadpool_limits(limits=threads):  # the same prototypes whatever the process's threads
         km = KMeans(n_clusters=num_prototypes, n_init=4, random_state=seed).fit(trajectories.reshape(m, -1))
     centres = km.cluster_centers_.reshape(num_prototypes, t, 3)
