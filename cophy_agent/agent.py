@@ -223,6 +223,36 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         grads = [n for n, p in self.named_parameters() if p.requires_grad and not n.startswith("model.refiner.")]
         assert not bad and not grads, f"RL stage: frozen modules in train mode {bad} / trainable {grads[:3]}"
 
+    def resume_state(self) -> Dict:
+        """What a resumed run needs beyond the process's random streams (``training.resume_state``): the collision
+        probe's generator and GRPO's buffer of the last batches' groups (``rl_epochs_per_batch``)."""
+        state: Dict = {}
+        if self.model.collision_probe is not None:
+            state["collision_probe_generator"] = self.model.collision_probe.generator.get_state()
+        if self._grpo is not None:
+            state["grpo_buffer"] = list(self._grpo.buffer)
+            if self._grpo.generator is not None:
+                state["grpo_generator"] = self._grpo.generator.get_state()
+        return state
+
+    def load_resume_state(self, state: Dict) -> None:
+        """Put back a ``resume_state()``."""
+        if "collision_probe_generator" in state:
+            if self.model.collision_probe is None:
+                raise ValueError(
+                    "the checkpoint was trained with collision_probe: true and this agent has none; resume it with "
+                    "the config that wrote it"
+                )
+            self.model.collision_probe.generator.set_state(state["collision_probe_generator"])
+        if "grpo_buffer" in state:
+            from cophy_agent.rl.grpo import GRPOTrainer
+
+            self._grpo = self._grpo or GRPOTrainer(self._config)
+            self._grpo.buffer.clear()
+            self._grpo.buffer.extend(state["grpo_buffer"])
+            if "grpo_generator" in state and self._grpo.generator is not None:
+                self._grpo.generator.set_state(state["grpo_generator"])
+
     @property
     def config(self) -> CoPhyConfig:
         return self._config

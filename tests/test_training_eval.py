@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import shutil
 
 import numpy as np
 import pytest
+import pytorch_lightning as pl
 import torch
 
 from cophy_agent.cli import main as cli_main
@@ -53,7 +56,7 @@ def test_metrics_detect_collisions_and_leaving_the_road():
     assert trajectory_metrics(stop, blocked, cfg)["collision"] == 0.0
 
 
-def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
+def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys, monkeypatch):
     data, run = str(tmp_path / "data"), str(tmp_path / "run")
     assert cli_main(["synth", "--out", data, "--scenes", "30", "--seed", "2", "--camera-hw", "135x240", "--quiet"]) == 0
     capsys.readouterr()
@@ -105,6 +108,23 @@ def test_train_resume_and_eval_from_the_command_line(tmp_path, capsys):
     assert cli_main(args[:8] + ["2"] + args[9:]) == 0
     second = json.loads(capsys.readouterr().out)
     assert second["resumed_from"].endswith("last.ckpt") and second["global_step"] > first["global_step"]
+    # and resumes exactly: a 2-epoch run interrupted after its first epoch (its epoch000.ckpt as the last) and
+    # resumed draws what it would have drawn (batches, the shortlist's random candidates, L_coll's candidates)
+    straight, interrupted = str(tmp_path / "straight"), str(tmp_path / "interrupted")
+    with monkeypatch.context() as patch:  # keep every epoch's checkpoint, not only the last
+        patch.setattr(pl.callbacks, "ModelCheckpoint", functools.partial(pl.callbacks.ModelCheckpoint, save_top_k=-1))
+        assert cli_main(args[:4] + [straight] + args[5:8] + ["2"] + args[9:]) == 0
+    whole = json.loads(capsys.readouterr().out)
+    os.makedirs(os.path.join(interrupted, "checkpoints"))
+    shutil.copy(
+        os.path.join(straight, "checkpoints", "epoch000.ckpt"), os.path.join(interrupted, "checkpoints", "last.ckpt")
+    )
+    assert cli_main(args[:4] + [interrupted] + args[5:8] + ["2"] + args[9:]) == 0
+    resumed = json.loads(capsys.readouterr().out)
+    assert resumed["resumed_from"].endswith("last.ckpt") and resumed["global_step"] == whole["global_step"]
+    expected = torch.load(whole["last_checkpoint"], map_location="cpu", weights_only=False)["state_dict"]
+    got = torch.load(resumed["last_checkpoint"], map_location="cpu", weights_only=False)["state_dict"]
+    assert [k for k in expected if not torch.equal(expected[k], got[k])] == []
     # resuming with another model setting is refused, naming the field (it would mix two models)
     stamp = os.path.getmtime(second["last_checkpoint"])
     assert cli_main(args[:8] + ["3"] + args[9:] + ["--set", "phy_sigma=0.7"]) == 2

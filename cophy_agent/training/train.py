@@ -82,7 +82,14 @@ def fit(
         shutil.rmtree(ckpt_dir)
     callbacks = [
         pl.callbacks.ModelCheckpoint(
-            dirpath=ckpt_dir, filename="epoch{epoch:03d}", save_last=True, auto_insert_metric_name=False
+            dirpath=ckpt_dir,
+            filename="epoch{epoch:03d}",
+            save_last=True,
+            auto_insert_metric_name=False,
+            # overwrite last.ckpt in place: a run resumed from a moved folder (the checkpoint's callback state names
+            # another folder) would otherwise write last-v1.ckpt beside it, and every later command and resume
+            # would read the stale last.ckpt
+            enable_version_counter=False,
         )
     ]
     callbacks += agent.get_training_callbacks()
