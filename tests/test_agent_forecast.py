@@ -58,27 +58,6 @@ def test_detector_targets_decode_back_to_the_box(fcfg):
     assert torch.allclose(boxes["agent_boxes"][0, 0], torch.tensor(state), atol=1e-4)
 
 
-@pytest.mark.parametrize("heading", [0.0, 1.2])
-def test_the_box_heat_target_spreads_along_a_trucks_axis(fcfg, heading):
-    truck = [10.0, 3.0, heading, 9.4, 2.3]  # metres, on 1 m detector cells
-    channel = fcfg.reward_obstacle_classes.index("vehicle")
-    round_ = detector_targets(one_agent_targets(fcfg, truck), fcfg, (64, 64))["heat"][0, channel]
-    box = detector_targets(one_agent_targets(fcfg, truck), fcfg.replace(agent_heat_shape="box"), (64, 64))
-    heat = box["heat"][0, channel]
-    assert torch.equal(box["cell"], detector_targets(one_agent_targets(fcfg, truck), fcfg, (64, 64))["cell"])
-    r0, c0 = divmod(int(box["cell"][0, 0]), 64)
-    assert float(heat[r0, c0]) == pytest.approx(1.0) and float(round_[r0, c0]) == pytest.approx(1.0)
-    # 3 cells from the centre along the axis and across it (the nearest cell to each point)
-    along = heat[
-        round(r0 + 3 * torch.cos(torch.tensor(heading)).item()), round(c0 + 3 * torch.sin(torch.tensor(heading)).item())
-    ]
-    across = heat[
-        round(r0 - 3 * torch.sin(torch.tensor(heading)).item()), round(c0 + 3 * torch.cos(torch.tensor(heading)).item())
-    ]
-    assert float(along) > 0.5 > 0.01 > float(across)
-    assert float(round_.sum()) < float(heat.sum())  # the round peak is the width's only
-
-
 def test_detector_loss_falls_when_the_detector_fits_one_scene(fcfg):
     torch.manual_seed(0)
     det = AgentDetector(fcfg)
@@ -192,34 +171,6 @@ def test_imagined_collision_reads_the_forecast(fcfg):
     seen = model.with_forecast({"agent_forecast": occ, "lidar_feature": torch.zeros(1)}, probs)
     assert float(collision_scores(straight, current, seen, fcfg)[0, 0]) == pytest.approx(1.0)
     assert float(collision_scores(straight, current, probs, fcfg)[0, 0]) == 0.0
-
-
-def test_the_forecast_at_every_pose_sees_a_lane_change_into_a_vehicle_alongside(fcfg):
-    """A vehicle one lane to the right at the ego's speed; a plan that changes into its lane from 2.5 s on meets it
-    there, which the maps at 2 s and 4 s do not show (the poses read the nearest map: 6-12 m off); drawn at every
-    pose's time (``agent_forecast_at_poses``) the forecast shows it."""
-    from cophy_agent.model.agent_forecast import pose_times
-
-    vehicle = fcfg.reward_obstacle_classes.index("vehicle")
-    v = 10.0  # m/s, both
-    drawn = (torch.tensor([[[0.0, -3.5, 0.0, 4.5, 2.0]]]), torch.ones(1, 1), torch.full((1, 1), vehicle))
-    velocity = torch.tensor([[[v, 0.0]]])
-    at_steps = forecast_occupancy(*drawn, velocity, fcfg)  # (1, K, 3, H, W)
-    at_poses = forecast_occupancy(*drawn, velocity, fcfg, times=pose_times(fcfg))  # (1, T, 3, H, W)
-    assert at_poses.shape[1] == fcfg.num_poses and torch.equal(at_poses[:, [3, 7]], at_steps)  # 2 s and 4 s
-    probs = torch.zeros(1, 1, fcfg.wm_steps, fcfg.num_bev_classes, fcfg.bev_pixel_height, fcfg.bev_pixel_width)
-    probs[:, :, :, fcfg.bev_class_ids["road"]] = 1.0
-    ids = [fcfg.bev_class_ids[name] for name in fcfg.reward_obstacle_classes]
-    probs[:, :, :, ids] = torch.maximum(probs[:, :, :, ids], at_steps[:, None])
-    current = probs[:, 0, 0]
-    t = torch.tensor(pose_times(fcfg))
-    lateral = torch.where(t <= 2.0, torch.zeros_like(t), -3.5 * ((t - 2.0) / 1.0).clamp(max=1.0))  # in lane by 3 s
-    plan = torch.stack([v * t, lateral, torch.zeros_like(t)], -1)[None, None]  # (1, 1, T, 3)
-    assert float(collision_scores(plan, current, probs, fcfg)[0, 0]) == 0.0
-    assert float(collision_scores(plan, current, probs, fcfg, at_poses)[0, 0]) == pytest.approx(1.0)
-    keep = plan.clone()
-    keep[..., 1] = 0.0  # the lane kept: beside it all along
-    assert float(collision_scores(keep, current, probs, fcfg, at_poses)[0, 0]) == 0.0
 
 
 def test_agent_forecast_needs_two_sweeps():

@@ -283,9 +283,7 @@ def imagination_metrics(
 
         gt = ground_truth_rewards(traj, targets, velocity, cfg)
         imagined = physical_rewards(traj, current, probs, velocity, cfg)
-        rows["coll_score"].append(
-            collision_scores(traj, current, probs, cfg, out.get("agent_forecast_poses")).cpu().numpy()
-        )
+        rows["coll_score"].append(collision_scores(traj, current, probs, cfg).cpu().numpy())
         probe = model.probe_probability(out, index)  # (B, k) with collision_probe
         if probe is not None:
             rows.setdefault("coll_probe", []).append(probe.cpu().numpy())

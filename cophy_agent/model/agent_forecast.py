@@ -22,7 +22,7 @@ Grids: the LiDAR histogram has rows along x from ``lidar_min_x`` and columns alo
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, Optional
 
 import numpy as np
 import torch
@@ -90,17 +90,12 @@ def detector_targets(targets: Dict[str, torch.Tensor], cfg: CoPhyConfig, shape) 
     match = classes[..., None] == ids  # (B, A, C_obs)
     channel, known = match.float().argmax(-1), match.any(-1)  # (B, A) each
     mask = labels.bool() & known & (r0 >= 0) & (r0 < h) & (c0 >= 0) & (c0 < w)
-    # Gaussian peaks: sigma from the box width in cells (a pedestrian ~0.6 cells, a car ~0.7); with
-    # agent_heat_shape "box" also along the box axis from its length (a car ~1.6 cells, a 9 m truck ~3.2)
-    sigma_w = (0.35 * states[..., 4] / size).clamp(min=0.6)[..., None, None]  # (B, A, 1, 1)
-    sigma_l = (
-        (0.35 * states[..., 3] / size).clamp(min=0.6)[..., None, None] if cfg.agent_heat_shape == "box" else sigma_w
-    )
-    dr = torch.arange(h, device=device, dtype=states.dtype)[:, None] - r0[..., None, None]  # (B, A, h, 1) cells along x
-    dc = torch.arange(w, device=device, dtype=states.dtype)[None] - c0[..., None, None]  # (B, A, 1, w) along y
-    c, s = torch.cos(states[..., 2])[..., None, None], torch.sin(states[..., 2])[..., None, None]
-    along, across = dr * c + dc * s, dc * c - dr * s  # (B, A, h, w) in the box frame
-    peaks = torch.exp(-(along**2) / (2 * sigma_l**2) - across**2 / (2 * sigma_w**2)) * mask[..., None, None]
+    # Gaussian peaks: sigma from the box width in cells (a pedestrian ~0.6 cells, a car ~0.7)
+    sigma = (0.35 * states[..., 4] / size).clamp(min=0.6)  # (B, A)
+    rr = torch.arange(h, device=device, dtype=states.dtype)[:, None]
+    cc = torch.arange(w, device=device, dtype=states.dtype)[None]
+    d2 = (rr - r0[..., None, None]) ** 2 + (cc - c0[..., None, None]) ** 2  # (B, A, h, w)
+    peaks = torch.exp(-d2 / (2 * sigma[..., None, None] ** 2)) * mask[..., None, None]
     one_hot = F.one_hot(channel, len(ids)).to(states.dtype) * mask[..., None]  # (B, A, C_obs)
     heat = torch.einsum("bac,bahw->bachw", one_hot, peaks).amax(dim=1)  # (B, C_obs, h, w)
     theta = states[..., 2]
@@ -251,27 +246,21 @@ def match_velocity(
 
 # ----------------------------------------------------------------------------- the forecast map
 def forecast_occupancy(
-    boxes: torch.Tensor,
-    scores: torch.Tensor,
-    class_index: torch.Tensor,
-    velocity: torch.Tensor,
-    cfg: CoPhyConfig,
-    times: Optional[Sequence[float]] = None,
+    boxes: torch.Tensor, scores: torch.Tensor, class_index: torch.Tensor, velocity: torch.Tensor, cfg: CoPhyConfig
 ) -> torch.Tensor:
     """Boxes (B, M, 5), scores (B, M), class_index (B, M), velocity (B, M, 2) -> soft occupancy
-    (B, K, C_obs, H, W) at the world model's times t_1..t_K (or at ``times``, (B, len(times), C_obs, H, W)): per
-    obstacle class, the highest score of a box (moved by velocity x t, heading kept) over each BEV pixel; scores
-    under ``agent_score_threshold`` draw nothing.  Drawn by ``BEVRasterizer.boxes_mask``, as the ground-truth maps
-    are, so that a forecast box and the logged box at the same pose cover the same pixels."""
+    (B, K, C_obs, H, W) at the world model's times t_1..t_K: per obstacle class, the highest score of a box
+    (moved by velocity x t_k, heading kept) over each BEV pixel; scores under ``agent_score_threshold`` draw
+    nothing.  Drawn by ``BEVRasterizer.boxes_mask``, as the ground-truth maps are, so that a forecast box and the
+    logged box at the same pose cover the same pixels."""
     raster = BEVRasterizer(cfg)
-    times = cfg.wm_step_times if times is None else tuple(times)
-    b, k, c = boxes.shape[0], len(times), len(cfg.reward_obstacle_classes)
+    b, k, c = boxes.shape[0], cfg.wm_steps, len(cfg.reward_obstacle_classes)
     out = np.zeros((b, k, c, cfg.bev_pixel_height, cfg.bev_pixel_width), dtype=np.float32)
     box, score = boxes.detach().float().cpu().numpy(), scores.detach().float().cpu().numpy()
     cls, vel = class_index.cpu().numpy(), velocity.detach().float().cpu().numpy()
     for i in range(b):
         order = [j for j in np.argsort(score[i]) if score[i, j] >= cfg.agent_score_threshold]  # the strongest last
-        for step, t in enumerate(times):
+        for step, t in enumerate(cfg.wm_step_times):
             for j in order:
                 moved = box[i, j].copy()  # (5,) x, y, heading, length, width
                 moved[:2] += vel[i, j] * t
@@ -291,18 +280,11 @@ def with_occupancy(probs: torch.Tensor, occupancy: torch.Tensor, cfg: CoPhyConfi
 def agent_forecast(out: Dict[str, torch.Tensor], lidar: torch.Tensor, cfg: CoPhyConfig) -> Dict[str, torch.Tensor]:
     """Detector outputs and ``lidar_feature`` (B, F >= 2, Hl, Wl) -> the decoded boxes, their velocities (B, M, 2;
     matched for the boxes of score >= ``agent_score_threshold``, which the forecast draws, 0 for the rest) and
-    ``agent_forecast`` (B, K, C_obs, H, W) [and with ``agent_forecast_at_poses`` ``agent_forecast_poses`` (B, T,
-    C_obs, H, W)]."""
+    ``agent_forecast`` (B, K, C_obs, H, W)."""
     boxes = decode_boxes(out, cfg)
     keep = boxes["agent_scores"] >= cfg.agent_score_threshold  # (B, M): the boxes the forecast draws
     velocity = match_velocity(lidar[:, 0], lidar[:, 1], boxes["agent_boxes"], cfg, keep)
-    drawn = (boxes["agent_boxes"], boxes["agent_scores"], boxes["agent_class_index"], velocity, cfg)
-    out = {**boxes, "agent_velocity": velocity, "agent_forecast": forecast_occupancy(*drawn)}
-    if cfg.agent_forecast_at_poses:  # (B, T, C_obs, H, W) at every pose's time
-        out["agent_forecast_poses"] = forecast_occupancy(*drawn, times=pose_times(cfg))
-    return out
-
-
-def pose_times(cfg: CoPhyConfig) -> Tuple[float, ...]:
-    """The times (s after now) of the trajectory's poses, e.g. 0.5 .. 4.0."""
-    return tuple(cfg.interval_length * (i + 1) for i in range(cfg.num_poses))
+    occupancy = forecast_occupancy(
+        boxes["agent_boxes"], boxes["agent_scores"], boxes["agent_class_index"], velocity, cfg
+    )
+    return {**boxes, "agent_velocity": velocity, "agent_forecast": occupancy}

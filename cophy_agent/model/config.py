@@ -255,13 +255,6 @@ class ForesightFields:
     agent_detector_channels: int = 32
     agent_detector_stride: int = 4  # LiDAR pixels per detector cell (1 m on the 0.25 m grid)
     agent_score_threshold: float = 0.3  # detections below it draw nothing in the forecast
-    # the detector's centre heat target: "round", a Gaussian of the box width (CenterNet's round peak, a car ~0.7
-    # cells); "box", elongated along the box axis by its length (a 9 m truck's centre is uncertain along it)
-    agent_heat_shape: str = "round"
-    # the forecast also drawn at every pose's time and read by the imagined collision score at that pose (the decoded
-    # maps stay at t_1..t_K, each pose reading the nearest: an agent beside the ego at 10 m/s is 5-10 m off
-    # there at 2.5-3.5 s); inference only (the safety check, the command rule, eval.imagination)
-    agent_forecast_at_poses: bool = False
     agent_match_margin: float = 0.5  # m around a box where its points are looked for
     agent_match_reach: float = 8.0  # m along a box's axis between sweeps (16 m/s)
     agent_match_lateral: float = 0.5  # m across it
@@ -291,7 +284,5 @@ class ForesightFields:
                 "agent_forecast mirrors the LiDAR histogram left-right in training: it needs lidar_min_y = "
                 f"-lidar_max_y (got {self.lidar_min_y}, {self.lidar_max_y})"
             )
-        if self.agent_heat_shape not in ("round", "box"):
-            raise ValueError(f"agent_heat_shape must be 'round' or 'box', got {self.agent_heat_shape!r}")
         if not 0.0 <= self.agent_score_threshold < 1.0:
             raise ValueError(f"agent_score_threshold must be in [0, 1), got {self.agent_score_threshold}")

@@ -234,8 +234,7 @@ class CoPhyModel(nn.Module):
         future = imagined.float().softmax(dim=3)
         future = self.with_forecast(encoded, future)  # (B, k, K, C, H, W)
         current = encoded["bev_semantic_map"].float().softmax(dim=1)  # (B, C, H, W)
-        collision = collision_scores(traj, current, future, self.cfg, encoded.get("agent_forecast_poses"))
-        return collision, offroad_scores(traj, current, self.cfg)
+        return collision_scores(traj, current, future, self.cfg), offroad_scores(traj, current, self.cfg)
 
     def probe_probability(self, plan: Dict, index: torch.Tensor) -> Optional[torch.Tensor]:
         """The collision probe's probability (B, k) of candidates ``index`` (B, k) (``collision_probe``), else None."""

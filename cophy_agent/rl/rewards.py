@@ -187,25 +187,14 @@ def agent_cells(agent_probs: torch.Tensor, cfg: CoPhyConfig):
 
 
 # ----------------------------------------------------------------------------- soft hazards
-def collision_scores(
-    traj: torch.Tensor,
-    current_probs: torch.Tensor,
-    future_probs: torch.Tensor,
-    cfg: CoPhyConfig,
-    pose_occupancy: Optional[torch.Tensor] = None,
-):
+def collision_scores(traj: torch.Tensor, current_probs: torch.Tensor, future_probs: torch.Tensor, cfg: CoPhyConfig):
     """Soft collision score: the highest obstacle probability under the ego footprint over all poses, each pose
-    reading the map nearest in time (as R_NC does) [and ``pose_occupancy`` (B, T, C_obs, H, W) at its own time, the
-    agents' forecast at every pose (``agent_forecast_at_poses``)].  traj (B, S, T, 3), current_probs (B, C, H, W),
-    future_probs (B, S, K, C, H, W) -> (B, S) in [0, 1]; footprint points outside the BEV window count as 0."""
+    reading the map nearest in time (as R_NC does).  traj (B, S, T, 3), current_probs (B, C, H, W), future_probs
+    (B, S, K, C, H, W) -> (B, S) in [0, 1]; footprint points outside the BEV window count as 0."""
     index = pose_map_index(cfg, traj.device)
     now = class_probability(current_probs, cfg.reward_obstacle_classes, cfg)[:, None]  # (B, 1, H, W)
     later = class_probability(future_probs, cfg.reward_obstacle_classes, cfg)  # (B, S, K, H, W)
     values, valid = sample_now_and_later(now, later, index, traj, cfg)  # (B, S, T, P)
-    if pose_occupancy is not None:
-        occupied = pose_occupancy.to(values.dtype).amax(dim=2)[:, None]  # (B, 1, T, H, W): any obstacle class
-        at_pose, _ = sample_at_poses(occupied, torch.arange(traj.shape[2], device=traj.device), traj, cfg)
-        values = torch.maximum(values, at_pose)  # (B, S, T, P)
     return torch.where(valid, values, torch.zeros_like(values)).flatten(2).amax(-1)
 
 
