@@ -63,6 +63,8 @@ RETIRED_FIELDS: Dict[str, Tuple[object, str]] = {
     "agent_detector_lr_scale": (1.0, "the detector's own lr changed no choice, AUROC -0.007 (docs/results.md)"),
     "collision_pooling": ("max", "noisy-OR over the poses: better ranking, worse driving on 1 seed (docs/results.md)"),
     "lidar_high_height": (0.0, "a high-points channel for the detector changed no choice in 9 runs (docs/results.md)"),
+    "agent_heat_shape": ("round", "a heat target along the box found no more trucks, AUROC -0.014 (docs/results.md)"),
+    "agent_forecast_at_poses": (False, "the forecast at each pose changed no choice on 2 seeds (docs/results.md)"),
 }
 
 
