@@ -245,11 +245,14 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
                 )
             self.model.collision_probe.generator.set_state(state["collision_probe_generator"])
         if "grpo_buffer" in state:
+            from pytorch_lightning.utilities import move_data_to_device
+
             from cophy_agent.rl.grpo import GRPOTrainer
 
             self._grpo = self._grpo or GRPOTrainer(self._config)
             self._grpo.buffer.clear()
-            self._grpo.buffer.extend(state["grpo_buffer"])
+            device = self.model.prototypes.device  # where the model trains now (the checkpoint may come from elsewhere)
+            self._grpo.buffer.extend(move_data_to_device(group, device) for group in state["grpo_buffer"])
             if "grpo_generator" in state and self._grpo.generator is not None:
                 self._grpo.generator.set_state(state["grpo_generator"])
 
