@@ -53,3 +53,12 @@ def test_the_grpo_buffer_is_restored_and_a_probe_state_needs_a_probe(batch):
     assert torch.equal(group["samples"], agent._grpo.buffer[0]["samples"])
     with pytest.raises(ValueError, match="collision_probe"):
         resume_state.restore(_agent(cfg.replace(collision_probe=False)), state)
+
+
+def test_cuda_streams_of_another_machine_are_not_restored_silently(batch):
+    cfg = small_config(vocab_path=batch["vocab"], wm_candidates=5)
+    agent = _agent(cfg)
+    state = resume_state.capture(agent)
+    state["cuda"] = [torch.zeros(16, dtype=torch.uint8)] * (torch.cuda.device_count() + 1)  # one device more
+    with pytest.warns(UserWarning, match="CUDA device"):
+        resume_state.restore(agent, state)
