@@ -223,6 +223,14 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         grads = [n for n, p in self.named_parameters() if p.requires_grad and not n.startswith("model.refiner.")]
         assert not bad and not grads, f"RL stage: frozen modules in train mode {bad} / trainable {grads[:3]}"
 
+    def grpo_trainer(self):
+        """The RL stage's ``GRPOTrainer``, made on first use (its samples come from the global torch stream)."""
+        if self._grpo is None:
+            from cophy_agent.rl.grpo import GRPOTrainer
+
+            self._grpo = GRPOTrainer(self._config)
+        return self._grpo
+
     def resume_state(self) -> Dict:
         """What a resumed run needs beyond the process's random streams (``training.resume_state``): the collision
         probe's generator and GRPO's buffer of the last batches' groups (``rl_epochs_per_batch``)."""
@@ -231,8 +239,6 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
             state["collision_probe_generator"] = self.model.collision_probe.generator.get_state()
         if self._grpo is not None:
             state["grpo_buffer"] = list(self._grpo.buffer)
-            if self._grpo.generator is not None:
-                state["grpo_generator"] = self._grpo.generator.get_state()
         return state
 
     def load_resume_state(self, state: Dict) -> None:
@@ -247,14 +253,10 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         if "grpo_buffer" in state:
             from pytorch_lightning.utilities import move_data_to_device
 
-            from cophy_agent.rl.grpo import GRPOTrainer
-
-            self._grpo = self._grpo or GRPOTrainer(self._config)
-            self._grpo.buffer.clear()
+            buffer = self.grpo_trainer().buffer
+            buffer.clear()
             device = self.model.prototypes.device  # where the model trains now (the checkpoint may come from elsewhere)
-            self._grpo.buffer.extend(move_data_to_device(group, device) for group in state["grpo_buffer"])
-            if "grpo_generator" in state and self._grpo.generator is not None:
-                self._grpo.generator.set_state(state["grpo_generator"])
+            buffer.extend(move_data_to_device(group, device) for group in state["grpo_buffer"])
 
     @property
     def config(self) -> CoPhyConfig:
@@ -361,12 +363,8 @@ class CoPhyAgent(TrainableAgentMixin, nav.AbstractAgent):
         # RL stage: GRPO on the refiner, L_IL as the anchor to expert data
         if self.training:
             self._check_frozen()
-        if self._grpo is None:
-            from cophy_agent.rl.grpo import GRPOTrainer
-
-            self._grpo = GRPOTrainer(self._config)
         encoded = {**predictions, "velocity": status_velocity(features["status_feature"]).to(prior)}  # fp32
-        loss, terms = self._grpo.loss(
+        loss, terms = self.grpo_trainer().loss(
             self.model, encoded, plan, losses["loss"], cond, prior, training=self.training, targets=targets
         )
         self.last_loss_terms.update(terms)
