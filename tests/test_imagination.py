@@ -153,3 +153,35 @@ def test_logged_forecast_moves_the_agents_in_the_lidar_window_at_their_logged_ve
     assert occ[0, 1, vehicle][at(30.0, 3.0)] == 1.0  # 20 m on at 4 s
     assert occ[0, :, static][:, at(20.0, -5.0)[0], at(20.0, -5.0)[1]].tolist() == [1.0, 1.0]  # the cone stays
     assert occ[0, :, pedestrian].sum() == 0  # not in the LiDAR window now: not drawn, though it walks into view
+
+
+def test_forecast_counts_report_the_long_agents_apart():
+    """The last row of ``forecast_counts`` counts the detections now against the agents of at least
+    ``agent_long_length`` alone: one truck found, one missed; the car found does not count there."""
+    from cophy_agent.eval.imagination import forecast_counts, summarize
+
+    k = CFG.wm_steps
+    boxes = torch.tensor([[[10.0, 0.0, 0.0, 8.5, 2.5], [20.0, 5.0, 0.0, 4.5, 2.0], [25.0, -8.0, 0.0, 4.5, 2.0]]])
+    encoded = {
+        "agent_boxes": boxes,  # (1, M, 5)
+        "agent_scores": torch.tensor([[0.9, 0.8, 0.1]]),  # the third is under the threshold
+        "agent_velocity": torch.zeros(1, 3, 2),
+    }
+    states = torch.tensor([[[10.5, 0.5, 0.0, 9.0, 2.5], [20.0, 5.0, 0.0, 4.5, 2.0], [25.0, -8.0, 0.0, 10.0, 2.5]]])
+    targets = {
+        "agent_states": states,  # (1, A, 5): the truck found, the car found, a truck detected under the threshold
+        "agent_labels": torch.ones(1, 3, dtype=torch.bool),
+        "future_agent_states": states[:, None].expand(1, k, 3, 5),
+        "future_agent_labels": torch.ones(1, k, 3, dtype=torch.bool),
+    }
+    hits = forecast_counts(encoded, targets, CFG)
+    assert hits.shape == (k + 2, 4)
+    assert tuple(hits[0]) == (3.0, 2.0, 2.0, 2.0)  # every agent now: two of three found, both kept boxes right
+    assert tuple(hits[-1][:2]) == (2.0, 1.0)  # the long agents: one of the two trucks found
+    arrays = {key: np.zeros((1, 2)) for key in ("coll_score", "coll_gt", "off_score", "off_gt", "phy_im", "phy_gt")}
+    arrays["phy_im"], arrays["phy_gt"] = np.array([[0.1, 0.9]]), np.array([[0.2, 0.8]])
+    forecast = summarize(arrays, {}, hits, CFG)["forecast"]
+    assert forecast["long_agents"] == {"min_length_m": CFG.agent_long_length, "count": 2, "recall_now": 0.5}
+    assert len(forecast["recall"]) == k + 1 and forecast["recall"][0] == pytest.approx(2 / 3)
+    text = imagination_markdown({**summarize(arrays, {}, hits, CFG), "scenes": 1, "candidates_per_scene": 2})
+    assert "agents of 7 m or longer, now: recall 0.50 (2)" in text

@@ -95,7 +95,8 @@ def forecast_hits(pred: torch.Tensor, keep: torch.Tensor, truth: torch.Tensor, l
 
 def forecast_counts(encoded: Dict, targets: Dict, cfg, radius: float = 1.5) -> np.ndarray:
     """``forecast_hits`` now (the detections) and at every t_k (the boxes moved by their measured motion) against
-    ``agent_states`` / ``future_agent_states``: (K + 1, 4)."""
+    ``agent_states`` / ``future_agent_states``, and last the detections now against the agents at least
+    ``agent_long_length`` long alone: (K + 2, 4)."""
     boxes, velocity = encoded["agent_boxes"], encoded["agent_velocity"]  # (B, M, 5), (B, M, 2)
     keep = encoded["agent_scores"] >= cfg.agent_score_threshold
     rows = []
@@ -111,6 +112,9 @@ def forecast_counts(encoded: Dict, targets: Dict, cfg, radius: float = 1.5) -> n
         else:
             truth, labels = targets["future_agent_states"][:, k - 1, :, :2], targets["future_agent_labels"][:, k - 1]
         rows.append(forecast_hits(pred, keep & inside(pred), truth, labels.bool() & inside(truth), radius))
+    truth, labels = targets["agent_states"], targets["agent_labels"].bool()
+    long = labels & inside(truth[..., :2]) & (truth[..., 3] >= cfg.agent_long_length)
+    rows.append(forecast_hits(boxes[..., :2], keep & inside(boxes[..., :2]), truth[..., :2], long, radius))
     return np.stack(rows)
 
 
@@ -203,12 +207,18 @@ def summarize(arr: Dict[str, np.ndarray], counts: Dict[str, np.ndarray], hits: n
         for group, c in counts.items()
     }
     forecast = {}
-    if hits[:, 0].sum() > 0:  # recall: true agents with a forecast centre within 1.5 m; precision: the converse
+    if hits[:-1, 0].sum() > 0:  # recall: true agents with a forecast centre within 1.5 m; precision: the converse
+        long = hits[-1]  # the detections now against the long agents alone (forecast_counts)
         forecast = {
             "times": [0.0] + list(cfg.wm_step_times),
-            "recall": [float(h[1] / h[0]) if h[0] else float("nan") for h in hits],
-            "precision": [float(h[3] / h[2]) if h[2] else float("nan") for h in hits],
+            "recall": [float(h[1] / h[0]) if h[0] else float("nan") for h in hits[:-1]],
+            "precision": [float(h[3] / h[2]) if h[2] else float("nan") for h in hits[:-1]],
             "radius_m": 1.5,
+            "long_agents": {
+                "min_length_m": cfg.agent_long_length,
+                "count": int(long[0]),
+                "recall_now": float(long[1] / long[0]) if long[0] else float("nan"),
+            },
         }
     boxes = {"collision_boxes": binary("coll_score", "coll_box")} if "coll_box" in arr else {}
     if "coll_logged" in arr:
@@ -262,7 +272,7 @@ def imagination_metrics(
         if model.agent_detector is not None:
             rows["coll_logged"] = []
         tokens = iter(dataset.tokens)  # the loader below keeps their order
-    hits = np.zeros((cfg.wm_steps + 1, 4))  # agent_forecast: recall / precision counts now and at every t_k
+    hits = np.zeros((cfg.wm_steps + 2, 4))  # agent_forecast: counts now, at every t_k, and now for long agents
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     for features, targets in tqdm(loader, desc="imagination", unit="batch", disable=not progress):
         features, targets = to_device(features, device), to_device(targets, device)
@@ -337,7 +347,8 @@ def imagination_markdown(result: Dict) -> str:
                 f"t={t:g}s recall {r:.2f} / precision {p:.2f}"
                 for t, r, p in zip(f["times"], f["recall"], f["precision"])
             )
-            + ".",
+            + f"; agents of {f['long_agents']['min_length_m']:g} m or longer, now: recall "
+            + f"{f['long_agents']['recall_now']:.2f} ({f['long_agents']['count']}).",
         ]
     sp = result["spearman_phy"]
     lines += [

@@ -263,6 +263,8 @@ class ForesightFields:
     agent_match_step: float = 0.25  # m between tried shifts along the axis
     agent_match_min_points: float = 0.4  # summed histogram value under a box below which it stands still
     agent_match_gain: float = 0.05  # share of points a shift must explain beyond no shift
+    # m: eval.imagination reports the detector's recall of the agents at least this long (trucks, buses) apart
+    agent_long_length: float = 7.0
 
     def _check_foresight(self) -> None:
         if not self.agent_forecast:
