@@ -178,6 +178,8 @@ def test_agent_forecast_needs_two_sweeps():
         CoPhyConfig.tiny(lidar_history_frames=1)  # the tiny preset has agent_forecast on
     with pytest.raises(ValueError, match="agent_detector_stride"):
         CoPhyConfig.tiny(agent_forecast=True, lidar_history_frames=2, agent_detector_stride=3)
+    with pytest.raises(ValueError, match="agent_long_length"):
+        CoPhyConfig.tiny(agent_long_length=0.0)
 
 
 def test_forecast_recall_and_precision_count_centres_within_the_radius():

@@ -288,3 +288,7 @@ class ForesightFields:
             )
         if not 0.0 <= self.agent_score_threshold < 1.0:
             raise ValueError(f"agent_score_threshold must be in [0, 1), got {self.agent_score_threshold}")
+        if not self.agent_long_length > 0.0:
+            raise ValueError(
+                f"agent_long_length (m, the report's long agents) must be > 0, got {self.agent_long_length}"
+            )
