@@ -29,6 +29,15 @@ class CognitionFields:
     # against the plan the agent would drive otherwise; commands without a check are not gated); off: the paper,
     # where only s_co says which candidates match
     command_relative: bool = False
+    # with a command and the safety check on, an eligible candidate may not put the ego, relative to the no-command
+    # choice, on LiDAR returns that moved between the last two sweeps (model/co_moving.py): traffic beside the ego
+    # that keeps pace with it stays where it is relative to that choice (a truck alongside that the detector misses,
+    # docs/results.md "Commands that keep clear of the traffic alongside"); off: the paper.  Needs
+    # lidar_history_frames >= 2
+    command_co_moving: bool = False
+    command_co_moving_horizon: float = 3.0  # s: the poses checked (traffic keeps pace for a while, not for ever)
+    command_co_moving_tolerance: float = 0.75  # m: a return with one this near in the previous sweep did not move
+    command_co_moving_min_value: float = 0.5  # histogram sum under a pose that blocks it (1 = 5 returns)
     # L_cmd (0: off, the paper): s_co under each intent command's text ranks the candidates that comply with it
     # (relative to the expert, the checks of cognition.intent) first; the synthetic teacher never speaks in commands
     w_cmd: float = 0.0
@@ -49,7 +58,27 @@ class CognitionFields:
                 else ""
             )
             raise ValueError(f"cognition_input must be prior or distilled, got {self.cognition_input!r}{removed}")
+        self._check_co_moving()
         if self.command_safety_margin < 0 or self.w_cmd < 0:
             raise ValueError(
                 f"command_safety_margin ({self.command_safety_margin}) and w_cmd ({self.w_cmd}) must be >= 0"
+            )
+
+    def _check_co_moving(self) -> None:
+        if self.command_co_moving_horizon <= 0 or self.command_co_moving_tolerance < 0:
+            raise ValueError(
+                f"command_co_moving_horizon must be > 0 s and command_co_moving_tolerance >= 0 m, got "
+                f"{self.command_co_moving_horizon} and {self.command_co_moving_tolerance}"
+            )
+        if self.command_co_moving_min_value <= 0:
+            raise ValueError(
+                f"command_co_moving_min_value must be > 0 (a histogram sum; 0 would block every pose), got "
+                f"{self.command_co_moving_min_value}"
+            )
+        if self.command_co_moving and not self.use_lidar:
+            raise ValueError("command_co_moving reads the LiDAR: set use_lidar=True or command_co_moving=False")
+        if self.command_co_moving and self.lidar_history_frames < 2:
+            raise ValueError(
+                "command_co_moving compares the last two LiDAR sweeps: set lidar_history_frames >= 2 (got "
+                f"{self.lidar_history_frames}) or command_co_moving=False"
             )

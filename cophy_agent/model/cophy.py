@@ -10,6 +10,7 @@ from torch import nn
 
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.agent_forecast import AgentDetector, agent_forecast, with_occupancy
+from cophy_agent.model.co_moving import co_moving_clear
 from cophy_agent.model.cognition import BEVTokenizer, CognitiveScorer
 from cophy_agent.model.contracts import EncodedState, Plan, Selection
 from cophy_agent.model.decoder import SpatialDecoder
@@ -280,7 +281,8 @@ class CoPhyModel(nn.Module):
         plan without the command): the command takes the first of its ``command_top_k`` matches that is imagined
         safe, collides at most ``command_safety_margin`` more than that choice, (``command_in_view``) leaves
         the BEV window no further and (``command_check``, with ``command_relative``: candidates (B, k, T, 3) and
-        the reference (B, 1, T, 3) -> bool (B, k)) does what the command asks relative to that choice;
+        the reference (B, 1, T, 3) -> bool (B, k)) does what the command asks relative to that choice and
+        (``command_co_moving``) does not put the ego on what moves beside it relative to that choice;
         ``command_declined`` (B,) where none does, whose index is then -1 (the plain
         choice stands: ``forward``).  The reference is the plain plan's, not this plan's order without the
         command: the command's C also moves every candidate (the refiner reads C), so that order's choice is
@@ -314,6 +316,14 @@ class CoPhyModel(nn.Module):
                 reference_traj.detach().float()[:, None],
             )  # (B, k)
             allowed = does if allowed is None else allowed & does
+        if self.cfg.command_co_moving:  # clear of the traffic that keeps pace beside the ego (model/co_moving.py)
+            clear = co_moving_clear(
+                gather_candidates(plan["candidates"], eligible).detach(),
+                reference_traj.detach()[:, None],
+                encoded["lidar_feature"],
+                self.cfg,
+            )  # (B, k)
+            allowed = clear if allowed is None else allowed & clear
 
         def passes(rows, pos, c, o):  # command_choice's test, for the candidates at ``pos`` of scenes ``rows``
             ok = (self.hazard(c, o) < 1.0) & (c <= reference_collision[rows] + margin)
