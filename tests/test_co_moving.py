@@ -37,7 +37,7 @@ def plan(cfg: CoPhyConfig, lateral: float = 0.0, start: float = 0.0) -> torch.Te
     return torch.stack([10.0 * t, y, torch.zeros_like(t)], dim=-1)
 
 
-def test_moving_returns_keep_what_moved_and_drop_what_the_previous_sweep_has_at_the_same_place():
+def test_moving_returns_keep_what_moved_forward_and_drop_what_the_previous_sweep_has_at_the_same_place():
     cfg = CoPhyConfig.tiny()
     moving = moving_returns(sweeps(cfg), cfg)[0]  # (H, W)
     ppm = cfg.lidar_pixels_per_meter
@@ -46,6 +46,12 @@ def test_moving_returns_keep_what_moved_and_drop_what_the_previous_sweep_has_at_
     assert moving[:, col(3.5)].sum() == 0  # the wall: in both sweeps
     assert moving[row(2.0), col(-2.5)] == 1.0  # the truck's front: no return within 0.75 m before
     assert moving[row(-2.0) + 1, col(-2.5)] == 0  # its back: the previous sweep's front is within 0.75 m
+    # an oncoming car (its previous returns 6 m ahead of the current ones) does not go the ego's way
+    lidar = sweeps(cfg)
+    draw(lidar[0, 0], cfg, 10.0, 14.0, -6.0)
+    draw(lidar[0, 1], cfg, 16.0, 20.0, -6.0)
+    assert moving_returns(lidar, cfg)[0, :, col(-6.0)].sum() == 0
+    assert torch.equal(moving_returns(lidar, cfg)[0, :, col(-2.5)], moving[:, col(-2.5)])
     with pytest.raises(ValueError, match="lidar_history_frames >= 2"):
         moving_returns(sweeps(cfg)[:, :1], cfg)
 

@@ -30,9 +30,9 @@ class CognitionFields:
     # where only s_co says which candidates match
     command_relative: bool = False
     # with a command and the safety check on, an eligible candidate may not put the ego, relative to the no-command
-    # choice, on LiDAR returns that moved between the last two sweeps (model/co_moving.py): traffic beside the ego
-    # that keeps pace with it stays where it is relative to that choice (a truck alongside that the detector misses,
-    # docs/results.md "Commands that keep clear of the traffic alongside"); off: the paper.  Needs
+    # choice, on LiDAR returns that moved forward between the last two sweeps (model/co_moving.py): traffic beside
+    # the ego that keeps pace with it stays where it is relative to that choice (a truck alongside that the detector
+    # misses, docs/results.md "Commands that keep clear of the traffic alongside"); off: the paper.  Needs
     # lidar_history_frames >= 2
     command_co_moving: bool = False
     command_co_moving_horizon: float = 3.0  # s: the poses checked (traffic keeps pace for a while, not for ever)

@@ -23,16 +23,22 @@ from cophy_agent.rl.rewards import sample_at_poses
 
 def moving_returns(lidar: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
     """LiDAR histograms (B, F >= 2, H, W) -> the current sweep's (B, H, W) where the previous sweep has no return
-    within ``command_co_moving_tolerance`` (m): what moved between the two."""
+    within ``command_co_moving_tolerance`` (m) but has one behind, up to ``agent_match_reach`` (m) further back
+    along x and within the tolerance across: what moved forward between the two (traffic going the ego's way; an
+    oncoming vehicle's previous returns lie ahead of it)."""
     if lidar.shape[1] < 2:
         raise ValueError(
             f"the co-moving check needs the previous LiDAR sweep: lidar_feature has {lidar.shape[1]} channel(s); set "
             "lidar_history_frames >= 2 or command_co_moving=False"
         )
-    now, before = lidar[:, 0].float(), lidar[:, 1].float()
+    now, before = lidar[:, 0].float(), (lidar[:, 1:2] > 0).float()  # (B, H, W), (B, 1, H, W)
     r = int(round(cfg.command_co_moving_tolerance * cfg.lidar_pixels_per_meter))
-    seen = F.max_pool2d((before > 0).float()[:, None], 2 * r + 1, stride=1, padding=r)[:, 0]  # (B, H, W)
-    return now * (1.0 - seen)
+    reach = max(int(round(cfg.agent_match_reach * cfg.lidar_pixels_per_meter)), r + 1)
+    seen = F.max_pool2d(before, 2 * r + 1, stride=1, padding=r)[:, 0]  # (B, H, W): a return within r now
+    # behind[i] = max of the previous sweep's rows i - reach .. i - r - 1 (rows run along x): pad reach rows in front
+    padded = F.pad(before, (r, r, reach, 0))  # (B, 1, H + reach, W + 2r)
+    behind = F.max_pool2d(padded, (reach - r, 2 * r + 1), stride=1)[:, 0, : now.shape[1]]  # (B, H, W)
+    return now * (1.0 - seen) * behind
 
 
 def relative_poses(candidates: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:

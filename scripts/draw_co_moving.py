@@ -1,0 +1,106 @@
+"""Draw a command's co-moving check (``command_co_moving``, cophy_agent/model/co_moving.py) on one scene: the current
+LiDAR sweep with the returns that moved forward since the previous one, the plan without the command, the command's
+choice without the check and with it, and (right) the choice without the check placed relative to the plain plan,
+pose by pose over the check's horizon, red where it covers moving returns.
+
+    python scripts/draw_co_moving.py --data W --checkpoint RUN/checkpoints/last.ckpt \
+        --token f6431f69 --command "change lanes to the right" --out docs/img/co_moving.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def main(argv=None) -> int:
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import torch
+
+    from cophy_agent.data.dataset import cached_dataset
+    from cophy_agent.eval.metrics import footprints
+    from cophy_agent.model.co_moving import co_moving_clear, moving_returns, relative_poses
+    from cophy_agent.synthetic.storage import SyntheticDataset
+    from cophy_agent.training.pipeline import cache_dir_for, load_trained_agent
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", required=True, help="a synthetic dataset (cophy synth / cophy demo's data folder)")
+    p.add_argument("--checkpoint", required=True, help="a CoPhy checkpoint (its features must be cached)")
+    p.add_argument("--split", default="test")
+    p.add_argument("--token", required=True, help="the scene's token, or its first characters")
+    p.add_argument("--command", required=True, help='an intent command, e.g. "change lanes to the right"')
+    p.add_argument("--out", required=True, help="the picture (.png)")
+    a = p.parse_args(argv)
+    agent = load_trained_agent(a.checkpoint).eval()
+    cfg = agent.config
+    if cfg.lidar_history_frames < 2:
+        raise SystemExit(f"the checkpoint's lidar_history_frames is {cfg.lidar_history_frames}: the check needs 2")
+    data = SyntheticDataset(a.data)
+    tokens = [t for t in data.tokens(a.split) if t.startswith(a.token)]
+    if len(tokens) != 1:
+        raise SystemExit(f"--token {a.token!r} matches {len(tokens)} scenes of the {a.split} split; give more of it")
+    features, _ = cached_dataset(agent, cache_dir_for(a.data, cfg), tokens, in_memory=True)[0]
+    features = {k: v[None] for k, v in features.items()}
+    plans = {}
+    with torch.no_grad():
+        plans["plain"] = agent(features)["trajectory"][0]  # (T, 3)
+        for on in (False, True):
+            agent._config = agent.model.cfg = cfg.replace(command_co_moving=on)
+            plans[on] = agent(features, command=a.command)["trajectory"][0]
+    agent._config = agent.model.cfg = cfg
+    lidar = features["lidar_feature"].float()  # (1, F, H, W)
+    check = cfg.replace(command_co_moving=True)
+    moving = moving_returns(lidar, check)[0].numpy()  # (H, W)
+    now = lidar[0, 0].numpy()
+    ppm, horizon = cfg.lidar_pixels_per_meter, int(round(check.command_co_moving_horizon / cfg.interval_length))
+
+    def returns(ax):
+        for hist, colour in ((now > 0, "0.6"), (moving > 0, "red")):
+            rows, cols = np.nonzero(hist)
+            ax.scatter(-(cols + 0.5) / ppm - cfg.lidar_min_y, (rows + 0.5) / ppm + cfg.lidar_min_x, s=1, c=colour)
+
+    def boxes(ax, traj, colour, label, blocked=None):
+        for k, fp in enumerate(footprints(np.asarray(traj), cfg)):
+            x, y = fp.exterior.xy
+            ax.plot(-np.asarray(y), x, color="red" if blocked is not None and blocked[k] else colour, lw=1)
+        ax.plot(-np.asarray(traj)[:, 1], np.asarray(traj)[:, 0], color=colour, lw=2, label=label)
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 6))
+    returns(left)
+    declined = torch.equal(plans[True], plans["plain"])
+    boxes(left, plans["plain"], "tab:blue", "no command" + (" = the command with the check on" if declined else ""))
+    boxes(left, plans[False], "tab:orange", f'"{a.command}", check off')
+    if not declined and not torch.equal(plans[True], plans[False]):
+        boxes(left, plans[True], "tab:green", f'"{a.command}", check on')
+    left.set_title("ego frame: LiDAR now (grey), moved forward (red)")
+    rel = relative_poses(plans[False][None, None], plans["plain"][None, None])[0, 0, :horizon]  # (T', 3)
+    blocked = [
+        not bool(co_moving_clear(rel[None, None, k : k + 1], torch.zeros(1, 1, 1, 3), lidar, check))
+        for k in range(rel.shape[0])
+    ]
+    returns(right)
+    boxes(right, rel, "tab:orange", "check off: pose minus the plain plan's", blocked=blocked)
+    right.set_title(f"minus the plain plan, first {check.command_co_moving_horizon:g} s (red: blocked)")
+    for ax, reach in ((left, (-12, 45)), (right, (-20, 20))):
+        ax.set_xlim(-16, 16)
+        ax.set_ylim(*reach)
+        ax.set_aspect("equal")
+        ax.set_xlabel("-y (m): the left of the ego on the left")
+        ax.set_ylabel("x (m, forward)")
+        ax.legend(loc="lower left", fontsize=8)
+    fig.suptitle(f"co-moving check, scene {tokens[0]}")
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
+    fig.savefig(a.out, dpi=110)
+    print(f"wrote {a.out}; check off blocks poses {[k for k, b in enumerate(blocked) if b]} of the first {horizon}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
