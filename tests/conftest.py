@@ -176,3 +176,23 @@ def batch(world_cfg, tmp_path_factory):
     vocab = str(tmp_path_factory.mktemp("vocab") / "v.npy")
     save_vocabulary(vocab, build_vocabulary(pool, N, seed=0), {"source": "test"})
     return {"features": features, "targets": targets, "records": records, "vocab": vocab, "inputs": inputs}
+
+
+def plans_under(agent, features, command: str, configs: dict, **patches) -> dict:
+    """The agent's plans under ``command`` (no gradients) with each config of ``configs`` (key -> CoPhyConfig) on its
+    model, the model's attributes ``patches`` (name -> replacement) set meanwhile; everything restored after."""
+    model = agent.model
+    saved = {name: getattr(model, name) for name in patches}
+    out = {}
+    try:
+        for name, value in patches.items():
+            setattr(model, name, value)
+        for key, cfg in configs.items():
+            model.cfg = cfg
+            with torch.no_grad():
+                out[key] = agent(features, command=command)
+    finally:
+        for name, value in saved.items():
+            setattr(model, name, value)
+        model.cfg = agent.config
+    return out

@@ -9,7 +9,7 @@ import torch
 from cophy_agent.config import CoPhyConfig
 from cophy_agent.model.co_moving import co_moving_clear, moving_returns
 
-from .conftest import small_config
+from .conftest import plans_under, small_config
 
 
 def draw(hist: torch.Tensor, cfg: CoPhyConfig, x0: float, x1: float, y: float, value: float = 1.0) -> None:
@@ -113,15 +113,8 @@ def test_a_commanded_plan_takes_a_candidate_clear_of_the_traffic_alongside(batch
     base = cfg.replace(
         safety_collision_threshold=1.0, safety_offroad_threshold=1.0, command_safety_margin=1.0, lidar_history_frames=2
     )  # everything imagined safe
-    chosen = {}
-    model.plan, model.encode = commanded, encode
-    try:
-        for on in (False, True):
-            model.cfg = base.replace(command_co_moving=on)
-            with torch.no_grad():
-                chosen[on] = agent(features, command="change lanes to the right")
-    finally:
-        model.plan, model.encode, model.cfg = real_plan, real_encode, agent.config
+    configs = {on: base.replace(command_co_moving=on) for on in (False, True)}
+    chosen = plans_under(agent, features, "change lanes to the right", configs, plan=commanded, encode=encode)
     assert not chosen[False]["command_declined"].any() and (chosen[False]["selected_index"] == 0).all()
     assert not chosen[True]["command_declined"].any() and (chosen[True]["selected_index"] % 2 == 1).all()
 

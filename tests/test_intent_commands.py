@@ -16,7 +16,7 @@ from cophy_agent.losses import command_loss
 from cophy_agent.model.cognition import CognitiveScorer
 from cophy_agent.model.selection import command_choice
 
-from .conftest import small_config
+from .conftest import plans_under, small_config
 
 
 def straight(speed: float, lateral: float = 0.0, cfg: Optional[CoPhyConfig] = None) -> np.ndarray:
@@ -229,15 +229,8 @@ def test_command_relative_takes_only_candidates_doing_what_the_command_asks_of_t
             out = {**out, "candidates": moved, "s_co": rank, "s_phy": rank.softmax(dim=1)}
         return out
 
-    chosen = {}
-    model.plan = plan
-    try:
-        for relative in (False, True):
-            model.cfg = cfg.replace(command_relative=relative)
-            with torch.no_grad():
-                chosen[relative] = agent(features, command="speed up")
-    finally:
-        model.plan, model.cfg = real, agent.config
+    configs = {relative: cfg.replace(command_relative=relative) for relative in (False, True)}
+    chosen = plans_under(agent, features, "speed up", configs, plan=plan)
     assert agent.command_check("speed up") is not None and agent.command_check("drive like my grandmother") is None
     assert not chosen[False]["command_declined"].any() and (chosen[False]["selected_index"] == 1).all()
     assert not chosen[True]["command_declined"].any() and (chosen[True]["selected_index"] % 2 == 0).all()
