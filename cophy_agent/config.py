@@ -124,8 +124,8 @@ CPU_METHOD: Dict[str, object] = dict(
     # and it must do what the command asks relative to the plain choice (cognition.intent's check): compliance at
     # least the plain plan's on three seeds, where s_co's best matches alone fell below it (docs/results.md)
     command_relative=True,
-    # and it may not put the ego, relative to the plain choice, on LiDAR returns that moved between the last two
-    # sweeps in the first 3 s: traffic that keeps pace beside the ego, which the detector misses (a truck one lane
+    # and it may not put the ego, relative to the plain choice, on LiDAR returns that moved forward between the last
+    # two sweeps in the first 3 s: traffic that keeps pace beside the ego, which the detector misses (a truck one lane
     # over; docs/results.md, "Commands that keep clear of the traffic alongside")
     command_co_moving=True,
     # a measurement: a probe trained on the imagined states (detached) to each candidate's ground-truth collision,

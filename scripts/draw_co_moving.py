@@ -25,7 +25,7 @@ def main(argv=None) -> int:
 
     from cophy_agent.data.dataset import cached_dataset
     from cophy_agent.eval.metrics import footprints
-    from cophy_agent.model.co_moving import co_moving_clear, moving_returns, relative_poses
+    from cophy_agent.model.co_moving import co_moving_cover, moving_returns, relative_poses
     from cophy_agent.synthetic.storage import SyntheticDataset
     from cophy_agent.training.pipeline import cache_dir_for, load_trained_agent
 
@@ -80,10 +80,8 @@ def main(argv=None) -> int:
         boxes(left, plans[True], "tab:green", f'"{a.command}", check on')
     left.set_title("ego frame: LiDAR now (grey), moved forward (red)")
     rel = relative_poses(plans[False][None, None], plans["plain"][None, None])[0, 0, :horizon]  # (T', 3)
-    blocked = [
-        not bool(co_moving_clear(rel[None, None, k : k + 1], torch.zeros(1, 1, 1, 3), lidar, check))
-        for k in range(rel.shape[0])
-    ]
+    cover = co_moving_cover(plans[False][None, None], plans["plain"][None, None], lidar, check)[0, 0]  # (T',)
+    blocked = (cover >= check.command_co_moving_min_value).tolist()
     returns(right)
     boxes(right, rel, "tab:orange", "check off: pose minus the plain plan's", blocked=blocked)
     right.set_title(f"minus the plain plan, first {check.command_co_moving_horizon:g} s (red: blocked)")

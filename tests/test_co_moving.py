@@ -1,5 +1,5 @@
 """The co-moving check of a command (``command_co_moving``, model/co_moving.py): a command may not put the ego,
-relative to the plain choice, on LiDAR returns that moved between the last two sweeps."""
+relative to the plain choice, on LiDAR returns that moved forward between the last two sweeps."""
 
 from __future__ import annotations
 

@@ -48,11 +48,11 @@ def relative_poses(candidates: torch.Tensor, reference: torch.Tensor) -> torch.T
     return candidates - reference
 
 
-def co_moving_clear(candidates: torch.Tensor, reference: torch.Tensor, lidar: torch.Tensor, cfg: CoPhyConfig):
-    """candidates (B, k, T, 3), the reference plan (B, 1, T, 3) and the LiDAR histograms (B, F, H, W) -> (B, k)
-    bool: whether no pose up to ``command_co_moving_horizon`` s puts the ego footprint, relative to the reference
-    (``relative_poses``), on moving returns (``moving_returns``) summing to ``command_co_moving_min_value`` or more
-    (1 = ``lidar_hist_max_per_pixel`` returns)."""
+def co_moving_cover(candidates: torch.Tensor, reference: torch.Tensor, lidar: torch.Tensor, cfg: CoPhyConfig):
+    """candidates (B, k, T, 3), the reference plan (B, 1, T, 3) and the LiDAR histograms (B, F, H, W) -> (B, k, T')
+    the moving returns (``moving_returns``, histogram units: 1 = ``lidar_hist_max_per_pixel`` returns) under the ego
+    footprint at each candidate pose relative to the reference (``relative_poses``), for the T' poses up to
+    ``command_co_moving_horizon`` s."""
     poses = int(round(cfg.command_co_moving_horizon / cfg.interval_length))
     rel = relative_poses(candidates.float(), reference.float())[:, :, :poses]  # (B, k, T', 3)
     moving = moving_returns(lidar, cfg)[:, None, None]  # (B, 1, 1, H, W)
@@ -60,5 +60,11 @@ def co_moving_clear(candidates: torch.Tensor, reference: torch.Tensor, lidar: to
     grid = (rows, cols, 1.0 / cfg.lidar_pixels_per_meter, cfg.lidar_min_x, cfg.lidar_min_y)
     zeros = torch.zeros(rel.shape[2], dtype=torch.long, device=rel.device)
     values, valid = sample_at_poses(moving, zeros, rel, cfg, grid=grid)  # (B, k, T', P)
-    covered = torch.where(valid, values, torch.zeros_like(values)).sum(-1)  # (B, k, T')
-    return ~(covered >= cfg.command_co_moving_min_value).any(-1)
+    return torch.where(valid, values, torch.zeros_like(values)).sum(-1)  # (B, k, T')
+
+
+def co_moving_clear(candidates: torch.Tensor, reference: torch.Tensor, lidar: torch.Tensor, cfg: CoPhyConfig):
+    """candidates (B, k, T, 3), the reference plan (B, 1, T, 3) and the LiDAR histograms (B, F, H, W) -> (B, k)
+    bool: whether no pose up to ``command_co_moving_horizon`` s covers moving returns summing to
+    ``command_co_moving_min_value`` or more (``co_moving_cover``)."""
+    return ~(co_moving_cover(candidates, reference, lidar, cfg) >= cfg.command_co_moving_min_value).any(-1)
