@@ -380,8 +380,8 @@ def test_run_training_writes_a_checkpoint_of_our_agent(checkpoint):
 @needs_navsim
 def test_run_training_with_one_lidar_sweep_beside_the_tiny_presets_two(export, checkpoint):
     """The tiny preset reads two sweeps from NAVSIM's AgentInput (agent_forecast, the ``checkpoint`` run); one sweep
-    (the paper preset's: no forecast, no co-moving command check) through run_training.py is cached beside them under another name (NAVSIM
-    keys its cache by it)."""
+    (the paper preset's: no forecast, no co-moving command check) through run_training.py is cached beside them
+    under another name (NAVSIM keys its cache by it)."""
     state = torch.load(checkpoint, map_location="cpu", weights_only=False)["state_dict"]
     assert any(k.startswith("agent.model.agent_detector.") for k in state)
     _run(
