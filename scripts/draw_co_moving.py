@@ -1,7 +1,9 @@
 """Draw a command's co-moving check (``command_co_moving``, cophy_agent/model/co_moving.py) on one scene: the current
 LiDAR sweep with the returns that moved forward since the previous one, the plan without the command, the command's
-choice without the check and with it, and (right) the choice without the check placed relative to the plain plan,
-pose by pose over the check's horizon, red where it covers moving returns.
+choice without the check and with it (the checkpoint's ``command_co_moving_pace``, or ``--pace``); in the middle the
+choice without the check placed relative to the plain plan, pose by pose over the check's horizon, on the moving
+returns now (pace "reference"); on the right its own poses on the moving bodies moved ahead at their measured speeds
+to each pose's time (pace "measured"); red where a pose is blocked.
 
     python scripts/draw_co_moving.py --data W --checkpoint RUN/checkpoints/last.ckpt \
         --token f6431f69 --command "change lanes to the right" --out docs/img/co_moving.png
@@ -25,7 +27,14 @@ def main(argv=None) -> int:
 
     from cophy_agent.data.dataset import cached_dataset
     from cophy_agent.eval.metrics import footprints
-    from cophy_agent.model.co_moving import co_moving_cover, moving_returns, relative_poses
+    from cophy_agent.model.co_moving import (
+        cluster_speeds,
+        co_moving_cover,
+        forward_gaps,
+        moved_ahead,
+        relative_poses,
+        with_bodies,
+    )
     from cophy_agent.synthetic.storage import SyntheticDataset
     from cophy_agent.training.pipeline import cache_dir_for, load_trained_agent
 
@@ -35,10 +44,11 @@ def main(argv=None) -> int:
     p.add_argument("--split", default="test")
     p.add_argument("--token", required=True, help="the scene's token, or its first characters")
     p.add_argument("--command", required=True, help='an intent command, e.g. "change lanes to the right"')
+    p.add_argument("--pace", choices=("reference", "measured", "both"), help="command_co_moving_pace of the plans")
     p.add_argument("--out", required=True, help="the picture (.png)")
     a = p.parse_args(argv)
     agent = load_trained_agent(a.checkpoint).eval()
-    cfg = agent.config
+    cfg = agent.config if a.pace is None else agent.config.replace(command_co_moving_pace=a.pace)
     if cfg.lidar_history_frames < 2:
         raise SystemExit(f"the checkpoint's lidar_history_frames is {cfg.lidar_history_frames}: the check needs 2")
     data = SyntheticDataset(a.data)
@@ -56,14 +66,19 @@ def main(argv=None) -> int:
     agent._config = agent.model.cfg = cfg
     lidar = features["lidar_feature"].float()  # (1, F, H, W)
     check = cfg.replace(command_co_moving=True)
-    moving = moving_returns(lidar, check)[0].numpy()  # (H, W)
+    gaps = forward_gaps(lidar, check)  # (1, H, W)
+    moving_now = lidar[:, 0] * (gaps > 0)
+    moving = moving_now[0].numpy()  # (H, W)
     now = lidar[0, 0].numpy()
     ppm, horizon = cfg.lidar_pixels_per_meter, int(round(check.command_co_moving_horizon / cfg.interval_length))
 
+    def scatter(ax, hist, colour):
+        rows, cols = np.nonzero(hist)
+        ax.scatter(-(cols + 0.5) / ppm - cfg.lidar_min_y, (rows + 0.5) / ppm + cfg.lidar_min_x, s=1, c=colour)
+
     def returns(ax):
-        for hist, colour in ((now > 0, "0.6"), (moving > 0, "red")):
-            rows, cols = np.nonzero(hist)
-            ax.scatter(-(cols + 0.5) / ppm - cfg.lidar_min_y, (rows + 0.5) / ppm + cfg.lidar_min_x, s=1, c=colour)
+        scatter(ax, now > 0, "0.6")
+        scatter(ax, moving > 0, "red")
 
     def boxes(ax, traj, colour, label, blocked=None):
         for k, fp in enumerate(footprints(np.asarray(traj), cfg)):
@@ -71,7 +86,7 @@ def main(argv=None) -> int:
             ax.plot(-np.asarray(y), x, color="red" if blocked is not None and blocked[k] else colour, lw=1)
         ax.plot(-np.asarray(traj)[:, 1], np.asarray(traj)[:, 0], color=colour, lw=2, label=label)
 
-    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 6))
+    fig, (left, middle, right) = plt.subplots(1, 3, figsize=(16, 6))
     returns(left)
     declined = torch.equal(plans[True], plans["plain"])
     boxes(left, plans["plain"], "tab:blue", "no command" + (" = the command with the check on" if declined else ""))
@@ -79,24 +94,43 @@ def main(argv=None) -> int:
     if not declined and not torch.equal(plans[True], plans[False]):
         boxes(left, plans[True], "tab:green", f'"{a.command}", check on')
     left.set_title("ego frame: LiDAR now (grey), moved forward (red)")
+    blocked = {}
+    for pace in ("reference", "measured"):
+        cover = co_moving_cover(
+            plans[False][None, None], plans["plain"][None, None], lidar, check.replace(command_co_moving_pace=pace)
+        )[0, 0]  # (T',)
+        blocked[pace] = (cover >= check.command_co_moving_min_value).tolist()
     rel = relative_poses(plans[False][None, None], plans["plain"][None, None])[0, 0, :horizon]  # (T', 3)
-    cover = co_moving_cover(plans[False][None, None], plans["plain"][None, None], lidar, check)[0, 0]  # (T',)
-    blocked = (cover >= check.command_co_moving_min_value).tolist()
-    returns(right)
-    boxes(right, rel, "tab:orange", "check off: pose minus the plain plan's", blocked=blocked)
-    right.set_title(f"minus the plain plan, first {check.command_co_moving_horizon:g} s (red: blocked)")
-    for ax, reach in ((left, (-12, 45)), (right, (-20, 20))):
+    returns(middle)
+    boxes(middle, rel, "tab:orange", "check off: pose minus the plain plan's", blocked=blocked["reference"])
+    middle.set_title('pace "reference": minus the plain plan\'s poses')
+    times = torch.arange(1, horizon + 1, dtype=torch.float32) * cfg.interval_length
+    bodies, speed = with_bodies(moving_now, cluster_speeds(gaps, check), lidar[:, 0], check)
+    ahead = moved_ahead(bodies, speed, times, check)[0].numpy()  # (T', H, W)
+    scatter(right, now > 0, "0.85")
+    shades = plt.cm.viridis(np.linspace(0.0, 0.9, horizon))
+    for k in range(horizon):
+        scatter(right, ahead[k] > 0, [shades[k]])
+    boxes(right, plans[False][:horizon], "tab:orange", "check off: its own poses", blocked=blocked["measured"])
+    last = horizon * cfg.interval_length
+    right.set_title(f'pace "measured": moved ahead (dark {cfg.interval_length:g} s .. light {last:g} s)')
+    for ax, reach in ((left, (-12, 45)), (middle, (-20, 20)), (right, (-12, 45))):
         ax.set_xlim(-16, 16)
         ax.set_ylim(*reach)
         ax.set_aspect("equal")
         ax.set_xlabel("-y (m): the left of the ego on the left")
         ax.set_ylabel("x (m, forward)")
         ax.legend(loc="lower left", fontsize=8)
-    fig.suptitle(f"co-moving check, scene {tokens[0]}")
+    fig.suptitle(
+        f"co-moving check, scene {tokens[0]}: plans with pace {cfg.command_co_moving_pace!r}, red poses blocked "
+        f"(first {check.command_co_moving_horizon:g} s)"
+    )
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
     fig.savefig(a.out, dpi=110)
-    print(f"wrote {a.out}; check off blocks poses {[k for k, b in enumerate(blocked) if b]} of the first {horizon}")
+    for pace, flags in blocked.items():
+        print(f"pace {pace}: the choice without the check is blocked at poses {[k for k, b in enumerate(flags) if b]}")
+    print(f"wrote {a.out} (the first {horizon} poses checked)")
     return 0
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from cophy_agent.config import CoPhyConfig
-from cophy_agent.model.co_moving import co_moving_clear, moving_returns
+from cophy_agent.model.co_moving import cluster_speeds, co_moving_clear, forward_gaps, moving_returns, with_bodies
 
 from .conftest import plans_under, small_config
 
@@ -30,11 +30,11 @@ def sweeps(cfg: CoPhyConfig) -> torch.Tensor:
     return lidar
 
 
-def plan(cfg: CoPhyConfig, lateral: float = 0.0, start: float = 0.0) -> torch.Tensor:
-    """A plan (T, 3) at 10 m/s that moves ``lateral`` m sideways between ``start`` s and 2 s after it."""
+def plan(cfg: CoPhyConfig, lateral: float = 0.0, start: float = 0.0, speed: float = 10.0) -> torch.Tensor:
+    """A plan (T, 3) at ``speed`` m/s that moves ``lateral`` m sideways between ``start`` s and 2 s after it."""
     t = torch.arange(1, cfg.num_poses + 1) * cfg.interval_length
     y = lateral * ((t - start) / 2.0).clamp(0.0, 1.0)
-    return torch.stack([10.0 * t, y, torch.zeros_like(t)], dim=-1)
+    return torch.stack([speed * t, y, torch.zeros_like(t)], dim=-1)
 
 
 def test_moving_returns_keep_what_moved_forward_and_drop_what_the_previous_sweep_has_at_the_same_place():
@@ -77,6 +77,64 @@ def test_a_candidate_is_blocked_only_where_it_moves_onto_moving_returns_relative
     still[0, 1, :, int((-2.5 - cfg.lidar_min_y) * cfg.lidar_pixels_per_meter)] = 0
     draw(still[0, 1], cfg, -4.5, 3.5, -2.5)
     assert co_moving_clear(candidates, reference, still, cfg).all()
+
+
+def slower_truck(cfg: CoPhyConfig) -> torch.Tensor:
+    """(1, 2, H, W): a 9 m truck's near face on the right (y = -3.5 m, x from -6 to 3 m now) that drove 5 m since the
+    previous sweep (10 m/s), and a wall on the left in both sweeps."""
+    lidar = torch.zeros(1, 2, *cfg.lidar_hw)
+    draw(lidar[0, 0], cfg, -6.0, 3.0, -3.5)
+    draw(lidar[0, 1], cfg, -11.0, -2.0, -3.5)
+    for sweep in (0, 1):
+        draw(lidar[0, sweep], cfg, -20.0, 20.0, 3.5)
+    return lidar
+
+
+def test_a_moving_cluster_keeps_the_speed_of_its_front_and_carries_its_body_behind_it():
+    cfg = CoPhyConfig.tiny()
+    lidar = slower_truck(cfg)
+    gaps = forward_gaps(lidar, cfg)[0]  # (H, W) m
+    ppm = cfg.lidar_pixels_per_meter
+    row = lambda x: int((x - cfg.lidar_min_x) * ppm)  # noqa: E731
+    col = int((-3.5 - cfg.lidar_min_y) * ppm)
+    assert gaps[row(2.9), col] == pytest.approx(5.0, abs=0.3)  # the front: the previous front 5 m back
+    assert 0 < gaps[row(-1.0), col] < 1.5  # just ahead of the previous front: a short gap
+    assert gaps[row(-3.0), col] == 0 and gaps[:, int((3.5 - cfg.lidar_min_y) * ppm)].sum() == 0  # body, wall
+    speed = cluster_speeds(forward_gaps(lidar, cfg), cfg)[0]
+    moved = gaps > 0
+    assert torch.allclose(speed[moved], torch.full_like(speed[moved], float(gaps.max()) / cfg.interval_length))
+    bodies, body_speed = with_bodies(moving_returns(lidar, cfg), speed[None], lidar[:, 0], cfg)
+    assert bodies[0, row(-5.9), col] == 1.0 and body_speed[0, row(-5.9), col] == speed[moved].max()  # the rear
+    assert bodies[0, :, int((3.5 - cfg.lidar_min_y) * ppm)].sum() == 0  # the wall stays where it is
+    front_only = cfg.replace(command_co_moving_length=0.0)
+    alone, _ = with_bodies(moving_returns(lidar, cfg), speed[None], lidar[:, 0], front_only)
+    assert alone[0, row(-5.9), col] == 0
+
+
+def test_measured_pace_sees_a_slower_truck_that_a_slowing_lane_change_falls_back_onto():
+    """The reference drives at 14 m/s; the truck behind on the right at 10 m/s does not keep that pace.  A right lane
+    change at 6 m/s meets it after 2 s (the truck's body passes the ego's lane); relative to the reference the
+    candidate falls back past the truck's place before it is in its lane, so only the measured pace sees it."""
+    cfg = CoPhyConfig.tiny()
+    reference = plan(cfg, speed=14.0)[None, None]  # (1, 1, T, 3)
+    candidates = torch.stack(
+        [plan(cfg, -3.5, start=0.5, speed=6.0), plan(cfg, -3.5, speed=18.0), plan(cfg, speed=6.0)]
+    )[None]  # (1, 3, T, 3): slow into the truck's lane, fast ahead of it, slow in the ego's own lane
+    lidar = slower_truck(cfg)
+    clear = {p: co_moving_clear(candidates, reference, lidar, cfg.replace(command_co_moving_pace=p)) for p in PACES}
+    assert clear["reference"].tolist() == [[True, True, True]]
+    assert clear["measured"].tolist() == [[False, True, True]]
+    assert clear["both"].tolist() == [[False, True, True]]
+    front_only = cfg.replace(command_co_moving_pace="measured", command_co_moving_length=0.0)
+    assert co_moving_clear(candidates, reference, lidar, front_only).all()  # the truck's front is past by then
+    # the truck alongside of ``sweeps`` keeps the 10 m/s reference's pace: every pace blocks the lane change into it
+    keeping = torch.stack([plan(cfg), plan(cfg, -3.5)])[None]
+    for p in PACES:
+        check = cfg.replace(command_co_moving_pace=p)
+        assert co_moving_clear(keeping, plan(cfg)[None, None], sweeps(cfg), check).tolist() == [[True, False]]
+
+
+PACES = ("reference", "measured", "both")
 
 
 def test_a_commanded_plan_takes_a_candidate_clear_of_the_traffic_alongside(batch):
@@ -124,6 +182,10 @@ def test_co_moving_fields_are_checked():
         CoPhyConfig.tiny(command_co_moving_horizon=0.0)
     with pytest.raises(ValueError, match="command_co_moving_tolerance"):
         CoPhyConfig.tiny(command_co_moving_tolerance=-1.0)
+    with pytest.raises(ValueError, match="command_co_moving_pace"):
+        CoPhyConfig.tiny(command_co_moving_pace="guessed")
+    with pytest.raises(ValueError, match="command_co_moving_length"):
+        CoPhyConfig.tiny(command_co_moving_length=-1.0)
     with pytest.raises(ValueError, match="command_co_moving_min_value"):
         CoPhyConfig.tiny(command_co_moving_min_value=0.0)
     with pytest.raises(ValueError, match="use_lidar"):

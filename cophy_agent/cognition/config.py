@@ -38,6 +38,13 @@ class CognitionFields:
     command_co_moving_horizon: float = 3.0  # s: the poses checked (traffic keeps pace for a while, not for ever)
     command_co_moving_tolerance: float = 0.75  # m: a return with one this near in the previous sweep did not move
     command_co_moving_min_value: float = 0.5  # histogram sum under a pose that blocks it (1 = 5 returns)
+    # whose pace the moving returns keep over the horizon: "reference" (the no-command choice's: the candidate's pose
+    # relative to it on the returns now), "measured" (each 8-connected cluster of moving returns its own, from the
+    # distance its front moved between the sweeps: the candidate's own pose on the returns moved ahead), "both"
+    command_co_moving_pace: str = "reference"
+    # "measured": how far back along x a moving cluster's body reaches over the current sweep's returns behind it
+    # (only a vehicle's front shows as moved; 0: the moving returns alone)
+    command_co_moving_length: float = 10.0
     # L_cmd (0: off, the paper): s_co under each intent command's text ranks the candidates that comply with it
     # (relative to the expert, the checks of cognition.intent) first; the synthetic teacher never speaks in commands
     w_cmd: float = 0.0
@@ -70,10 +77,16 @@ class CognitionFields:
                 f"command_co_moving_horizon must be > 0 s and command_co_moving_tolerance >= 0 m, got "
                 f"{self.command_co_moving_horizon} and {self.command_co_moving_tolerance}"
             )
+        if self.command_co_moving_length < 0:
+            raise ValueError(f"command_co_moving_length must be >= 0 m, got {self.command_co_moving_length}")
         if self.command_co_moving_min_value <= 0:
             raise ValueError(
                 f"command_co_moving_min_value must be > 0 (a histogram sum; 0 would block every pose), got "
                 f"{self.command_co_moving_min_value}"
+            )
+        if self.command_co_moving_pace not in ("reference", "measured", "both"):
+            raise ValueError(
+                f"command_co_moving_pace must be reference, measured or both, got {self.command_co_moving_pace!r}"
             )
         if self.command_co_moving and not self.use_lidar:
             raise ValueError("command_co_moving reads the LiDAR: set use_lidar=True or command_co_moving=False")
