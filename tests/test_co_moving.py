@@ -57,7 +57,7 @@ def test_moving_returns_keep_what_moved_forward_and_drop_what_the_previous_sweep
 
 
 def test_a_candidate_is_blocked_only_where_it_moves_onto_moving_returns_relative_to_the_reference_in_time():
-    cfg = CoPhyConfig.tiny()
+    cfg = CoPhyConfig.tiny(command_co_moving_pace="reference")  # the traffic at the reference's pace alone
     reference = plan(cfg)[None, None]  # (1, 1, T, 3)
     candidates = torch.stack(
         [

@@ -41,7 +41,9 @@ class CognitionFields:
     # whose pace the moving returns keep over the horizon: "reference" (the no-command choice's: the candidate's pose
     # relative to it on the returns now), "measured" (each 8-connected cluster of moving returns its own, from the
     # distance its front moved between the sweeps: the candidate's own pose on the returns moved ahead), "both"
-    command_co_moving_pace: str = "reference"
+    # (blocked where either blocks; each alone let one world's failing pair through, docs/results.md "The traffic's
+    # own pace")
+    command_co_moving_pace: str = "both"
     # "measured": how far back along x a moving cluster's body reaches over the current sweep's returns behind it
     # (only a vehicle's front shows as moved; 0: the moving returns alone)
     command_co_moving_length: float = 10.0
