@@ -19,12 +19,13 @@ def draw(hist: torch.Tensor, cfg: CoPhyConfig, x0: float, x1: float, y: float, v
     hist[int((x0 - cfg.lidar_min_x) * ppm) : int((x1 - cfg.lidar_min_x) * ppm), col] = value
 
 
-def sweeps(cfg: CoPhyConfig) -> torch.Tensor:
-    """(1, 2, H, W): a truck's near face alongside on the right (y = -2.5 m, x from -4 to 4 m now, 6 m further back
-    in the previous sweep: it drives at the ego's pace) and a wall on the left (y = 3.5 m) in both sweeps."""
+def sweeps(cfg: CoPhyConfig, rear: float = -4.0, front: float = 4.0, y: float = -2.5, moved: float = 6.0):
+    """(1, 2, H, W): a truck's near face alongside on the right (by default y = -2.5 m, x from -4 to 4 m now, 6 m
+    further back in the previous sweep: 12 m/s, near the plans' 10 m/s) and a wall on the left (y = 3.5 m) in both
+    sweeps."""
     lidar = torch.zeros(1, 2, *cfg.lidar_hw)
-    draw(lidar[0, 0], cfg, -4.0, 4.0, -2.5)
-    draw(lidar[0, 1], cfg, -10.0, -2.0, -2.5)
+    draw(lidar[0, 0], cfg, rear, front, y)
+    draw(lidar[0, 1], cfg, rear - moved, front - moved, y)
     for sweep in (0, 1):
         draw(lidar[0, sweep], cfg, -20.0, 20.0, 3.5)
     return lidar
@@ -81,13 +82,8 @@ def test_a_candidate_is_blocked_only_where_it_moves_onto_moving_returns_relative
 
 def slower_truck(cfg: CoPhyConfig) -> torch.Tensor:
     """(1, 2, H, W): a 9 m truck's near face on the right (y = -3.5 m, x from -6 to 3 m now) that drove 5 m since the
-    previous sweep (10 m/s), and a wall on the left in both sweeps."""
-    lidar = torch.zeros(1, 2, *cfg.lidar_hw)
-    draw(lidar[0, 0], cfg, -6.0, 3.0, -3.5)
-    draw(lidar[0, 1], cfg, -11.0, -2.0, -3.5)
-    for sweep in (0, 1):
-        draw(lidar[0, sweep], cfg, -20.0, 20.0, 3.5)
-    return lidar
+    previous sweep (10 m/s), and the wall of ``sweeps``."""
+    return sweeps(cfg, rear=-6.0, front=3.0, y=-3.5, moved=5.0)
 
 
 def test_a_moving_cluster_keeps_the_speed_of_its_front_and_carries_its_body_behind_it():
@@ -127,7 +123,7 @@ def test_measured_pace_sees_a_slower_truck_that_a_slowing_lane_change_falls_back
     assert clear["both"].tolist() == [[False, True, True]]
     front_only = cfg.replace(command_co_moving_pace="measured", command_co_moving_length=0.0)
     assert co_moving_clear(candidates, reference, lidar, front_only).all()  # the truck's front is past by then
-    # the truck alongside of ``sweeps`` keeps the 10 m/s reference's pace: every pace blocks the lane change into it
+    # the truck alongside of ``sweeps`` (12 m/s) keeps near the 10 m/s reference: every pace blocks the lane change
     keeping = torch.stack([plan(cfg), plan(cfg, -3.5)])[None]
     for p in PACES:
         check = cfg.replace(command_co_moving_pace=p)
