@@ -32,8 +32,8 @@ class CognitionFields:
     # with a command and the safety check on, an eligible candidate may not put the ego, relative to the no-command
     # choice, on LiDAR returns that moved forward between the last two sweeps (model/co_moving.py): traffic beside
     # the ego that keeps pace with it stays where it is relative to that choice (a truck alongside that the detector
-    # misses, docs/results.md "Commands that keep clear of the traffic alongside"); off: the paper.  Needs
-    # lidar_history_frames >= 2
+    # misses, docs/results.md "Commands that keep clear of the traffic alongside"), nor (command_co_moving_pace) on
+    # those returns moved ahead at their own measured pace; off: the paper.  Needs lidar_history_frames >= 2
     command_co_moving: bool = False
     command_co_moving_horizon: float = 3.0  # s: the poses checked (traffic keeps pace for a while, not for ever)
     command_co_moving_tolerance: float = 0.75  # m: a return with one this near in the previous sweep did not move
