@@ -28,12 +28,12 @@ def main(argv=None) -> int:
     from cophy_agent.data.dataset import cached_dataset
     from cophy_agent.eval.metrics import footprints
     from cophy_agent.model.co_moving import (
-        cluster_speeds,
+        check_poses,
         co_moving_cover,
         forward_gaps,
-        moved_ahead,
+        moving_returns,
         relative_poses,
-        with_bodies,
+        traffic_ahead,
     )
     from cophy_agent.synthetic.storage import SyntheticDataset
     from cophy_agent.training.pipeline import cache_dir_for, load_trained_agent
@@ -67,10 +67,9 @@ def main(argv=None) -> int:
     lidar = features["lidar_feature"].float()  # (1, F, H, W)
     check = cfg.replace(command_co_moving=True)
     gaps = forward_gaps(lidar, check)  # (1, H, W)
-    moving_now = lidar[:, 0] * (gaps > 0)
-    moving = moving_now[0].numpy()  # (H, W)
+    moving = moving_returns(lidar, check, gaps)[0].numpy()  # (H, W)
     now = lidar[0, 0].numpy()
-    ppm, horizon = cfg.lidar_pixels_per_meter, int(round(check.command_co_moving_horizon / cfg.interval_length))
+    ppm, horizon = cfg.lidar_pixels_per_meter, check_poses(check)
 
     def scatter(ax, hist, colour):
         rows, cols = np.nonzero(hist)
@@ -104,9 +103,7 @@ def main(argv=None) -> int:
     returns(middle)
     boxes(middle, rel, "tab:orange", "check off: pose minus the plain plan's", blocked=blocked["reference"])
     middle.set_title('pace "reference": minus the plain plan\'s poses')
-    times = torch.arange(1, horizon + 1, dtype=torch.float32) * cfg.interval_length
-    bodies, speed = with_bodies(moving_now, cluster_speeds(gaps, check), lidar[:, 0], check)
-    ahead = moved_ahead(bodies, speed, times, check)[0].numpy()  # (T', H, W)
+    ahead = traffic_ahead(lidar, gaps, check)[0].numpy()  # (T', H, W)
     scatter(right, now > 0, "0.85")
     shades = plt.cm.viridis(np.linspace(0.0, 0.9, horizon))
     for k in range(horizon):

@@ -20,6 +20,8 @@ from ``lidar_min_x`` and columns along y from ``lidar_min_y`` at ``lidar_pixels_
 
 from __future__ import annotations
 
+from typing import Optional
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -54,11 +56,13 @@ def forward_gaps(lidar: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
     return torch.where(moved, nearest / cfg.lidar_pixels_per_meter, torch.zeros_like(now))
 
 
-def moving_returns(lidar: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+def moving_returns(lidar: torch.Tensor, cfg: CoPhyConfig, gaps: Optional[torch.Tensor] = None) -> torch.Tensor:
     """LiDAR histograms (B, F >= 2, H, W) -> the current sweep's (B, H, W) where the previous sweep has no return
     within ``command_co_moving_tolerance`` (m) but has one behind, up to ``agent_match_reach`` (m) further back
-    along x and within the tolerance across (``forward_gaps``): what moved forward between the two."""
-    return lidar[:, 0].float() * (forward_gaps(lidar, cfg) > 0)
+    along x and within the tolerance across (``forward_gaps``, computed unless given): what moved forward between
+    the two."""
+    gaps = forward_gaps(lidar, cfg) if gaps is None else gaps
+    return lidar[:, 0].float() * (gaps > 0)
 
 
 def cluster_speeds(gaps: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
@@ -115,6 +119,21 @@ def moved_ahead(moving: torch.Tensor, speed: torch.Tensor, times: torch.Tensor, 
     return out
 
 
+def check_poses(cfg: CoPhyConfig) -> int:
+    """The number T' of poses the check reads: those up to ``command_co_moving_horizon`` s."""
+    return int(round(cfg.command_co_moving_horizon / cfg.interval_length))
+
+
+def traffic_ahead(lidar: torch.Tensor, gaps: torch.Tensor, cfg: CoPhyConfig) -> torch.Tensor:
+    """LiDAR histograms (B, F, H, W) and their ``forward_gaps`` (B, H, W) -> (B, T', H, W): the moving returns with
+    their bodies (``with_bodies``) at their clusters' speeds (``cluster_speeds``), moved ahead (``moved_ahead``) to
+    the time of each of the ``check_poses`` poses (the measured pace)."""
+    poses = check_poses(cfg)
+    times = torch.arange(1, poses + 1, device=lidar.device, dtype=torch.float32) * cfg.interval_length
+    bodies, speed = with_bodies(moving_returns(lidar, cfg, gaps), cluster_speeds(gaps, cfg), lidar[:, 0], cfg)
+    return moved_ahead(bodies, speed, times, cfg)
+
+
 def relative_poses(candidates: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
     """candidates (B, k, T, 3) and the reference plan (B, 1, T, 3) -> each candidate's pose minus the reference's
     pose of the same time (B, k, T, 3): where the candidate puts the ego relative to traffic that keeps pace with the
@@ -130,10 +149,9 @@ def co_moving_cover(candidates: torch.Tensor, reference: torch.Tensor, lidar: to
     the reference's, ``relative_poses``, on the returns now); "measured", each moving cluster keeps its own
     (``cluster_speeds``: the candidate's own pose on the returns moved ahead to its time, ``moved_ahead``); "both",
     the larger of the two."""
-    poses = int(round(cfg.command_co_moving_horizon / cfg.interval_length))
+    poses = check_poses(cfg)
     candidates = candidates.float()[:, :, :poses]  # (B, k, T', 3)
     gaps = forward_gaps(lidar, cfg)  # (B, H, W)
-    moving = lidar[:, 0].float() * (gaps > 0)  # (B, H, W)
     rows, cols = cfg.lidar_hw
     grid = (rows, cols, 1.0 / cfg.lidar_pixels_per_meter, cfg.lidar_min_x, cfg.lidar_min_y)
 
@@ -145,11 +163,9 @@ def co_moving_cover(candidates: torch.Tensor, reference: torch.Tensor, lidar: to
     if cfg.command_co_moving_pace in ("reference", "both"):
         zeros = torch.zeros(poses, dtype=torch.long, device=candidates.device)
         rel = relative_poses(candidates, reference.float()[:, :, :poses])
-        covers.append(cover(moving[:, None, None], zeros, rel))
+        covers.append(cover(moving_returns(lidar, cfg, gaps)[:, None, None], zeros, rel))
     if cfg.command_co_moving_pace in ("measured", "both"):
-        times = torch.arange(1, poses + 1, device=candidates.device, dtype=torch.float32) * cfg.interval_length
-        bodies, speed = with_bodies(moving, cluster_speeds(gaps, cfg), lidar[:, 0], cfg)  # (B, H, W) each
-        ahead = moved_ahead(bodies, speed, times, cfg)  # (B, T', H, W)
+        ahead = traffic_ahead(lidar, gaps, cfg)  # (B, T', H, W)
         covers.append(cover(ahead[:, None], torch.arange(poses, device=candidates.device), candidates))
     return torch.stack(covers).amax(dim=0)
 
