@@ -10,7 +10,9 @@ the raster PDMS on ground-truth maps), the proxy PDMS / EPDMS and collision / of
 
 The IL run's config is read from its checkpoint, so ``--set`` changes only the RL stage.  Before training, the
 signal GRPO would follow is measured on the test split (``eval.rewards_eval.group_agreement``: groups sampled
-as the RL stage samples them, imagined vs ground-truth rewards within each group).  Writes RL_RUN/result.json
+as the RL stage samples them, imagined vs ground-truth rewards within each group) and what is within reach
+(``grpo_room``: the ground-truth reward of the plan, the logged expert, the best candidate and the best sample
+of a group around the plan).  Writes RL_RUN/result.json
 (the epochs the RL stage finished beside its figures) and prints the deltas.
 """
 
@@ -28,7 +30,7 @@ import torch  # noqa: E402
 from cophy_agent.cli_common import parse_overrides  # noqa: E402
 from cophy_agent.data.dataset import cached_dataset  # noqa: E402
 from cophy_agent.demo import DEMO_RL  # noqa: E402
-from cophy_agent.eval.rewards_eval import group_agreement  # noqa: E402
+from cophy_agent.eval.rewards_eval import group_agreement, grpo_room  # noqa: E402
 from cophy_agent.io_utils import atomic_write_text  # noqa: E402
 from cophy_agent.synthetic.storage import SyntheticDataset  # noqa: E402
 from cophy_agent.training.pipeline import evaluate_agent, load_trained_agent, prepare, train_planner  # noqa: E402
@@ -60,6 +62,14 @@ def print_agreement(agreement) -> None:
             )
 
 
+def print_room(room) -> None:
+    """The ground-truth reward within reach (``eval.rewards_eval.grpo_room``), one row per plan."""
+    keys = ("phy", "nc", "dac", "ep", "ttc", "comf")
+    print("ground-truth reward within reach (test split): " + "  ".join(f"{k:>6s}" for k in keys))
+    for name, terms in room.items():
+        print(f"  {name:14s} " + "  ".join(f"{terms[k]:6.3f}" for k in keys))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
@@ -83,11 +93,12 @@ def main(argv=None) -> int:
     test_set = cached_dataset(il_agent, prepared["cache_dir"], data.tokens("test"), in_memory=True)
     agreement = group_agreement(il_agent, test_set, rl_cfg)
     print_agreement(agreement)
+    room = grpo_room(il_agent, test_set, rl_cfg)
+    print_room(room)
     os.makedirs(args.rl_run, exist_ok=True)
     if args.agreement_only:
-        atomic_write_text(
-            os.path.join(args.rl_run, "agreement.json"), json.dumps({"rl": rl_values, "agreement": agreement}, indent=1)
-        )
+        signal = {"rl": rl_values, "agreement": agreement, "room": room}
+        atomic_write_text(os.path.join(args.rl_run, "agreement.json"), json.dumps(signal, indent=1))
         return 0
     info = train_planner("cophy", data, rl_cfg, args.rl_run, prepared, seed=args.seed, progress=False)
     before = summary(evaluate_agent(il_agent, data, "test", prepared["cache_dir"]))
@@ -98,6 +109,7 @@ def main(argv=None) -> int:
         "max_epochs": rl_cfg.rl_max_epochs,
         "train_seconds": info.get("train_seconds"),
         "group_agreement": agreement,
+        "room": room,
         "il": before,
         "rl_after": after,
         "delta": {k: after[k] - before[k] for k in before},

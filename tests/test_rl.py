@@ -320,3 +320,27 @@ def test_group_stats_say_whether_the_imagined_advantages_point_up_in_ground_trut
     assert reversed_["gt_gain_imagined"] == pytest.approx(-same["gt_gain_imagined"], rel=1e-3)
     flat = _group_stats(np.ones_like(truth), truth)  # an imagined reward that does not vary says nothing
     assert flat["groups_varying"] == 0 and flat["gt_gain_imagined"] == 0.0
+
+
+def test_grpo_room_bounds_the_plan_by_its_best_candidate_and_scores_the_expert(batch):
+    """grpo_room: the plan is one of the candidates, so the best candidate's R_phy is at least the plan's; the best
+    sample of a group at least the group's mean; the expert row is the logged trajectory's ground-truth reward."""
+    from cophy_agent.data.features import status_velocity
+    from cophy_agent.eval.rewards_eval import grpo_room, scoring_config
+    from cophy_agent.rl.rewards import ground_truth_rewards
+
+    cfg = small_config(vocab_path=batch["vocab"])
+    agent = CoPhyAgent(cfg)
+    items = [
+        ({k: v[i] for k, v in batch["features"].items()}, {k: v[i] for k, v in batch["targets"].items()})
+        for i in range(4)
+    ]
+    room = grpo_room(agent, items, cfg.replace(rl_init_std=(0.3, 0.12, 0.018), rl_group_size=4), batch_size=2)
+    assert set(room) == {"selected", "expert", "best_candidate", "group_mean", "best_of_group"}
+    assert room["best_candidate"]["phy"] >= room["selected"]["phy"] - 1e-6
+    assert room["best_of_group"]["phy"] >= room["group_mean"]["phy"] - 1e-6
+    velocity = status_velocity(batch["features"]["status_feature"][:4])
+    targets = {k: v[:4] for k, v in batch["targets"].items()}
+    expert = ground_truth_rewards(targets["trajectory"].float()[:, None], targets, velocity, scoring_config(cfg))
+    assert room["expert"]["phy"] == pytest.approx(float(expert["phy"].mean()), abs=1e-5)
+    assert room["expert"]["comf"] == pytest.approx(float(expert["comf"].mean()), abs=1e-5)

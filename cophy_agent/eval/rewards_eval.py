@@ -184,3 +184,49 @@ def group_agreement(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, se
         }
     result["groups"] = int(a.shape[0])
     return result
+
+
+@torch.no_grad()
+def grpo_room(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, seed: int = 0) -> Dict[str, Dict[str, float]]:
+    """How much ground-truth reward the RL stage could reach at all, on the ground-truth maps of a dataset.
+
+    Per scene, the mean of each reward term (``REWARD_KEYS``) of: ``selected`` (the plan), ``expert`` (the logged
+    trajectory), ``best_candidate`` (the candidate with the highest ground-truth R_phy among the N refined ones:
+    what a perfect selection would give), ``group_mean`` and ``best_of_group`` (``rl_group_size`` samples drawn
+    around the plan as the RL stage draws them, ``rl_cfg``'s noise and ``rl_init_std``; the best by ground-truth
+    R_phy: what a perfect ranking of one group would give).  GRPO moves the plan towards its group's better
+    samples, so ``best_of_group`` - ``selected`` bounds what one step of it can gain; terms of the best rows are
+    those of the sample or candidate best in R_phy.  A fresh policy of ``rl_cfg`` samples; the agent's own is
+    not touched."""
+    agent.eval()
+    cfg, model = scoring_config(agent.config), agent.model
+    device = next(agent.parameters()).device
+    policy = GaussianWaypointPolicy(rl_cfg).to(device)
+    gen = torch.Generator().manual_seed(seed)
+    rows = ("selected", "expert", "best_candidate", "group_mean", "best_of_group")
+    sums: Dict[str, Dict[str, list]] = {r: {k: [] for k in REWARD_KEYS} for r in rows}
+
+    def best(rewards: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+        pick = rewards["phy"].argmax(dim=1, keepdim=True)  # (B, 1): the best in R_phy per scene
+        return {k: rewards[k].gather(1, pick)[:, 0] for k in REWARD_KEYS}
+
+    for features, targets in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+        features, targets = to_device(features, device), to_device(targets, device)
+        out = model(features, decode_imagined=False)
+        velocity = status_velocity(features["status_feature"])
+        rows_b = torch.arange(out["selected_index"].shape[0], device=device)
+        plan = out["candidates"][rows_b, out["selected_index"]]  # (B, T, 3)
+        samples = policy.sample(plan, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
+        scored = {
+            "selected": ground_truth_rewards(plan[:, None], targets, velocity, cfg),
+            "expert": ground_truth_rewards(targets["trajectory"].float()[:, None], targets, velocity, cfg),
+        }
+        group = ground_truth_rewards(samples, targets, velocity, cfg)
+        per_scene = {r: {k: v[:, 0] for k, v in scored[r].items()} for r in scored}
+        per_scene["best_candidate"] = best(ground_truth_rewards(out["candidates"], targets, velocity, cfg))
+        per_scene["group_mean"] = {k: group[k].mean(dim=1) for k in REWARD_KEYS}
+        per_scene["best_of_group"] = best(group)
+        for r in rows:
+            for k in REWARD_KEYS:
+                sums[r][k].append(per_scene[r][k].float().cpu().numpy())
+    return {r: {k: float(np.concatenate(v).mean()) for k, v in sums[r].items()} for r in rows}
