@@ -142,32 +142,41 @@ def _group_stats(imagined: np.ndarray, truth: np.ndarray, eps: float = 1e-4) -> 
     }
 
 
-@torch.no_grad()
-def group_agreement(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, seed: int = 0) -> Dict[str, object]:
-    """Does the GRPO signal point where the ground truth does?  Per scene a group of ``rl_group_size`` samples is
-    drawn as the RL stage draws them (the selected candidate's mean, the policy's std set to ``rl_cfg``'s
-    ``rl_init_std``), each scored on its imagined maps and on the ground-truth maps; per reward term (and R_phy)
-    ``_group_stats`` of imagined vs ground truth, plus the term's mean within-group std on both; ``reward`` is
-    GRPO's R = R_phy + R_co (R_co, the same function of the trajectory on both sides).  A fresh policy of
-    ``rl_cfg`` samples; the agent's own is not touched."""
+def rl_groups(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, seed: int = 0):
+    """The RL stage's groups over a (features, targets) dataset, batch by batch: yields ``(out, targets, velocity,
+    plan, samples)``, the model's output (B, ...), the batch's targets, the ego velocity (B, 2), the selected
+    candidate (B, T, 3) and ``rl_group_size`` samples around it (B, G, T, 3), drawn by a fresh policy of ``rl_cfg``
+    (its noise and ``rl_init_std``; the agent's own is not touched) from a generator seeded with ``seed``."""
     agent.eval()
-    cfg, model = scoring_config(agent.config), agent.model
     device = next(agent.parameters()).device
     policy = GaussianWaypointPolicy(rl_cfg).to(device)
     gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for features, targets in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+            features, targets = to_device(features, device), to_device(targets, device)
+            out = agent.model(features, decode_imagined=False)
+            rows = torch.arange(out["selected_index"].shape[0], device=device)
+            plan = out["candidates"][rows, out["selected_index"]]  # (B, T, 3)
+            samples = policy.sample(plan, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
+            yield out, targets, status_velocity(features["status_feature"]), plan, samples
+
+
+@torch.no_grad()
+def group_agreement(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, seed: int = 0) -> Dict[str, object]:
+    """Does the GRPO signal point where the ground truth does?  Per scene a group of ``rl_group_size`` samples is
+    drawn as the RL stage draws them (``rl_groups``), each scored on its imagined maps and on the ground-truth
+    maps; per reward term (and R_phy) ``_group_stats`` of imagined vs ground truth, plus the term's mean
+    within-group std on both; ``reward`` is GRPO's R = R_phy + R_co (R_co, the same function of the trajectory on
+    both sides)."""
+    cfg, model = scoring_config(agent.config), agent.model
     keys = COMPONENTS + ("phy", "reward")
     imagined: Dict[str, list] = {k: [] for k in keys}
     truth: Dict[str, list] = {k: [] for k in keys}
-    for features, targets in DataLoader(dataset, batch_size=batch_size, shuffle=False):
-        features, targets = to_device(features, device), to_device(targets, device)
-        out = model(features, decode_imagined=False)
-        rows = torch.arange(out["selected_index"].shape[0], device=device)
-        mean = out["candidates"][rows, out["selected_index"]]  # (B, T, 3)
-        samples = policy.sample(mean, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
+    for out, targets, velocity, _, samples in rl_groups(agent, dataset, rl_cfg, batch_size, seed):
         c = out["cognitive_vector"]
-        encoded = {**out, "velocity": status_velocity(features["status_feature"])}
+        encoded = {**out, "velocity": velocity}
         im = imagined_rewards(model, encoded, c, c, samples, cfg)
-        gt = ground_truth_rewards(samples, targets, encoded["velocity"], cfg)
+        gt = ground_truth_rewards(samples, targets, velocity, cfg)
         gt["reward"] = total_reward(gt, im["co"], cfg)
         for k in keys:
             imagined[k].append(im[k].float().cpu().numpy())
@@ -196,36 +205,28 @@ def grpo_room(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, seed: in
     around the plan as the RL stage draws them, ``rl_cfg``'s noise and ``rl_init_std``; the best by ground-truth
     R_phy: what a perfect ranking of one group would give).  GRPO moves the plan towards its group's better
     samples, so ``best_of_group`` - ``selected`` bounds what one step of it can gain; terms of the best rows are
-    those of the sample or candidate best in R_phy.  A fresh policy of ``rl_cfg`` samples; the agent's own is
-    not touched."""
-    agent.eval()
-    cfg, model = scoring_config(agent.config), agent.model
-    device = next(agent.parameters()).device
-    policy = GaussianWaypointPolicy(rl_cfg).to(device)
-    gen = torch.Generator().manual_seed(seed)
+    those of the sample or candidate best in R_phy.  The groups are ``rl_groups``' (the same as
+    ``group_agreement``'s for the same ``seed``)."""
+    cfg = scoring_config(agent.config)
     rows = ("selected", "expert", "best_candidate", "group_mean", "best_of_group")
     sums: Dict[str, Dict[str, list]] = {r: {k: [] for k in REWARD_KEYS} for r in rows}
+
+    def first(rewards: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+        return {k: rewards[k][:, 0] for k in REWARD_KEYS}
 
     def best(rewards: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         pick = rewards["phy"].argmax(dim=1, keepdim=True)  # (B, 1): the best in R_phy per scene
         return {k: rewards[k].gather(1, pick)[:, 0] for k in REWARD_KEYS}
 
-    for features, targets in DataLoader(dataset, batch_size=batch_size, shuffle=False):
-        features, targets = to_device(features, device), to_device(targets, device)
-        out = model(features, decode_imagined=False)
-        velocity = status_velocity(features["status_feature"])
-        rows_b = torch.arange(out["selected_index"].shape[0], device=device)
-        plan = out["candidates"][rows_b, out["selected_index"]]  # (B, T, 3)
-        samples = policy.sample(plan, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
-        scored = {
-            "selected": ground_truth_rewards(plan[:, None], targets, velocity, cfg),
-            "expert": ground_truth_rewards(targets["trajectory"].float()[:, None], targets, velocity, cfg),
-        }
+    for out, targets, velocity, plan, samples in rl_groups(agent, dataset, rl_cfg, batch_size, seed):
         group = ground_truth_rewards(samples, targets, velocity, cfg)
-        per_scene = {r: {k: v[:, 0] for k, v in scored[r].items()} for r in scored}
-        per_scene["best_candidate"] = best(ground_truth_rewards(out["candidates"], targets, velocity, cfg))
-        per_scene["group_mean"] = {k: group[k].mean(dim=1) for k in REWARD_KEYS}
-        per_scene["best_of_group"] = best(group)
+        per_scene = {
+            "selected": first(ground_truth_rewards(plan[:, None], targets, velocity, cfg)),
+            "expert": first(ground_truth_rewards(targets["trajectory"].float()[:, None], targets, velocity, cfg)),
+            "best_candidate": best(ground_truth_rewards(out["candidates"], targets, velocity, cfg)),
+            "group_mean": {k: group[k].mean(dim=1) for k in REWARD_KEYS},
+            "best_of_group": best(group),
+        }
         for r in rows:
             for k in REWARD_KEYS:
                 sums[r][k].append(per_scene[r][k].float().cpu().numpy())
