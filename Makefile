@@ -7,6 +7,10 @@ EXTRAS ?= dev
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 export PYTHONUNBUFFERED := 1
+# pytest-xdist workers for `make test` and `make test-navsim` (each test file stays on one worker, so its module
+# fixtures are built once); PYTEST_WORKERS=1 runs the tests in one process, PYTEST_WORKERS=auto one per core
+PYTEST_WORKERS ?= 2
+PYTEST_PAR     := $(if $(filter-out 0 1,$(PYTEST_WORKERS)),-n $(PYTEST_WORKERS) --dist loadfile)
 
 # `make test-navsim`: the NAVSIM tests against the real NAVSIM, main and then v1.1, in the environment NAVSIM_ENV
 # built by scripts/setup_navsim_env.sh from ../shared/third_party (COPHY_THIRD_PARTY overrides it); the two
@@ -33,14 +37,14 @@ demo: $(STAMP)
 	$(VENV)/bin/cophy demo --out outputs/demo
 
 test: $(STAMP)
-	$(VPY) -m pytest -q
+	$(VPY) -m pytest -q $(PYTEST_PAR)
 
 test-navsim:
 	@set -e; for v in $(NAVSIM_VARIANTS); do \
 	    PYTHON=$(PYTHON) bash scripts/setup_navsim_env.sh $$v $(NAVSIM_ENV) .navsim/src/$$v; \
 	    echo "== NAVSIM $$v: $(NAVSIM_TESTS)"; \
 	    extra=""; [ "$$v" = main ] && extra="$(NAVSIM_GUARD)"; \
-	    $(NAVSIM_ENV)/bin/python -m pytest -q --junitxml=.navsim/junit-$$v.xml $(NAVSIM_TESTS) $$extra; \
+	    $(NAVSIM_ENV)/bin/python -m pytest -q $(PYTEST_PAR) --junitxml=.navsim/junit-$$v.xml $(NAVSIM_TESTS) $$extra; \
 	    $(NAVSIM_ENV)/bin/python scripts/check_junit.py .navsim/junit-$$v.xml --label navsim-$$v; \
 	done
 

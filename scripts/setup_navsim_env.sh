@@ -165,7 +165,7 @@ install_runtime() {
 }
 
 install_project() {
-    pip_ -c "$STATE/constraints.txt" -e "$REPO[$EXTRAS]" pytest
+    pip_ -c "$STATE/constraints.txt" -e "$REPO[$EXTRAS]" pytest pytest-xdist
     if [ "$(cd "$PROJECT_DIR" && pwd)" != "$REPO" ]; then
         pip_ --no-deps -e "$PROJECT_DIR"
     fi

@@ -22,6 +22,17 @@ from cophy_agent.synthetic.map_api import SyntheticMap  # noqa: E402
 from cophy_agent.synthetic.world import generate_record, record_to_scene  # noqa: E402
 
 
+def _share_the_cores_between_workers() -> None:
+    """Under pytest-xdist (``make test`` runs 2 workers) each worker's torch takes its share of the cores: with
+    every worker on all of them, 2 workers on 2 cores ran the suite at half the speed of one process."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+
+
+_share_the_cores_between_workers()
+
+
 @pytest.fixture(scope="session")
 def world_cfg() -> SyntheticWorldConfig:
     return SyntheticWorldConfig(camera_hw=(135, 240), lidar_azimuth_steps=256)

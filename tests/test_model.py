@@ -203,7 +203,9 @@ def test_a_command_moves_the_selected_trajectory_the_asked_way(batch):
     """A teacher whose text states the intent (red light: "stop", turn on green: "keep driving") trains C.
     At inference, on the same scenes, the command decides: "stop" plans stop short of "keep driving"
     in every scene (by more than 3 m on average), and in the scenes where the expert drives on it cuts the
-    expert's progress in each (by more than 3 m on average)."""
+    expert's progress in each (by more than 3 m on average).  100 steps, not the 60 of the other tests: after 60,
+    with torch on one thread (``make test``'s workers) "stop" drove further than "keep driving" in three scenes;
+    after 100 it stops short in every scene on one and on two threads, under three seeds (mean 6.5-12.9 m)."""
     from cophy_agent.cognition.text_encoder import build_text_encoder
 
     torch.manual_seed(0)
@@ -211,7 +213,7 @@ def test_a_command_moves_the_selected_trajectory_the_asked_way(batch):
     intent = [GO if d else STOP for d in drives_on]
     targets = {**batch["targets"], "cognitive_prior": torch.from_numpy(build_text_encoder("minilm").encode(intent))}
     agent = CoPhyAgent(small_config(vocab_path=batch["vocab"], cognition_input="prior"))
-    overfit(agent, batch["features"], targets)
+    overfit(agent, batch["features"], targets, steps=100)
     with torch.no_grad():
         stop = agent(batch["features"], command=STOP)["trajectory"][:, -1, 0].numpy()  # (B,) progress at 4 s
         go = agent(batch["features"], command=GO)["trajectory"][:, -1, 0].numpy()
