@@ -23,11 +23,12 @@ from cophy_agent.synthetic.world import generate_record, record_to_scene  # noqa
 
 
 def _share_the_cores_between_workers() -> None:
-    """Under pytest-xdist (``make test`` runs 2 workers) each worker's torch takes its share of the cores: with
-    every worker on all of them, 2 workers on 2 cores ran the suite at half the speed of one process."""
+    """Under pytest-xdist (``make test`` runs 2 workers) each worker's torch takes its share of the threads torch
+    would use alone: with every worker on all of them, 2 workers on 2 cores had not finished ``make test`` after
+    10 minutes, where one process takes 6."""
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
     if workers > 1:
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+        torch.set_num_threads(max(1, torch.get_num_threads() // workers))
 
 
 _share_the_cores_between_workers()

@@ -142,6 +142,7 @@ def _group_stats(imagined: np.ndarray, truth: np.ndarray, eps: float = 1e-4) -> 
     }
 
 
+@torch.no_grad()
 def rl_groups(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, seed: int = 0):
     """The RL stage's groups over a (features, targets) dataset, batch by batch: yields ``(out, targets, velocity,
     plan, samples)``, the model's output (B, ...), the batch's targets, the ego velocity (B, 2), the selected
@@ -151,14 +152,13 @@ def rl_groups(agent, dataset, rl_cfg: CoPhyConfig, batch_size: int = 8, seed: in
     device = next(agent.parameters()).device
     policy = GaussianWaypointPolicy(rl_cfg).to(device)
     gen = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for features, targets in DataLoader(dataset, batch_size=batch_size, shuffle=False):
-            features, targets = to_device(features, device), to_device(targets, device)
-            out = agent.model(features, decode_imagined=False)
-            rows = torch.arange(out["selected_index"].shape[0], device=device)
-            plan = out["candidates"][rows, out["selected_index"]]  # (B, T, 3)
-            samples = policy.sample(plan, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
-            yield out, targets, status_velocity(features["status_feature"]), plan, samples
+    for features, targets in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+        features, targets = to_device(features, device), to_device(targets, device)
+        out = agent.model(features, decode_imagined=False)
+        rows = torch.arange(out["selected_index"].shape[0], device=device)
+        plan = out["candidates"][rows, out["selected_index"]]  # (B, T, 3)
+        samples = policy.sample(plan, rl_cfg.rl_group_size, generator=gen)  # (B, G, T, 3)
+        yield out, targets, status_velocity(features["status_feature"]), plan, samples
 
 
 @torch.no_grad()
